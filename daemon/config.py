@@ -1,0 +1,90 @@
+"""config.toml: the daemon's settings, loaded strictly.
+
+Every key has a type, a default and (for numbers) a range, declared once in :data:`SCHEMA`. An
+unknown section or key, a wrong type or an out-of-range value raises :class:`ConfigError` naming the
+file and the key: a typo in a config file must never be silently ignored.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+class ConfigError(ValueError):
+    """A config file is invalid; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One setting: its type, default, allowed range or choices, and what it means."""
+
+    type: type
+    default: Any
+    doc: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] | None = None
+
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "stream": {
+        "fps": Key(float, 30.0, "frame rate of the angle stream the cleaner works on", 1.0, 240.0),
+    },
+    "logging": {
+        "level": Key(str, "INFO", "standard logging level", choices=LOG_LEVELS),
+    },
+}
+
+
+Config = dict[str, dict[str, Any]]
+
+
+def defaults() -> Config:
+    """The settings when no file is given."""
+    return {section: {k: key.default for k, key in keys.items()} for section, keys in SCHEMA.items()}
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Read and validate ``path`` over the defaults; ``None`` gives the defaults."""
+    config = defaults()
+    if path is None:
+        return config
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    for section, values in data.items():
+        if section not in SCHEMA:
+            raise ConfigError(f"{path}: unknown section [{section}]; known: "
+                              f"{', '.join(sorted(SCHEMA))}")
+        if not isinstance(values, dict):
+            raise ConfigError(f"{path}: {section} must be a [section], not a value")
+        for name, value in values.items():
+            config[section][name] = _check(path, section, name, value)
+    return config
+
+
+def _check(path: Path, section: str, name: str, value: Any) -> Any:
+    keys = SCHEMA[section]
+    where = f"{path}: [{section}].{name}"
+    if name not in keys:
+        raise ConfigError(f"{where}: unknown key; known in [{section}]: {', '.join(sorted(keys))}")
+    key = keys[name]
+    if key.type is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, key.type) or isinstance(value, bool) != (key.type is bool):
+        raise ConfigError(f"{where}: expected {key.type.__name__}, got {type(value).__name__} "
+                          f"{value!r}")
+    if key.low is not None and not key.low <= value <= (key.high if key.high is not None else value):
+        raise ConfigError(f"{where}: {value!r} is out of range [{key.low}, {key.high}]")
+    if key.choices is not None and value not in key.choices:
+        raise ConfigError(f"{where}: {value!r} is not one of {', '.join(key.choices)}")
+    return value

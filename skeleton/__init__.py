@@ -1,0 +1,1 @@
+"""Kinematics: motion-capture file I/O (ASF/AMC, BVH, Kinect CSV), forward kinematics, elbow angles."""
