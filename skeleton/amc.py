@@ -20,7 +20,9 @@ from skeleton.asf import AsfSkeleton
 from skeleton.errors import MocapFormatError
 from skeleton.numbers import parse_floats
 
-_INT_LINE = re.compile(r"\s*\d+\s*")
+_INT_LINE = re.compile(r"\s*\d+\s*", re.ASCII)
+_FRAME_LINES = re.compile(r"[0-9 \t\r]*")  # frame lines, joined: digits and blanks only
+_MAX_FRAME = 2**53  # frame numbers the fast path reads exactly as floats
 _KEYWORDS = {":FULLY-SPECIFIED", ":DEGREES", ":RADIANS"}
 
 
@@ -107,7 +109,8 @@ def _parse_body_fast(body: list[str], expected: dict[str, int] | None
     while block < len(body) and not _INT_LINE.fullmatch(body[block]):
         block += 1
     names = [line.split(None, 1)[0] if line.strip() else "" for line in body[1:block]]
-    if len(body) % block or len(set(names)) != len(names) or "" in names:
+    if (len(body) % block or len(set(names)) != len(names) or "" in names
+            or any(nm.startswith("#") for nm in names)):  # the slow path skips '#' lines
         return None
     if expected is not None and any(n not in expected for n in names):
         return None
@@ -130,6 +133,9 @@ def _parse_body_fast(body: list[str], expected: dict[str, int] | None
     first = tokens[:block]
     counts = [int(c) - 1 for c in first[1:]]
     if first[0] != 1 or not np.array_equal(tokens.reshape(n, block), np.broadcast_to(first, (n, block))):
+        return None
+    # One token per frame line is not enough: to the slow path '1e1', '-3' or '2.0' are bone lines.
+    if not _FRAME_LINES.fullmatch(" ".join(body[::block])):
         return None
     if expected is not None and any(expected[nm] != c for nm, c in zip(names, counts, strict=True)):
         return None
@@ -157,7 +163,7 @@ def _parse_body_fast(body: list[str], expected: dict[str, int] | None
         return None
     values = values.reshape(n, width)
     frames = values[:, 0]
-    if np.any(frames != np.round(frames)):
+    if np.any(frames >= _MAX_FRAME):
         return None
     channels: dict[str, np.ndarray] = {}
     offset = 1
@@ -191,6 +197,8 @@ def _parse_body_slow(body: list[str], body_start: int, expected: dict[str, int] 
         if parts[0].startswith("#"):
             continue
         if _INT_LINE.fullmatch(raw):
+            if len(parts[0].lstrip("0")) > 18:  # int64, and int() refuses > 4300 digits
+                raise fail(number, f"frame number {parts[0][:40]!r} is too large")
             frames.append(int(parts[0]))
             rows.append({})
             continue

@@ -138,6 +138,8 @@ def parse_asf(text: str, path: str | Path | None = None) -> AsfSkeleton:
             if bone not in known:
                 raise MocapFormatError(path, None, f"hierarchy names unknown bone {bone!r}")
         for child in children:
+            if child == "root":  # would make order() loop forever
+                raise MocapFormatError(path, None, f"{parent!r} lists 'root' as its child")
             if child in seen_children:
                 raise MocapFormatError(path, None, f"bone {child!r} has two parents in the hierarchy")
             seen_children.add(child)
@@ -245,8 +247,8 @@ def _parse_bone(block: list[tuple[int, str]], start: int, path) -> Bone:
     n, v = fields["direction"]
     direction = np.array(parse_floats(v, path, n, f"direction of {name}", 3))
     norm = float(np.linalg.norm(direction))
-    if norm == 0.0:
-        raise MocapFormatError(path, n, f"direction of {name} is the zero vector")
+    if norm == 0.0 or not np.isfinite(norm):  # e.g. '1e200 1e200 0' would normalise to zero
+        raise MocapFormatError(path, n, f"direction of {name} is the zero vector or too long")
     n, v = fields["length"]
     length = parse_floats(v, path, n, f"length of {name}", 1)[0]
     n, v = fields["axis"]
