@@ -1,0 +1,333 @@
+"""Classic cleaners that the neural networks must beat in the benchmark.
+
+Every cleaner has the signature ``clean(raw, fps=30.0, **params) -> np.ndarray``: ``raw`` is an
+``(n,)`` or ``(n, k)`` stream of elbow angles in degrees (one column per elbow), with NaN (or any
+non-finite value) for a missing sample; the result has the same shape and is finite everywhere,
+except for ``corrupt``, which is the raw input itself (the "do nothing" row of the benchmark).
+Columns are cleaned independently. A column with no valid sample at all becomes
+:data:`NEUTRAL_POSE_DEG`: there is nothing to estimate it from, and a plausible relaxed arm is a
+smaller error than 0 (straight) or a mean of nothing.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from models.metrics import abs_errors
+
+NEUTRAL_POSE_DEG = 20.0  # elbow flexion of a relaxed, hanging arm: the value when nothing is known
+PIPELINE_FPS = 30.0
+KALMAN_PRIOR_VAR = 1e6  # Kalman prior variance (deg^2, (deg/s)^2): uninformative at angle scale
+
+Cleaner = Callable[..., np.ndarray]
+
+
+def _columns(raw: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
+    """``raw`` as a float ``(n, k)`` copy with non-finite values set to NaN, and its shape."""
+    x = np.array(raw, dtype=float)
+    if x.ndim not in (1, 2):
+        raise ValueError(f"expected an (n,) or (n, k) stream, got shape {x.shape}")
+    cols = x if x.ndim == 2 else x[:, None]
+    cols[~np.isfinite(cols)] = np.nan
+    return cols, x.shape
+
+
+def _per_column(raw: np.ndarray, fn: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Apply ``fn`` to each column that has a valid sample; all-missing columns get the neutral pose."""
+    cols, shape = _columns(raw)
+    out = np.full(cols.shape, NEUTRAL_POSE_DEG)
+    for j in range(cols.shape[1]):
+        if np.isfinite(cols[:, j]).any():
+            out[:, j] = fn(cols[:, j])
+    return out.reshape(shape)
+
+
+def _check_fps(fps: float) -> None:
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+
+
+def corrupt(raw: np.ndarray, fps: float = PIPELINE_FPS) -> np.ndarray:
+    """The raw input, NaN left in: the benchmark's floor, scored on its finite samples."""
+    return np.array(raw, dtype=float)
+
+
+def _interp_column(x: np.ndarray) -> np.ndarray:
+    valid = np.flatnonzero(np.isfinite(x))
+    return np.interp(np.arange(len(x)), valid, x[valid])  # np.interp holds the end values
+
+
+def linear_interpolation(raw: np.ndarray, fps: float = PIPELINE_FPS) -> np.ndarray:
+    """Straight lines across gaps, the nearest valid value held before the first/after the last.
+
+    What a mocap artist does by hand first; exact for any motion that is linear across the gap.
+    """
+    _check_fps(fps)
+    return _per_column(raw, _interp_column)
+
+
+def _savgol_hat(window: int, order: int) -> np.ndarray:
+    """``(window, window)`` least-squares projection onto polynomials of ``order``.
+
+    Row i gives the weights that evaluate, at position i, the polynomial fitted to the window; the
+    middle row is the classic Savitzky-Golay convolution kernel.
+    """
+    half = window // 2
+    pos = np.arange(-half, half + 1) / max(half, 1)  # scaled to [-1, 1] for conditioning
+    vander = np.vander(pos, order + 1, increasing=True)
+    return vander @ np.linalg.pinv(vander)
+
+
+def _savgol_column(x: np.ndarray, window: int, order: int) -> np.ndarray:
+    n = len(x)
+    w = min(window, n if n % 2 else n - 1)  # the longest odd window that fits a short take
+    k = min(order, w - 1)
+    half = w // 2
+    hat = _savgol_hat(w, k)
+    out = np.empty(n)
+    out[half : n - half] = sliding_window_view(x, w) @ hat[half]
+    out[:half] = hat[:half] @ x[:w]  # edges: evaluate the fit to the first/last window
+    out[n - half :] = hat[w - half :] @ x[n - w :]
+    return out
+
+
+def savitzky_golay(
+    raw: np.ndarray, fps: float = PIPELINE_FPS, window: int = 9, order: int = 2
+) -> np.ndarray:
+    """Linear interpolation, then a Savitzky-Golay filter (``window`` frames, odd; ``order``).
+
+    Local least-squares polynomials keep peaks better than a moving average of the same width.
+    The first and last ``window // 2`` frames take the polynomial fitted to the first/last window
+    (as scipy's ``mode='interp'``), so a polynomial of degree <= ``order`` is reproduced exactly
+    everywhere. A take shorter than ``window`` uses the longest odd window that fits (and an order
+    below it). Non-causal: it looks ``window // 2`` frames ahead.
+    """
+    _check_fps(fps)
+    if window < 1 or window % 2 == 0:
+        raise ValueError(f"window must be a positive odd number of frames, got {window}")
+    if not 0 <= order < window:
+        raise ValueError(f"order must be in [0, window), got {order} for window {window}")
+    return _per_column(raw, lambda x: _savgol_column(_interp_column(x), int(window), int(order)))
+
+
+def _smoothing(cutoff: float, dt: float) -> float:
+    """Exponential-smoothing factor of a first-order low-pass at ``cutoff`` Hz, step ``dt`` s."""
+    return 1.0 / (1.0 + 1.0 / (2.0 * math.pi * cutoff * dt))
+
+
+def _one_euro_column(
+    x: np.ndarray, fps: float, min_cutoff: float, beta: float, d_cutoff: float
+) -> np.ndarray:
+    out: list[float] = []
+    frame_dt = 1.0 / fps
+    x_hat, dx_hat, started, since = NEUTRAL_POSE_DEG, 0.0, False, 1
+    for value in x.tolist():
+        if value != value:  # missing: hold the last output, let the elapsed time grow
+            out.append(x_hat)
+            since += 1
+            continue
+        if not started:
+            x_hat, started = value, True
+        else:
+            dt = since * frame_dt
+            dx_hat += _smoothing(d_cutoff, dt) * ((value - x_hat) / dt - dx_hat)
+            x_hat += _smoothing(min_cutoff + beta * abs(dx_hat), dt) * (value - x_hat)
+        since = 1
+        out.append(x_hat)
+    return np.asarray(out)
+
+
+def one_euro(
+    raw: np.ndarray,
+    fps: float = PIPELINE_FPS,
+    min_cutoff: float = 1.0,
+    beta: float = 0.0,
+    d_cutoff: float = 1.0,
+) -> np.ndarray:
+    """The One Euro filter (Casiez, Roussel & Vogel, CHI 2012): causal, adaptive low-pass.
+
+    The cutoff (Hz) rises with the filtered speed, ``min_cutoff + beta * |dx|`` (deg/s), so it
+    smooths jitter when the arm is still and lags little when it moves. Causal, so a missing
+    sample holds the last output (filling it by interpolation would need the future); the next
+    valid sample is filtered with the real elapsed time, as the original does with timestamps.
+    Frames before the first valid sample have no past at all: :data:`NEUTRAL_POSE_DEG`.
+    """
+    _check_fps(fps)
+    if min_cutoff <= 0 or d_cutoff <= 0 or beta < 0:
+        raise ValueError("one_euro needs min_cutoff > 0, d_cutoff > 0 and beta >= 0")
+    return _per_column(raw, lambda x: _one_euro_column(x, fps, min_cutoff, beta, d_cutoff))
+
+
+def _kalman_forward(z: np.ndarray, dt: float, q: float, r: float) -> tuple[np.ndarray, ...]:
+    """Constant-velocity Kalman filter; returns predicted and filtered (mean, covariance) rows.
+
+    Each row is (angle, velocity, P11, P12, P22). Scalar arithmetic in a plain loop: for a 2-state
+    filter that is several times faster than numpy calls on 2x2 arrays.
+    """
+    q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt  # white-acceleration noise
+    a, v, p11, p12, p22 = NEUTRAL_POSE_DEG, 0.0, KALMAN_PRIOR_VAR, 0.0, KALMAN_PRIOR_VAR
+    pred: list[tuple[float, float, float, float, float]] = []
+    filt: list[tuple[float, float, float, float, float]] = []
+    for t, zt in enumerate(z.tolist()):
+        if t:
+            a += dt * v
+            p11 += dt * (2.0 * p12 + dt * p22) + q11
+            p12 += dt * p22 + q12
+            p22 += q22
+        pred.append((a, v, p11, p12, p22))
+        if zt == zt:  # a missing sample skips the update
+            s = p11 + r
+            k1, k2 = p11 / s, p12 / s
+            innovation = zt - a
+            a += k1 * innovation
+            v += k2 * innovation
+            p22 -= k2 * p12
+            p12 -= k1 * p12
+            p11 -= k1 * p11
+        filt.append((a, v, p11, p12, p22))
+    return np.asarray(pred).reshape(-1, 5), np.asarray(filt).reshape(-1, 5)
+
+
+def _rts_gains(pred: np.ndarray, filt: np.ndarray, dt: float) -> np.ndarray:
+    """RTS smoother gains ``C_k = Pf_k F^T Pp_{k+1}^-1`` for k = 0..n-2, as ``(n-1, 2, 2)``."""
+    f11, f12, f22 = filt[:-1, 2], filt[:-1, 3], filt[:-1, 4]
+    p11, p12, p22 = pred[1:, 2], pred[1:, 3], pred[1:, 4]
+    pf_ft = np.stack([f11 + dt * f12, f12, f12 + dt * f22, f22], axis=-1).reshape(-1, 2, 2)
+    det = p11 * p22 - p12 * p12
+    inv = np.stack([p22, -p12, -p12, p11], axis=-1).reshape(-1, 2, 2) / det[:, None, None]
+    return pf_ft @ inv
+
+
+def _fixed_lag_column(z: np.ndarray, dt: float, lag: int, q: float, r: float) -> np.ndarray:
+    """Angle at t smoothed with the measurements up to ``min(t + lag, n - 1)``.
+
+    RTS: ``s_k = f_k + C_k (s_{k+1} - p_{k+1})``, started at ``s_T = f_T``. The gains do not depend
+    on T, so ``s_t = sum_{j<T-t} (C_t..C_{t+j-1}) b_{t+j} + (C_t..C_{T-1}) f_T`` with
+    ``b_k = f_k - C_k p_{k+1}``; that sum is accumulated for every t at once, one lag step per
+    pass, keeping only the first row of the running product (only the angle is output).
+    """
+    pred, filt = _kalman_forward(z, dt, q, r)
+    n = len(z)
+    gains = _rts_gains(pred, filt, dt)
+    xf, xp = filt[:, :2], pred[:, :2]
+    b = xf[:-1] - np.einsum("kij,kj->ki", gains, xp[1:])
+    row = np.zeros((n, 2))
+    row[:, 0] = 1.0
+    angle = np.zeros(n)
+    for j in range(min(lag, n)):
+        angle[n - 1 - j] += row[n - 1 - j] @ xf[n - 1]  # t whose horizon T = n - 1 is reached
+        m = n - 1 - j  # t with t + j < n - 1 go on
+        if m > 0:
+            angle[:m] += np.einsum("ki,ki->k", row[:m], b[j : j + m])
+            row[:m] = np.einsum("ki,kij->kj", row[:m], gains[j : j + m])
+    if lag < n:
+        m = n - lag  # t with T = t + lag
+        angle[:m] += np.einsum("ki,ki->k", row[:m], xf[lag:])
+    return angle
+
+
+def kalman_fixed_lag(
+    raw: np.ndarray,
+    fps: float = PIPELINE_FPS,
+    lag: int = 20,
+    q: float = 1e4,
+    r: float = 4.0,
+) -> np.ndarray:
+    """Constant-velocity Kalman filter with a fixed-lag RTS smoother.
+
+    State: angle (deg) and angular velocity (deg/s); ``q`` is the white-acceleration noise density
+    (deg^2/s^3), ``r`` the measurement noise variance (deg^2). Missing samples skip the update, so
+    a gap is bridged by the velocity and the smoother bends it towards the samples after it. The
+    output at frame t uses measurements up to t + ``lag`` only: a live stream delayed by ``lag``
+    frames could produce it. ``lag`` is a latency budget, not a tuning knob (more is never worse).
+    Only the ratio q/r shapes the output; the prior is uninformative (centred on the neutral pose).
+    """
+    _check_fps(fps)
+    if lag < 0 or int(lag) != lag:
+        raise ValueError(f"lag must be a whole number of frames >= 0, got {lag}")
+    if q <= 0 or r <= 0:
+        raise ValueError(f"kalman_fixed_lag needs q > 0 and r > 0, got q={q}, r={r}")
+    dt = 1.0 / fps
+    return _per_column(raw, lambda z: _fixed_lag_column(z, dt, int(lag), q, r))
+
+
+BASELINES: dict[str, Cleaner] = {
+    "corrupt": corrupt,
+    "linear": linear_interpolation,
+    "linear_savgol": savitzky_golay,
+    "one_euro": one_euro,
+    "kalman": kalman_fixed_lag,
+}
+
+# tune() over DEFAULT_GRIDS on synthetic takes (sums of slow sines around 70 deg, noise sd 2 deg,
+# 2-20 frame gaps); the function defaults stay the textbook starting points. The benchmark re-tunes
+# on its training split with tune(name, takes). One Euro ends up barely smoothing: its RMSE is
+# dominated by the held gaps, which a lower cutoff only delays further.
+DEFAULT_PARAMS: dict[str, dict[str, Any]] = {
+    "corrupt": {},
+    "linear": {},
+    "linear_savgol": {"window": 31, "order": 4},
+    "one_euro": {"min_cutoff": 10.0, "beta": 0.1, "d_cutoff": 1.0},
+    "kalman": {"lag": 20, "q": 1e4, "r": 4.0},
+}
+
+# Small grids so that tune() takes seconds on a training split; lag stays fixed (latency budget).
+DEFAULT_GRIDS: dict[str, dict[str, Sequence[Any]]] = {
+    "corrupt": {},
+    "linear": {},
+    "linear_savgol": {"window": [5, 9, 13, 17, 21, 31, 41], "order": [2, 3, 4]},
+    "one_euro": {"min_cutoff": [0.5, 1.0, 2.0, 5.0, 10.0], "beta": [0.0, 0.03, 0.1, 0.3, 1.0]},
+    "kalman": {"q": [1e2, 1e3, 3e3, 1e4, 3e4, 1e5]},  # only q / r matters: r stays fixed
+}
+
+
+def _resolve(method: str | Cleaner) -> tuple[Cleaner, str | None]:
+    if callable(method):
+        name = next((k for k, v in BASELINES.items() if v is method), None)
+        return method, name
+    if method not in BASELINES:
+        raise KeyError(f"unknown baseline {method!r}; known: {', '.join(BASELINES)}")
+    return BASELINES[method], method
+
+
+def tune(
+    method: str | Cleaner,
+    takes: Iterable[tuple[np.ndarray, np.ndarray]],
+    grid: Mapping[str, Sequence[Any]] | None = None,
+    fps: float = PIPELINE_FPS,
+) -> dict[str, Any]:
+    """Best parameters of ``method`` by RMSE over the ``(raw, clean)`` training ``takes``.
+
+    Plain grid search over the Cartesian product of ``grid`` (default: :data:`DEFAULT_GRIDS`), the
+    RMSE pooled over all finite output samples of all takes; ties go to the first grid point.
+    For a named baseline the result is its :data:`DEFAULT_PARAMS` with the best point applied,
+    so it can be passed straight back as ``**params``.
+    """
+    fn, name = _resolve(method)
+    data = list(takes)
+    if not data:
+        raise ValueError("tune needs at least one (raw, clean) take")
+    if grid is None:
+        if name is None:
+            raise ValueError("a method that is not a named baseline needs an explicit grid")
+        grid = DEFAULT_GRIDS[name]
+    keys = list(grid)
+    best, best_rmse = None, math.inf
+    for values in itertools.product(*(grid[k] for k in keys)):
+        params = dict(zip(keys, values, strict=True))
+        sse, count = 0.0, 0
+        for raw, clean in data:
+            err = abs_errors(fn(raw, fps, **params), clean)
+            sse, count = sse + float(np.sum(err**2)), count + err.size
+        value = math.sqrt(sse / count) if count else math.inf
+        if best is None or value < best_rmse:
+            best, best_rmse = params, value
+    base = dict(DEFAULT_PARAMS.get(name, {})) if name else {}
+    base.update(best or {})
+    return base
