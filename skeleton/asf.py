@@ -246,7 +246,8 @@ def _parse_bone(block: list[tuple[int, str]], start: int, path) -> Bone:
     name = v[0]
     n, v = fields["direction"]
     direction = np.array(parse_floats(v, path, n, f"direction of {name}", 3))
-    norm = float(np.linalg.norm(direction))
+    with np.errstate(over="ignore"):
+        norm = float(np.linalg.norm(direction))
     if norm == 0.0 or not np.isfinite(norm):  # e.g. '1e200 1e200 0' would normalise to zero
         raise MocapFormatError(path, n, f"direction of {name} is the zero vector or too long")
     n, v = fields["length"]
