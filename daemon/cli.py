@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from daemon.config import ConfigError, load_config
+from daemon.plugins.base import PluginError
+from models.inference import ModelError
 from skeleton.anglestream import AngleStream, format_angle_csv
 from skeleton.errors import MocapFormatError
 from skeleton.sources import KINDS, native_stream, to_rate
@@ -49,6 +51,92 @@ def cmd_angles(args: argparse.Namespace, config: dict) -> int:
     return 0
 
 
+def cmd_clean(args: argparse.Namespace, config: dict) -> int:
+    from models.cleanfile import clean_file
+    from models.inference import load_model
+
+    model = load_model(args.model)
+    cleaned = clean_file(model, args.input, args.output, asf=args.asf, fps=args.fps, kind=args.kind)
+    print(f"wrote {args.output} (model {model.name})", file=sys.stderr)
+    print(_summary(cleaned, f"{Path(args.input).name} cleaned"), file=sys.stderr)
+    return 0
+
+
+def cmd_train(args: argparse.Namespace, config: dict) -> int:
+    try:
+        from models.trainrun import train_and_save
+    except ImportError as exc:
+        print(f"mocapfilter train needs the training extra (pip install -e '.[train]'): {exc}",
+              file=sys.stderr)
+        return 1
+    names = ("paper", "default") if args.model == "all" else (args.model,)
+    for name in names:
+        folder = train_and_save(name, args.data, Path(args.output) / name, seed=args.seed,
+                                quick=args.quick, command=" ".join(["mocapfilter", *sys.argv[1:]]))
+        print(f"wrote {folder}", file=sys.stderr)
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace, config: dict) -> int:
+    try:
+        from models.evalrun import run_eval
+    except ImportError as exc:
+        print(f"mocapfilter eval needs the training extra (pip install -e '.[train]'): {exc}",
+              file=sys.stderr)
+        return 1
+    print(run_eval(args.data, Path(args.work), Path(args.out), tuple(args.seeds), args.subjects,
+                   kinect=args.kinect, update_cards=args.update_cards, quick=args.quick))
+    return 0
+
+
+def cmd_run(args: argparse.Namespace, config: dict) -> int:
+    from daemon.runner import build_daemon, serve
+
+    serve(build_daemon(config))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace, config: dict) -> int:
+    from daemon.runner import build_daemon, serve
+
+    config["source"].update(kind="replay", path=args.recording or "", fast=args.fast,
+                            loop=args.loop, asf=args.asf or "", source_fps=args.fps or 0.0)
+    config["daemon"]["exit_on_source_end"] = not args.keep_running
+    serve(build_daemon(config))
+    return 0
+
+
+def cmd_keys(args: argparse.Namespace, config: dict) -> int:
+    from daemon.security import create_keys
+
+    for name in args.names:
+        public, secret = create_keys(args.folder, name)
+        print(f"{name}: public {public}, secret {secret}")
+    return 0
+
+
+def cmd_listen(args: argparse.Namespace, config: dict) -> int:
+    from daemon.client import Subscriber, load_curve_keys
+    from daemon.listener import build_plugins, daemon_info, listen, topics_of
+
+    plugins = build_plugins(args.plugin or [["print"]])
+    curve = (load_curve_keys(args.server_key, args.client_key)
+             if args.server_key and args.client_key else None)
+    with Subscriber(args.endpoint or config["network"]["pub"], topics_of(plugins, args.until_end),
+                    curve=curve) as sub:
+        info = daemon_info(args.control or config["network"]["control"])
+        listen(sub, plugins, info, until_end=args.until_end, seconds=args.seconds)
+        if sub.lost:
+            print(f"lost {sub.lost} cleaned frames (this subscriber was too slow)", file=sys.stderr)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace, config: dict) -> int:
+    from daemon.listener import demo
+
+    return demo(Path(args.plot), fast=args.fast, model=config["filter"]["model"])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mocapfilter",
@@ -72,6 +160,96 @@ def build_parser() -> argparse.ArgumentParser:
     angles.add_argument("--source-rate", action="store_true",
                         help="keep the source frame rate instead of resampling to [stream].fps")
     angles.set_defaults(func=cmd_angles)
+
+    clean = sub.add_parser(
+        "clean", help="clean the elbows of an angle-stream CSV, AMC or BVH file",
+        description="Fill gaps and remove jitter from both elbow angles. Writes the same format: an "
+                    "angle-stream CSV at 30 fps, or a copy of the AMC/BVH where only the elbow "
+                    "channels changed.")
+    clean.add_argument("input", help="angle-stream CSV, Kinect v2 CSV, AMC or BVH")
+    clean.add_argument("-o", "--output", required=True, help="output file (same format as input)")
+    clean.add_argument("--model", default="default",
+                       help="shipped model name (default, paper) or a model folder")
+    clean.add_argument("--asf", help="skeleton of an AMC file (default: the one .asf beside it)")
+    clean.add_argument("--fps", type=float, help="source frame rate (AMC has none)")
+    clean.add_argument("--kind", choices=KINDS, help="input format (default: from the file)")
+    clean.set_defaults(func=cmd_clean)
+
+    train = sub.add_parser(
+        "train", help="train the cleaning models from CMU ASF/AMC data (needs the train extra)",
+        description="Reproduce the shipped models: same data and seed give the same model files.")
+    train.add_argument("--data", required=True, help="CMU folder (07/07.asf, 07/07_01.amc, ...)")
+    train.add_argument("--model", choices=("paper", "default", "all"), default="all")
+    train.add_argument("-o", "--output", required=True, help="folder to write MODEL/ into")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--quick", action="store_true", help="a tiny run (tests, smoke checks)")
+    train.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser(
+        "eval", help="the accuracy benchmark (leave-one-subject-out; needs the train extra)",
+        description="Train both networks without each subject in turn, corrupt that subject's takes "
+                    "with the five protocols and score every method on the same inputs.")
+    ev.add_argument("--data", required=True, help="CMU folder")
+    ev.add_argument("--work", default=".mocapfilter-eval", help="cache of the per-fold models")
+    ev.add_argument("--out", default="docs", help="where accuracy.md, accuracy.json and plots go")
+    ev.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ev.add_argument("--subjects", nargs="+", help="only these subject folders")
+    ev.add_argument("--kinect", help="folder of real Kinect v2 CSVs to clean as well")
+    ev.add_argument("--update-cards", action="store_true",
+                    help="write the held-out metrics into the shipped models' cards")
+    ev.add_argument("--quick", action="store_true", help="tiny training (smoke test)")
+    ev.set_defaults(func=cmd_eval)
+
+    run = sub.add_parser(
+        "run", help="start the daemon with the source named in config.toml",
+        description="Publish raw and cleaned elbow angles over ZeroMQ (see docs/protocol.md) until "
+                    "SIGINT/SIGTERM; every frame already received is cleaned and published first.")
+    run.set_defaults(func=cmd_run)
+
+    rp = sub.add_parser(
+        "replay", help="run the daemon on a recording (CSV, AMC, BVH or JSONL capture)",
+        description="Run the daemon on a recording, paced at its real rate (or --fast), and exit "
+                    "when it ends. Without RECORDING, the bundled sample session.")
+    rp.add_argument("recording", nargs="?", help="angle-stream CSV, AMC, BVH or JSONL capture")
+    rp.add_argument("--fast", action="store_true", help="as fast as possible")
+    rp.add_argument("--loop", action="store_true", help="start again at the end")
+    rp.add_argument("--asf", help="skeleton of an AMC recording")
+    rp.add_argument("--fps", type=float, help="rate of an AMC recording")
+    rp.add_argument("--keep-running", action="store_true",
+                    help="keep serving the control socket after the recording ends")
+    rp.set_defaults(func=cmd_replay)
+
+    ls = sub.add_parser(
+        "listen", help="run subscriber plugins on a running daemon's stream",
+        description="Subscribe to the daemon and feed every message to plugins. Built-in plugins: "
+                    "print, jsonl, csv, amc, bvh, osc, plot (see docs/plugins.md); installed "
+                    "packages add more through the mocapfilter.plugins entry points.")
+    ls.add_argument("--plugin", action="append", nargs="+", metavar=("NAME", "KEY=VALUE"),
+                    help="a plugin and its options, e.g. --plugin csv path=take.csv (repeatable; "
+                         "default: print)")
+    ls.add_argument("--endpoint", help="PUB endpoint (default: [network].pub)")
+    ls.add_argument("--control", help="control endpoint, for the daemon's info")
+    ls.add_argument("--until-end", action="store_true", help="exit when the source ends")
+    ls.add_argument("--seconds", type=float, help="exit after this long")
+    ls.add_argument("--server-key", help="curve: the daemon's public key file")
+    ls.add_argument("--client-key", help="curve: this client's secret key file")
+    ls.set_defaults(func=cmd_listen)
+
+    dm = sub.add_parser(
+        "demo", help="replay the bundled sample session through the daemon to a subscriber",
+        description="The embedded default: no camera and no data needed. Starts the daemon on "
+                    "loopback, replays the bundled 20-s sample session (a walk from the project's "
+                    "gait model, corrupted by the simulator), prints the cleaned stream live and "
+                    "writes a plot of raw vs cleaned at the end.")
+    dm.add_argument("--plot", default="mocapfilter_demo.png", help="PNG to write at the end")
+    dm.add_argument("--fast", action="store_true", help="replay as fast as possible")
+    dm.set_defaults(func=cmd_demo)
+
+    keys = sub.add_parser("keys", help="create CurveZMQ key pairs for [network].curve",
+                          description="Write NAME.key (public) and NAME.key_secret files.")
+    keys.add_argument("folder")
+    keys.add_argument("names", nargs="+", help="e.g. server client")
+    keys.set_defaults(func=cmd_keys)
     return parser
 
 
@@ -90,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MocapFormatError as exc:
         print(f"mocapfilter: {exc}", file=sys.stderr)
         return 1
-    except OSError as exc:
+    except (OSError, ModelError, ConfigError, PluginError) as exc:
         print(f"mocapfilter: {exc}", file=sys.stderr)
         return 1
 

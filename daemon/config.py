@@ -31,9 +31,39 @@ class Key:
     choices: tuple[str, ...] | None = None
 
 
+SOURCE_KINDS = ("replay", "camera")
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "stream": {
         "fps": Key(float, 30.0, "frame rate of the angle stream the cleaner works on", 1.0, 240.0),
+    },
+    "filter": {
+        "model": Key(str, "default", "cleaning model: a shipped name (default, paper) or a folder"),
+        "lookahead": Key(int, 16, "frames of future the gap stage waits for", 16, 16),
+        "stride": Key(int, 4, "spacing of the paper gap network's input samples", 4, 4),
+    },
+    "source": {
+        "kind": Key(str, "replay", "where frames come from", choices=SOURCE_KINDS),
+        "path": Key(str, "", "replay: the recording (angle CSV, AMC, BVH, JSONL capture); "
+                             "empty = the bundled sample session"),
+        "fast": Key(bool, False, "replay as fast as possible instead of at the recorded rate"),
+        "loop": Key(bool, False, "replay: start again at the end"),
+        "asf": Key(str, "", "replay of an AMC: its skeleton (empty: the .asf beside it)"),
+        "source_fps": Key(float, 0.0, "replay of an AMC: its rate (0: from the CMU index)", 0.0, 1000.0),
+    },
+    "network": {
+        "pub": Key(str, "tcp://127.0.0.1:5560", "PUB endpoint (loopback only by default)"),
+        "control": Key(str, "tcp://127.0.0.1:5561", "REQ/REP control endpoint"),
+        "sndhwm": Key(int, 1000, "messages queued per subscriber before ZeroMQ drops", 1, 1_000_000),
+        "heartbeat_s": Key(float, 1.0, "seconds between status messages", 0.05, 60.0),
+        "curve": Key(bool, False, "CurveZMQ authentication and encryption on both sockets"),
+        "server_secret_key": Key(str, "", "curve: the daemon's secret key file (zmq.auth format)"),
+        "authorized_keys": Key(str, "", "curve: folder of the public key files of allowed clients"),
+    },
+    "daemon": {
+        "exit_on_source_end": Key(bool, False, "exit once the source ends (replay) instead of "
+                                               "serving the control socket until stopped"),
+        "queue_frames": Key(int, 600, "frames buffered between source and pipeline", 1, 100_000),
     },
     "logging": {
         "level": Key(str, "INFO", "standard logging level", choices=LOG_LEVELS),

@@ -1,0 +1,76 @@
+"""Benchmark: cleaning speed with onnxruntime, batch and streaming; prints a table.
+
+    .venv/bin/python bench/bench_models.py [--frames 200000] [--stream-frames 3000]
+
+Goals (models issue): batch cleaning of both elbows >= 200,000 frames/s on the 2-core machine;
+streaming cost per new frame (both networks, both elbows) median < 0.2 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from models.inference import available_models, load_model  # noqa: E402
+from models.streaming import StreamingCleaner  # noqa: E402
+
+
+def take(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 30.0
+    raw = np.column_stack([30 + 20 * np.sin(2 * np.pi * t / 1.1), 35 - 20 * np.sin(2 * np.pi * t / 1.1)])
+    raw += rng.normal(0, 1, raw.shape)
+    raw[rng.uniform(size=raw.shape) < 0.2] = np.nan
+    return raw
+
+
+def batch_rate(model, raw: np.ndarray, repeat: int) -> float:
+    model.clean(raw[:1000])  # warm up
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        model.clean(raw)
+        times.append(time.perf_counter() - start)
+    return len(raw) / min(times)
+
+
+def stream_costs(model, raw: np.ndarray) -> np.ndarray:
+    cleaner = StreamingCleaner(model)
+    costs = []
+    for left, right in raw:
+        start = time.perf_counter()
+        cleaner.push(left, right)
+        costs.append(time.perf_counter() - start)
+    return np.array(costs[100:]) * 1e3
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=200_000)
+    parser.add_argument("--stream-frames", type=int, default=3000)
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    raw = take(args.frames)
+    print(f"batch: {args.frames} frames x 2 elbows, best of {args.repeat}; "
+          f"streaming: {args.stream_frames} frames pushed one at a time")
+    print(f"| {'model':<8} | {'batch frames/s':>14} | {'stream median ms':>16} | "
+          f"{'stream p99 ms':>13} |")
+    print(f"|{'-' * 10}|{'-' * 16}|{'-' * 18}|{'-' * 15}|")
+    for name in available_models():
+        model = load_model(name)
+        rate = batch_rate(model, raw, args.repeat)
+        costs = stream_costs(model, take(args.stream_frames, 1))
+        print(f"| {name:<8} | {rate:14,.0f} | {statistics.median(costs):16.3f} | "
+              f"{np.percentile(costs, 99):13.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

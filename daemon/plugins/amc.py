@@ -1,0 +1,75 @@
+"""``amc``: at close, a copy of the replayed AMC whose elbows are the cleaned stream.
+
+Options: ``source`` (the AMC the daemon replays, required), ``asf`` (its skeleton; default the one
+``.asf`` beside it), ``fps`` (the AMC's rate; default from the CMU ``index.csv``), ``path`` (output,
+default ``SOURCE_clean.amc``). Seq ``k`` is grid frame ``k`` of the source at 30 fps; the curve is
+resampled back to the source rate as ``mocapfilter clean`` does. Only the ``rx`` of ``lradius`` and
+``rradius`` change; frames no cleaned frame reached (lost, or the stream stopped early) keep theirs.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon.plugins.base import CleanTake, Plugin, PluginError, float_option
+from daemon.protocol import TOPIC_CLEAN
+from skeleton.amc import read_amc, write_amc
+from skeleton.angles import ELBOW_BONE, SIDES
+from skeleton.asf import read_asf
+from skeleton.cmu import cmu_fps
+from skeleton.sources import find_asf
+
+log = logging.getLogger(__name__)
+
+
+class AmcPlugin(Plugin):
+    name = "amc"
+
+    def __init__(self, source: str | None = None, asf: str | None = None, fps: Any = None,
+                 path: str | None = None, **options: Any) -> None:
+        super().__init__(**options)
+        if not source or not Path(source).is_file():
+            raise PluginError(f"the amc plugin needs source=FILE.amc, the AMC the daemon replays "
+                              f"(got {source!r})")
+        self.source = Path(source)
+        asf_path = asf or find_asf(self.source)
+        if asf_path is None:
+            raise PluginError(f"{self.source}: pass asf=FILE.asf (no single .asf beside it)")
+        self.fps = float_option("fps", fps) or cmu_fps(self.source)
+        if self.fps is None:
+            raise PluginError(f"{self.source}: AMC stores no frame rate and the trial is not in a "
+                              f"CMU index.csv: pass fps=RATE")
+        self.skeleton = read_asf(asf_path)  # read now: a bad file is an error before streaming
+        self.motion = read_amc(self.source, self.skeleton, self.fps)
+        if not any(ELBOW_BONE[side] in self.motion.channels for side in SIDES):
+            raise PluginError(f"{self.source} has no elbow bones ({', '.join(ELBOW_BONE.values())})")
+        self.path = Path(path) if path else Path(f"{self.source.stem}_clean.amc")
+        self.take = CleanTake()
+
+    def handle(self, topic: str, payload: dict[str, Any]) -> None:
+        if topic == TOPIC_CLEAN:
+            self.take.add(payload)
+
+    def close(self) -> None:
+        if not len(self.take):
+            log.warning("amc plugin: no cleaned frames received, %s not written", self.path)
+            return
+        curve = self.take.at_source_rate(self.fps, len(self.motion))
+        for k, side in enumerate(SIDES):
+            bone = ELBOW_BONE[side]
+            if bone not in self.motion.channels:
+                continue
+            values = self.motion.channels[bone]
+            known = np.isfinite(curve[:, k])
+            values[known & np.isnan(values).all(axis=1)] = 0.0  # a frame without the bone gets it
+            dof = self.skeleton.bones[bone].dof
+            index = dof.index("rx") if "rx" in dof else 0
+            flexion = curve[known, k]
+            values[known, index] = np.radians(flexion) if self.motion.angle_unit == "rad" else flexion
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        write_amc(self.motion, self.path)
+        log.info("amc plugin: wrote %s (%d cleaned frames)", self.path, len(self.take))

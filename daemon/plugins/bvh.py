@@ -1,0 +1,70 @@
+"""``bvh``: at close, a copy of the replayed BVH whose elbow flexion is the cleaned stream.
+
+Options: ``source`` (the BVH the daemon replays, required), ``fps`` (override of its Frame Time),
+``path`` (output, default ``SOURCE_clean.bvh``). Seq ``k`` is grid frame ``k`` of the source at
+30 fps, resampled back to the source rate as ``mocapfilter clean`` does; only the elbow joints'
+rotation channels change (:func:`skeleton.elbow_edit.set_elbow` keeps twist and plane), and frames
+no cleaned frame reached keep their values exactly.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon.plugins.base import CleanTake, Plugin, PluginError, float_option
+from daemon.protocol import TOPIC_CLEAN
+from skeleton.angles import SIDES
+from skeleton.bvh import Bvh, find_arm, read_bvh, write_bvh
+from skeleton.elbow_edit import set_elbow
+
+log = logging.getLogger(__name__)
+
+
+class BvhPlugin(Plugin):
+    name = "bvh"
+
+    def __init__(self, source: str | None = None, fps: Any = None, path: str | None = None,
+                 **options: Any) -> None:
+        super().__init__(**options)
+        if not source or not Path(source).is_file():
+            raise PluginError(f"the bvh plugin needs source=FILE.bvh, the BVH the daemon replays "
+                              f"(got {source!r})")
+        self.source = Path(source)
+        self.bvh = read_bvh(self.source)
+        self.fps = float_option("fps", fps) or self.bvh.fps
+        self.arms = {side: arm for side in SIDES if (arm := find_arm(self.bvh, side)) is not None}
+        if not self.arms:
+            raise PluginError(f"{self.source} has no arm (shoulder, elbow and wrist joints)")
+        probe = Bvh(self.bvh.joints, self.bvh.root, self.bvh.frame_time, self.bvh.motion[:1].copy())
+        for side in self.arms:  # find an arm that cannot take a new flexion now, not at the end
+            try:
+                set_elbow(probe, side, np.zeros(len(probe)))
+            except ValueError as exc:
+                raise PluginError(f"{self.source}: {exc}") from None
+        self.path = Path(path) if path else Path(f"{self.source.stem}_clean.bvh")
+        self.take = CleanTake()
+
+    def handle(self, topic: str, payload: dict[str, Any]) -> None:
+        if topic == TOPIC_CLEAN:
+            self.take.add(payload)
+
+    def close(self) -> None:
+        if not len(self.take):
+            log.warning("bvh plugin: no cleaned frames received, %s not written", self.path)
+            return
+        curve = self.take.at_source_rate(self.fps, len(self.bvh))
+        for k, side in enumerate(SIDES):
+            if side not in self.arms:
+                continue
+            cols = self.bvh.channel_index(self.arms[side][1])
+            unknown = ~np.isfinite(curve[:, k])
+            before = self.bvh.motion[unknown, cols].copy()
+            set_elbow(self.bvh, side, np.where(unknown, 0.0, curve[:, k]))
+            self.bvh.motion[unknown, cols] = before  # untouched where the stream said nothing
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        write_bvh(self.bvh, self.path)
+        log.info("bvh plugin: wrote %s (%d cleaned frames)", self.path, len(self.take))

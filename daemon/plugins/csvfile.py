@@ -1,0 +1,76 @@
+"""``csv``: the cleaned stream as an angle-stream CSV (``frame,time,left,right``), flushed per frame.
+
+The file is exactly the project's format (``frame`` = seq, ``time`` = capture time), so it reads back
+with :func:`skeleton.anglestream.read_angle_csv` and feeds every other command. Options: ``path``
+(default ``angles_clean.csv``), ``raw`` (a second angle-stream CSV of the raw values on the same
+grid; empty = missing). A frame whose seq or time does not increase (a restarted daemon) is skipped
+and counted in ``skipped``: the format needs both to increase.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from daemon.plugins.base import Plugin
+from daemon.protocol import TOPIC_CLEAN
+from skeleton.anglestream import COLUMNS, AngleStream, format_angle_csv
+
+
+def _row(frame: int, time: float, left: Any, right: Any) -> str:
+    """One data line, formatted by the module that reads it back (repr floats, times to 1 ns)."""
+    one = AngleStream(np.array([frame]), np.array([time]),
+                      np.array([math.nan if left is None else left], dtype=float),
+                      np.array([math.nan if right is None else right], dtype=float), 30.0)
+    return format_angle_csv(one).splitlines()[1] + "\n"
+
+
+class _AngleCsv:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[str] = open(self.path, "w", encoding="utf-8")  # noqa: SIM115
+        self._file.write(",".join(COLUMNS) + "\n")
+        self._file.flush()
+
+    def write(self, row: str) -> None:
+        self._file.write(row)
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class CsvPlugin(Plugin):
+    name = "csv"
+
+    def __init__(self, path: str = "angles_clean.csv", raw: str | None = None,
+                 **options: Any) -> None:
+        super().__init__(**options)
+        self._clean = _AngleCsv(path)
+        self._raw = _AngleCsv(raw) if raw else None
+        self._last: tuple[int, float] | None = None
+        self.rows = 0
+        self.skipped = 0
+
+    def handle(self, topic: str, payload: dict[str, Any]) -> None:
+        if topic != TOPIC_CLEAN:
+            return
+        seq, time = int(payload["seq"]), round(float(payload["capture_time"]), 9)
+        if self._last is not None and (seq <= self._last[0] or time <= self._last[1]):
+            self.skipped += 1
+            return
+        self._last = (seq, time)
+        left, right = payload["left"], payload["right"]
+        self._clean.write(_row(seq, time, left["angle"], right["angle"]))
+        if self._raw is not None:
+            self._raw.write(_row(seq, time, left["raw"], right["raw"]))
+        self.rows += 1
+
+    def close(self) -> None:
+        self._clean.close()
+        if self._raw is not None:
+            self._raw.close()

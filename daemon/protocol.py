@@ -1,0 +1,109 @@
+"""The ZeroMQ wire protocol: topics, message schema, and the records they carry.
+
+Every message on the PUB socket is multipart ``[topic, payload]``: ``topic`` is ASCII (subscribe by
+prefix, as with Pupil Capture's network API), ``payload`` is UTF-8 JSON with ``"schema"`` set to
+:data:`SCHEMA_VERSION`. Every angle message carries the frame's sequence number ``seq`` (contiguous
+on ``angles.clean``), its capture timestamp ``capture_time`` (source clock, seconds) and
+``publish_time`` (the daemon's wall clock, seconds since the epoch, when it was sent), so a
+subscriber can detect loss and measure latency. See docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+SCHEMA_VERSION = 1
+TOPIC_RAW = "angles.raw"  # one per frame as soon as it arrives (NaN -> null)
+TOPIC_CLEAN = "angles.clean"  # one per frame, in order, contiguous seq, LATENCY frames later
+TOPIC_STATUS = "status"  # heartbeat, about 1 Hz
+TOPIC_EVENT = "event"  # source connected / lost / ended, recording started / stopped
+TOPICS = (TOPIC_RAW, TOPIC_CLEAN, TOPIC_STATUS, TOPIC_EVENT)
+SIDES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """One frame from a source: both raw elbow angles (NaN = missing) and their confidences."""
+
+    seq: int  # source sequence number (a jump means frames were dropped)
+    capture_time: float  # seconds, source clock
+    left: float
+    right: float
+    left_confidence: float = 1.0
+    right_confidence: float = 1.0
+
+
+@dataclass(frozen=True)
+class CleanFrame:
+    """The cleaned output for one frame on the daemon's uniform 30-fps grid."""
+
+    seq: int  # contiguous output sequence number
+    capture_time: float
+    left: float
+    right: float
+    raw_left: float  # NaN = missing
+    raw_right: float
+    filled_left: bool  # True where the raw sample was missing and the cleaner filled it
+    filled_right: bool
+    received_time: float  # daemon wall clock when the frame arrived (for the latency figure)
+
+
+def _num(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def encode(topic: str, payload: dict[str, Any]) -> list[bytes]:
+    """``[topic, json]`` frames for a multipart send; adds the schema version."""
+    body = {"schema": SCHEMA_VERSION, **payload}
+    return [topic.encode("ascii"), json.dumps(body, separators=(",", ":"), allow_nan=False).encode()]
+
+
+def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
+    """Inverse of :func:`encode`; raises ValueError on anything that is not a valid message."""
+    if len(frames) != 2:
+        raise ValueError(f"expected a 2-part message [topic, json], got {len(frames)} parts")
+    topic = frames[0].decode("ascii")
+    payload = json.loads(frames[1].decode("utf-8"))
+    if not isinstance(payload, dict) or payload.get("schema") != SCHEMA_VERSION:
+        raise ValueError(f"message on {topic!r} has no schema {SCHEMA_VERSION} JSON object")
+    return topic, payload
+
+
+def raw_payload(frame: RawFrame, publish_time: float | None = None) -> dict[str, Any]:
+    return {
+        "seq": frame.seq,
+        "capture_time": frame.capture_time,
+        "publish_time": publish_time if publish_time is not None else time.time(),
+        "left": {"angle": _num(frame.left), "confidence": _num(frame.left_confidence)},
+        "right": {"angle": _num(frame.right), "confidence": _num(frame.right_confidence)},
+    }
+
+
+def clean_payload(frame: CleanFrame, publish_time: float | None = None) -> dict[str, Any]:
+    now = publish_time if publish_time is not None else time.time()
+    return {
+        "seq": frame.seq,
+        "capture_time": frame.capture_time,
+        "publish_time": now,
+        "latency": now - frame.received_time,
+        "left": {"angle": _num(frame.left), "raw": _num(frame.raw_left), "filled": frame.filled_left},
+        "right": {"angle": _num(frame.right), "raw": _num(frame.raw_right),
+                  "filled": frame.filled_right},
+    }
+
+
+def clean_from_payload(payload: dict[str, Any]) -> CleanFrame:
+    """A subscriber's view of an ``angles.clean`` message as a :class:`CleanFrame`."""
+
+    def val(x: Any) -> float:
+        return math.nan if x is None else float(x)
+
+    return CleanFrame(int(payload["seq"]), float(payload["capture_time"]),
+                      val(payload["left"]["angle"]), val(payload["right"]["angle"]),
+                      val(payload["left"]["raw"]), val(payload["right"]["raw"]),
+                      bool(payload["left"]["filled"]), bool(payload["right"]["filled"]),
+                      float(payload["publish_time"]) - float(payload.get("latency", 0.0)))

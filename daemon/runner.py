@@ -1,0 +1,48 @@
+"""Wiring for the command line: a source from the config, the daemon, signal handling."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from collections.abc import Callable
+
+from daemon.service import Daemon, Source
+from models.inference import load_model
+
+log = logging.getLogger(__name__)
+
+
+def source_factory(config: dict) -> Callable[[], Source]:
+    """A function that opens the configured source (called in the source thread)."""
+    src = config["source"]
+    if src["kind"] == "camera":
+        def open_camera() -> Source:
+            from daemon.camera import CameraSource  # needs depthai and a device
+
+            return CameraSource(config)
+        return open_camera
+
+    def open_replay() -> Source:
+        from replay.source import ReplaySource
+
+        return ReplaySource(src["path"] or None, fast=src["fast"], loop=src["loop"],
+                            asf=src["asf"] or None, fps=src["source_fps"] or None)
+    return open_replay
+
+
+def build_daemon(config: dict, context=None) -> Daemon:
+    return Daemon(config, load_model(config["filter"]["model"]), source_factory(config), context)
+
+
+def serve(daemon: Daemon) -> None:
+    """Run ``daemon`` in this thread until SIGINT/SIGTERM (or its source ends, if configured)."""
+    def stop(signum, _frame) -> None:
+        log.info("signal %s: finishing the frames already received", signal.Signals(signum).name)
+        daemon.request_stop()
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
+    log.info("publishing on %s, control on %s", daemon.pub_endpoint, daemon.control_endpoint)
+    daemon.run()

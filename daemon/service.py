@@ -1,0 +1,312 @@
+"""The live service: a source thread feeds the pipeline; raw and cleaned angles go out on a PUB
+socket, a heartbeat and events too; a REP socket answers control requests.
+
+Threads: the source runs in its own thread (it blocks on the camera or paces a replay) and hands
+frames over a bounded queue; everything else (pipeline, sockets) runs in the caller's thread, so
+ZeroMQ sockets are never shared between threads. Stopping (SIGINT/SIGTERM -> :meth:`request_stop`)
+cleans, publishes and flushes every frame already received before the sockets close.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import statistics
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import zmq
+
+from daemon import protocol
+from daemon.control import RequestError, handle
+from daemon.pipeline import Pipeline
+from daemon.protocol import CleanFrame, RawFrame
+from daemon.security import make_server, start_authenticator
+from models.inference import CleaningModel
+from models.windows import GAP_LOOKAHEAD, LATENCY, PAPER_STRIDE
+from replay.capture import CaptureWriter
+
+log = logging.getLogger(__name__)
+VERSION = "0.1.0"
+LINGER_MS = 2000  # how long closing sockets may take to get queued messages out
+_BATCH = 512  # frames taken from the queue per turn of the loop
+DRAIN_S = 5.0  # at shutdown, how long to wait for a source thread that does not stop
+
+
+class Source(Protocol):
+    """What the daemon reads: a name, a frame rate, and frames until the source ends."""
+
+    name: str
+    source_fps: float
+
+    def frames(self, stop: threading.Event) -> Iterator[RawFrame]: ...
+
+
+@dataclass
+class Stats:
+    """What the heartbeat reports."""
+
+    frames_in: int = 0
+    frames_out: int = 0
+    send_dropped: int = 0  # messages ZeroMQ would not take (never blocks the pipeline)
+    arrivals: deque = field(default_factory=lambda: deque(maxlen=256))
+    departures: deque = field(default_factory=lambda: deque(maxlen=256))
+    latencies: deque = field(default_factory=lambda: deque(maxlen=256))
+
+    @staticmethod
+    def rate(times: deque, now: float, window: float = 1.0) -> float:
+        recent = [t for t in times if now - t <= window]
+        return len(recent) / window
+
+
+_END = object()
+
+
+class Daemon:
+    """One daemon instance: call :meth:`run` (blocks) and :meth:`request_stop` from anywhere."""
+
+    def __init__(self, config: dict, model: CleaningModel, source_factory: Callable[[], Source],
+                 context: zmq.Context | None = None) -> None:
+        self.config, self.model, self.source_factory = config, model, source_factory
+        self.net = config["network"]
+        self.context = context or zmq.Context()
+        self._own_context = context is None
+        self.stop_event = threading.Event()
+        self.source_stop = threading.Event()
+        self.frames: queue.Queue = queue.Queue(maxsize=config["daemon"]["queue_frames"])
+        self.stats = Stats()
+        self.state = "starting"
+        self.source_name = ""
+        self.recorder: CaptureWriter | None = None
+        self.pipeline: Pipeline | None = None
+        self.last: tuple[int, float] = (-1, 0.0)  # (seq, capture_time) of the newest frame
+        self.heartbeats = 0
+        self.auth = None
+        self.pub = self.context.socket(zmq.PUB)
+        self.control = self.context.socket(zmq.REP)
+        self._configure_sockets()
+        self.ready = threading.Event()
+
+    # ------------------------------------------------------------------ sockets
+
+    def _configure_sockets(self) -> None:
+        for sock in (self.pub, self.control):
+            sock.setsockopt(zmq.LINGER, LINGER_MS)
+        self.pub.setsockopt(zmq.SNDHWM, self.net["sndhwm"])
+        self.control.setsockopt(zmq.SNDTIMEO, 1000)  # a vanished REQ peer never hangs the loop
+        if self.net["curve"]:
+            self.auth = start_authenticator(self.context, self.net["authorized_keys"])
+            for sock in (self.pub, self.control):
+                make_server(sock, self.net["server_secret_key"])
+        self.pub.bind(self.net["pub"])
+        self.control.bind(self.net["control"])
+        self.pub_endpoint = self.pub.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.control_endpoint = self.control.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    def _send(self, topic: str, payload: dict[str, Any]) -> None:
+        try:
+            self.pub.send_multipart(protocol.encode(topic, payload), flags=zmq.NOBLOCK)
+        except zmq.Again:
+            self.stats.send_dropped += 1
+
+    def event(self, name: str, detail: str = "") -> None:
+        log.info("event %s %s", name, detail)
+        seq, t = self.last
+        self._send(protocol.TOPIC_EVENT, {"event": name, "detail": detail, "seq": seq,
+                                          "capture_time": t, "publish_time": time.time()})
+
+    # ------------------------------------------------------------------ source thread
+
+    def _read_source(self) -> None:
+        try:
+            source = self.source_factory()
+            self.source_name = source.name
+            self.frames.put(("connected", source))
+            for frame in source.frames(self.source_stop):
+                while not self.source_stop.is_set():
+                    try:
+                        self.frames.put((frame, time.time()), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self.source_stop.is_set():
+                    break
+            self.frames.put(("ended", None))
+        except Exception as exc:  # a failing source is an event, not a traceback
+            log.debug("source failed", exc_info=True)
+            self.frames.put(("failed", f"{type(exc).__name__}: {exc}"))
+        finally:
+            self.frames.put((_END, None))
+
+    # ------------------------------------------------------------------ main loop
+
+    def run(self) -> None:
+        """Serve until :meth:`request_stop` (or the source's end, with exit_on_source_end)."""
+        reader = threading.Thread(target=self._read_source, name="mocapfilter-source", daemon=True)
+        reader.start()
+        poller = zmq.Poller()
+        poller.register(self.control, zmq.POLLIN)
+        next_beat = time.monotonic()
+        source_open = True
+        self.ready.set()
+        try:
+            while not self.stop_event.is_set():
+                source_open = self._take_frames(timeout=0.005) and source_open
+                if not source_open and self.config["daemon"]["exit_on_source_end"]:
+                    break
+                while dict(poller.poll(0)).get(self.control):
+                    self._serve_control()
+                if time.monotonic() >= next_beat:
+                    self._heartbeat()
+                    next_beat = time.monotonic() + self.net["heartbeat_s"]
+            self.source_stop.set()
+            deadline = time.monotonic() + DRAIN_S
+            while self._take_frames(timeout=0.05) and time.monotonic() < deadline:
+                pass  # everything already received is cleaned and published
+            self._finish_pipeline()
+            self._heartbeat()
+        finally:
+            reader.join(timeout=2.0)
+            self.close()
+
+    def _take_frames(self, timeout: float) -> bool:
+        """Process what the source thread queued; False once the source has ended."""
+        try:
+            items = [self.frames.get(timeout=timeout)]
+        except queue.Empty:
+            return self.state not in ("ended", "failed", "stopped")
+        while len(items) < _BATCH:
+            try:
+                items.append(self.frames.get_nowait())
+            except queue.Empty:
+                break
+        batch: list[tuple[RawFrame, float]] = []
+        for item, extra in items:
+            if isinstance(item, RawFrame):
+                batch.append((item, extra))
+                continue
+            self._on_frames(batch)
+            batch = []
+            if item == "connected":
+                self.state = "running"
+                self.pipeline = Pipeline(self.model, self.config["stream"]["fps"], extra.source_fps)
+                self.event("source.connected", extra.name)
+            elif item in ("ended", "failed"):
+                self._finish_pipeline()
+                self.state = item
+                self.event(f"source.{item}", extra or self.source_name)
+            elif item is _END:
+                return False
+        self._on_frames(batch)
+        return True
+
+    def _on_frames(self, batch: list[tuple[RawFrame, float]]) -> None:
+        """Publish each frame raw as it is, then clean them all in one pass."""
+        if not batch:
+            return
+        now = time.monotonic()
+        for frame, _ in batch:
+            self._send(protocol.TOPIC_RAW, protocol.raw_payload(frame))
+            if self.recorder is not None:
+                self.recorder.write(frame)
+            self.stats.arrivals.append(now)
+        self.stats.frames_in += len(batch)
+        self.last = (batch[-1][0].seq, batch[-1][0].capture_time)
+        if self.pipeline is not None:
+            self._publish(self.pipeline.feed_many(batch))
+
+    def _publish(self, frames: list[CleanFrame]) -> None:
+        for frame in frames:
+            payload = protocol.clean_payload(frame)
+            self._send(protocol.TOPIC_CLEAN, payload)
+            self.stats.frames_out += 1
+            self.stats.departures.append(time.monotonic())
+            self.stats.latencies.append(payload["latency"])
+
+    def _finish_pipeline(self) -> None:
+        if self.pipeline is not None:
+            self._publish(self.pipeline.flush())
+            self.pipeline = None
+
+    # ------------------------------------------------------------------ status and control
+
+    def status(self) -> dict[str, Any]:
+        now = time.monotonic()
+        lat = list(self.stats.latencies)
+        seq, t = self.last
+        return {
+            "seq": seq, "capture_time": t, "publish_time": time.time(),
+            "source": {"name": self.source_name, "state": self.state},
+            "input_fps": Stats.rate(self.stats.arrivals, now),
+            "output_fps": Stats.rate(self.stats.departures, now),
+            "latency": {"last": lat[-1] if lat else None,
+                        "median": statistics.median(lat) if lat else None},
+            "frames_in": self.stats.frames_in, "frames_out": self.stats.frames_out,
+            "dropped_frames": self.pipeline.dropped if self.pipeline else 0,
+            "send_dropped": self.stats.send_dropped,
+            "recording": str(self.recorder.path) if self.recorder else None,
+        }
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "schema": protocol.SCHEMA_VERSION, "version": VERSION,
+            "endpoints": {"pub": self.pub_endpoint, "control": self.control_endpoint},
+            "topics": list(protocol.TOPICS), "fps": self.config["stream"]["fps"],
+            "lookahead": GAP_LOOKAHEAD, "stride": PAPER_STRIDE, "latency_frames": LATENCY,
+            "model": {"name": self.model.name, "kind": self.model.kind},
+            "source": self.source_name, "curve": self.net["curve"],
+        }
+
+    def _heartbeat(self) -> None:
+        self.heartbeats += 1
+        self._send(protocol.TOPIC_STATUS, self.status())
+
+    def _record_start(self, request: dict[str, Any]) -> dict[str, Any]:
+        path = request.get("path")
+        if not isinstance(path, str) or not path:
+            raise RequestError('record_start needs "path": the JSONL capture to write')
+        if self.recorder is not None:
+            raise RequestError(f"already recording to {self.recorder.path}")
+        self.recorder = CaptureWriter(path)
+        self.event("recording.started", path)
+        return {"path": path}
+
+    def _record_stop(self, request: dict[str, Any]) -> dict[str, Any]:
+        if self.recorder is None:
+            raise RequestError("not recording")
+        path, frames = str(self.recorder.path), self.recorder.frames
+        self.recorder.close()
+        self.recorder = None
+        self.event("recording.stopped", path)
+        return {"path": path, "frames": frames}
+
+    def _serve_control(self) -> None:
+        try:
+            request = self.control.recv(zmq.NOBLOCK)
+        except zmq.Again:
+            return
+        handlers = {"status": lambda r: self.status(), "info": lambda r: self.info(),
+                    "record_start": self._record_start, "record_stop": self._record_stop}
+        try:
+            self.control.send(handle(request, handlers))
+        except zmq.ZMQError as exc:  # the requester went away: drop the reply, keep serving
+            log.warning("control reply not sent: %s", exc)
+
+    def request_stop(self) -> None:
+        """Ask :meth:`run` to finish (safe from a signal handler or another thread)."""
+        self.stop_event.set()
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        self.pub.close()
+        self.control.close()
+        if self.auth is not None:
+            self.auth.stop()
+        if self._own_context:
+            self.context.term()

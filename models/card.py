@@ -1,0 +1,78 @@
+"""Model cards: what a shipped model was trained on, how, with which seed, how well it does."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from models.package import sha256
+
+DESCRIPTIONS = {
+    "paper": "The source paper's two networks (Lynch, 'Utilizing Neural Networks for the Correction "
+             "of Motion Capture Data'): a gap network 18 -> 31 tanh -> 31 tanh -> 1 on linearly "
+             "interpolated input (9 samples spaced 4 frames of the target elbow and 9 of the other), "
+             "trained with Rprop for 250 epochs against jitter-only targets, then a noise network "
+             "9 -> 10 tanh -> 1 on 9 adjacent gap outputs, trained with scaled conjugate gradient "
+             "against clean targets. Trained on the left elbow of walking takes; the right elbow is "
+             "cleaned with the inputs mirrored. Live, gaps are interpolated only where their end is "
+             "within the 16-frame lookahead, otherwise the last value is held.",
+    "default": "mocapfilter's default model. Gap stage: a dense window of both elbows (history and "
+               "16 frames ahead) as the live stream allows it, plus the missing-sample mask, -> an "
+               "MLP that predicts both elbows as a correction of the interpolated centre value. "
+               "Noise stage: 9 adjacent gap outputs of both elbows -> a small MLP correction. "
+               "Trained with Adam and a Huber loss on every motion in the training data (walking, "
+               "running, balancing, everyday actions) under a mix of jitter, the paper's gaps, long "
+               "one-arm occlusions and a whole arm missing, with left/right mirrored copies.",
+}
+
+
+def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
+    """Write ``MODEL_CARD.md`` from ``training.json`` (and held-out metrics, when given)."""
+    folder = Path(folder)
+    record = json.loads((folder / "training.json").read_text())
+    name = record.get("name", folder.name)
+    cfg = record.get("config", {})
+    log = record.get("log", {})
+    lines = [
+        f"# Model card: `{name}`",
+        "",
+        DESCRIPTIONS.get(name, ""),
+        "",
+        "## Files",
+        "",
+        "| file | sha256 |",
+        "|---|---|",
+        *[f"| `{f}` | `{sha256(folder / f)}` |" for f in ("gap.onnx", "noise.onnx")],
+        "",
+        "Inputs and outputs are degrees (0 = straight arm) at 30 fps; the ONNX metadata "
+        "(`mocapfilter.kind`, `mocapfilter.past`) says which window layout the gap stage takes. "
+        f"Latency: {cfg.get('latency_frames', 20)} frames (16 lookahead + 4 for the noise stage).",
+        "",
+        "## Training",
+        "",
+        f"- Data: CMU Graphics Lab Motion Capture Database, subjects {', '.join(record.get('subjects', []))} "
+        f"({record.get('takes', '?')} takes, {record.get('frames_30fps', '?')} frames at 30 fps); "
+        + ("walking takes only." if name == "paper" else "every take."),
+        f"- Seed: {cfg.get('seed')}; configuration: `{json.dumps(cfg, sort_keys=True)}`",
+        f"- Training windows: {log.get('windows', '?')}; final training loss: gap "
+        f"{_last(log.get('gap_loss'))}, noise {_last(log.get('noise_loss'))}",
+        f"- Reproduce: `{record.get('command', 'mocapfilter train')}` "
+        f"({record.get('seconds', 0):.0f} s on {record.get('machine', 'the development machine')}).",
+        f"- Environment: {json.dumps(record.get('environment', {}))}",
+        "",
+        "## Held-out accuracy",
+        "",
+        metrics_md or "Run `mocapfilter eval` (see docs/accuracy.md): the benchmark trains this model "
+                      "without each subject in turn and scores it on that subject.",
+        "",
+        "The data used to train this model was obtained from mocap.cs.cmu.edu. The database was "
+        "created with funding from NSF EIA-0196217.",
+        "",
+    ]
+    path = folder / "MODEL_CARD.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _last(values: list[float] | None) -> str:
+    return f"{values[-1]:.4f}" if values else "?"

@@ -1,0 +1,91 @@
+"""Batch cleaning of recorded files: angle-stream CSV, AMC (+ASF) and BVH, written back in kind.
+
+The networks run at 30 fps: a file at another rate is resampled to 30 fps (skeleton.resample, the one
+place rates change), cleaned, and the cleaned curve is resampled back to the file's rate. AMC and BVH
+keep every channel except the elbows exactly; only the elbow flexion changes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from models.inference import CleaningModel
+from skeleton.anglestream import AngleStream, write_angle_csv
+from skeleton.resample import PIPELINE_FPS, resample
+from skeleton.sources import detect_kind, find_asf, native_stream, to_rate
+
+
+def clean_stream(model: CleaningModel, stream: AngleStream) -> tuple[AngleStream, np.ndarray]:
+    """The cleaned stream on the 30-fps grid, and the raw ``(n, 2)`` it was cleaned from."""
+    grid = to_rate(stream, PIPELINE_FPS)
+    raw = np.stack([grid.left, grid.right], axis=1)
+    cleaned = model.clean(raw).astype(float) if len(raw) else np.zeros((0, 2))
+    out = AngleStream(grid.frame, grid.time, cleaned[:, 0], cleaned[:, 1], PIPELINE_FPS)
+    return out, raw
+
+
+def back_to_rate(cleaned30: np.ndarray, fps: float, n: int) -> np.ndarray:
+    """A cleaned 30-fps ``(m, 2)`` curve at ``fps`` for ``n`` source frames (the tail held)."""
+    if n == 0:
+        return np.zeros((0, 2))
+    out = resample(cleaned30, PIPELINE_FPS, fps)[:n]
+    if len(out) < n:
+        out = np.concatenate([out, np.repeat(out[-1:], n - len(out), axis=0)])
+    return out
+
+
+def clean_file(model: CleaningModel, source: str | Path, output: str | Path,
+               asf: str | Path | None = None, fps: float | None = None,
+               kind: str | None = None) -> AngleStream:
+    """Clean ``source`` into ``output`` (same format); returns the cleaned 30-fps stream."""
+    source = Path(source)
+    kind = kind or detect_kind(source)
+    stream = native_stream(source, asf=asf, fps=fps, kind=kind)
+    cleaned, _ = clean_stream(model, stream)
+    if kind in ("angles", "kinect"):
+        write_angle_csv(cleaned, output)
+    elif kind == "amc":
+        _write_amc(source, Path(output), asf, stream, cleaned)
+    elif kind == "bvh":
+        _write_bvh(source, Path(output), stream, cleaned)
+    return cleaned
+
+
+def _curve(stream: AngleStream, cleaned: AngleStream) -> np.ndarray:
+    return back_to_rate(np.stack([cleaned.left, cleaned.right], 1), stream.fps, len(stream))
+
+
+def _write_amc(source: Path, output: Path, asf: str | Path | None, stream: AngleStream,
+               cleaned: AngleStream) -> None:
+    from skeleton.amc import read_amc, write_amc
+    from skeleton.angles import ELBOW_BONE
+    from skeleton.asf import read_asf
+
+    skeleton = read_asf(asf or find_asf(source))
+    motion = read_amc(source, skeleton)
+    curve = _curve(stream, cleaned)
+    for k, side in enumerate(("left", "right")):
+        bone = ELBOW_BONE[side]
+        if bone not in motion.channels:
+            continue
+        values = motion.channels[bone]
+        absent = np.isnan(values).all(axis=1)
+        values[absent] = 0.0  # a frame without the bone gets it back, at rest but for the elbow
+        dof = skeleton.bones[bone].dof
+        index = dof.index("rx") if "rx" in dof else 0
+        values[:, index] = np.radians(curve[:, k]) if motion.angle_unit == "rad" else curve[:, k]
+    write_amc(motion, output)
+
+
+def _write_bvh(source: Path, output: Path, stream: AngleStream, cleaned: AngleStream) -> None:
+    from skeleton.bvh import find_arm, read_bvh, write_bvh
+    from skeleton.elbow_edit import set_elbow
+
+    bvh = read_bvh(source)
+    curve = _curve(stream, cleaned)
+    for k, side in enumerate(("left", "right")):
+        if find_arm(bvh, side) is not None:
+            set_elbow(bvh, side, curve[:, k])
+    write_bvh(bvh, output)

@@ -1,0 +1,124 @@
+"""Run a trained cleaning model with onnxruntime: batch cleaning of whole takes.
+
+A model is a folder holding ``gap.onnx`` and ``noise.onnx`` (plus its model card). The ONNX metadata
+says which input layout the gap stage wants; :func:`gap_inputs` builds it from the raw stream, and
+the same functions feed the streaming cleaner, so batch and live output agree.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from models.windows import (
+    PAPER_OFFSETS,
+    masked_offsets,
+    masked_windows,
+    noise_windows,
+    paper_gap_inputs,
+    reach,
+)
+
+MODELS_DIR = Path(__file__).resolve().parent / "trained"
+DEFAULT_MODEL = "default"
+FLEXION_RANGE = (0.0, 180.0)  # deg: an elbow cannot bend past straight or fold through itself
+_BATCH = 65536  # rows per onnxruntime call: large enough to amortise the call, small in memory
+
+
+class ModelError(ValueError):
+    """A model name or folder that cannot be used; the message says which and why."""
+
+
+def available_models(root: Path = MODELS_DIR) -> list[str]:
+    """Names of the shipped models (folders with both ONNX files)."""
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir()
+                  if (p / "gap.onnx").is_file() and (p / "noise.onnx").is_file())
+
+
+def _session(path: Path) -> ort.InferenceSession:
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1  # tiny graphs: threads cost more than they give
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+@dataclass
+class CleaningModel:
+    """The two ONNX stages of one model and the layout their inputs take."""
+
+    name: str
+    kind: str  # "paper" (interpolated strided windows, one elbow per row) or "masked"
+    past: int  # masked: frames of history in a gap window
+    gap: ort.InferenceSession
+    noise: ort.InferenceSession
+    folder: Path
+
+    def gap_inputs(self, raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""
+        if self.kind == "paper":
+            return paper_gap_inputs(raw, rows).reshape(-1, 18)  # left rows, then right rows
+        return masked_windows(raw, self.past, rows=rows)
+
+    @property
+    def reach(self) -> int:
+        """Frames of history before an output frame that its gap-stage input depends on."""
+        return reach(PAPER_OFFSETS if self.kind == "paper" else masked_offsets(self.past))
+
+    def run_gap(self, inputs: np.ndarray) -> np.ndarray:
+        """Gap-stage outputs ``(n, 2)`` for the rows of :meth:`gap_inputs`."""
+        out = _run(self.gap, inputs)
+        if self.kind == "paper":
+            return out.reshape(2, -1).T
+        return out
+
+    def run_noise(self, gap_out: np.ndarray) -> np.ndarray:
+        """Cleaned ``(m, 2)`` for windows ``(m, 9, 2)`` of gap outputs, within FLEXION_RANGE."""
+        if self.kind == "paper":
+            rows = np.concatenate([gap_out[:, :, 0], gap_out[:, :, 1]])  # (2m, 9)
+            out = _run(self.noise, rows).reshape(2, -1).T
+        else:
+            out = _run(self.noise, gap_out)
+        return np.clip(out, *FLEXION_RANGE)
+
+    def clean(self, raw: np.ndarray) -> np.ndarray:
+        """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing)."""
+        raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+        if len(raw) == 0:
+            return np.zeros((0, 2))
+        g = self.run_gap(self.gap_inputs(raw))
+        return self.run_noise(noise_windows(g))
+
+
+def _run(session: ort.InferenceSession, x: np.ndarray) -> np.ndarray:
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if len(x) <= _BATCH:
+        return session.run(None, {"x": x})[0]
+    return np.concatenate([session.run(None, {"x": x[s:s + _BATCH]})[0]
+                           for s in range(0, len(x), _BATCH)])
+
+
+def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR) -> CleaningModel:
+    """A shipped model by name (``default``, ``paper``) or a model folder by path."""
+    folder = Path(name_or_path)
+    if not (folder / "gap.onnx").is_file():
+        folder = root / str(name_or_path)
+    if not (folder / "gap.onnx").is_file() or not (folder / "noise.onnx").is_file():
+        known = ", ".join(available_models(root)) or "none"
+        raise ModelError(f"no model {str(name_or_path)!r}: expected a folder with gap.onnx and "
+                         f"noise.onnx (shipped models: {known})")
+    gap = _session(folder / "gap.onnx")
+    meta = gap.get_modelmeta().custom_metadata_map
+    try:
+        kind, past = meta["mocapfilter.kind"], int(meta.get("mocapfilter.past", "0"))
+    except (KeyError, ValueError):
+        raise ModelError(f"{folder / 'gap.onnx'}: missing mocapfilter metadata "
+                         f"(got {json.dumps(meta)})") from None
+    return CleaningModel(meta.get("mocapfilter.name", folder.name), kind, past, gap,
+                         _session(folder / "noise.onnx"), folder)

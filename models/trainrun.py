@@ -1,0 +1,56 @@
+"""``mocapfilter train``: train one model on a CMU folder and save it with its model card."""
+
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from models.card import write_card
+from models.data import load_takes
+from models.package import save_model
+from models.train import TrainConfig, config_dict, train_default, train_paper
+
+QUICK = dict(paper_gap_epochs=20, paper_noise_iterations=20, default_epochs=2, default_draws=1,
+             default_noise_epochs=1, max_frames_per_take=400)
+
+
+def train_config(seed: int = 0, quick: bool = False) -> TrainConfig:
+    """The shipped configuration, or a tiny one for smoke tests."""
+    return TrainConfig(seed=seed, **(QUICK if quick else {}))
+
+
+def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 0,
+                   quick: bool = False, command: str = "", progress: bool = True) -> Path:
+    """Train model ``name`` ("paper" or "default") on every take under ``data``; write ``folder``."""
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    cfg = train_config(seed, quick)
+    takes = load_takes(data)
+    if not takes:
+        raise FileNotFoundError(f"no CMU takes (NN/NN.asf + NN/NN_*.amc) under {data}")
+    used = [t for t in takes if t.walking] if name == "paper" else takes
+    start = time.monotonic()
+    if name == "paper":
+        gap, noise, log = train_paper(takes, cfg, progress=progress)
+        kind, past = "paper", 0
+    elif name == "default":
+        gap, noise, log = train_default(takes, cfg, progress=progress)
+        kind, past = "masked", cfg.default_past
+    else:
+        raise ValueError(f"unknown model {name!r}: expected paper or default")
+    record = {
+        "name": name,
+        "config": config_dict(cfg),
+        "subjects": sorted({t.subject for t in used}),
+        "takes": len(used),
+        "frames_30fps": int(sum(len(t.elbows) * 30 / t.fps for t in used)),
+        "log": log,
+        "command": command or f"mocapfilter train --data {data} --model {name} -o OUT",
+        "seconds": time.monotonic() - start,
+        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+    }
+    folder = save_model(folder, name, kind, gap, noise, past, record)
+    write_card(folder)
+    return folder

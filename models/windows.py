@@ -1,0 +1,128 @@
+"""Network input windows, shared by training, batch cleaning and the streaming cleaner.
+
+Time layout (30 fps frames). The gap stage's output for frame v may use input up to v + GAP_LOOKAHEAD;
+the noise stage's output for frame u uses gap outputs u - 4 .. u + 4; so the cleaned value of frame u
+is known when frame u + LATENCY arrives (16 + 4 = 20 frames, 0.67 s at 30 fps).
+
+Outside the stream (before frame 0, after the last frame) every sample is missing. This one rule
+makes batch cleaning and streaming give the same numbers on every frame, first and last included.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+GAP_LOOKAHEAD = 16  # frames of future the gap stage sees
+NOISE_HALF = 4  # the noise stage sees 4 gap outputs each side
+LATENCY = GAP_LOOKAHEAD + NOISE_HALF  # frames between a frame's arrival and its cleaned value
+PAPER_STRIDE = 4  # the paper's gap network samples every 4th frame: t-16, t-12, ..., t+16
+PAPER_TAPS = 9
+NEUTRAL_ANGLE = 20.0  # deg: what an input with no valid sample at all reads as (relaxed arm)
+
+
+def noise_windows(gap_out: np.ndarray) -> np.ndarray:
+    """``(n, k)`` gap-stage outputs -> ``(n, 2*NOISE_HALF+1, k)`` windows, edges held.
+
+    The gap stage has an output for every frame of the stream, so beyond the stream's ends the
+    nearest output is repeated (the streaming cleaner does the same when it flushes).
+    """
+    g = np.asarray(gap_out, dtype=np.float64)
+    padded = np.concatenate([np.repeat(g[:1], NOISE_HALF, 0), g, np.repeat(g[-1:], NOISE_HALF, 0)])
+    return np.moveaxis(sliding_window_view(padded, 2 * NOISE_HALF + 1, axis=0), -1, 1)
+
+
+def _prev_next_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the last valid sample at or before i (-1: none) and the first at or after (len: none)."""
+    n = len(valid)
+    idx = np.arange(n)
+    prev = np.maximum.accumulate(np.where(valid, idx, -1))
+    nxt = np.minimum.accumulate(np.where(valid, idx, n)[::-1])[::-1]
+    return prev, nxt
+
+
+def bounded_interpolation_windows(raw: np.ndarray, offsets: np.ndarray,
+                                  lookahead: int = GAP_LOOKAHEAD, rows: np.ndarray | None = None
+                                  ) -> np.ndarray:
+    """``(n,)`` raw -> ``(len(rows), len(offsets))``: samples v + offsets around output frames v.
+
+    What a live cleaner can know: for output frame v (computed when frame v + lookahead arrives) a
+    missing sample is interpolated linearly between its valid neighbours when the next valid one is
+    at or before v + lookahead; otherwise the last valid value is held (or the first later one, when
+    there is none before). Only samples from v - reach(offsets) on count (see :func:`reach`), so a
+    live cleaner needs a bounded history; with no valid sample in reach at all a sample reads
+    NEUTRAL_ANGLE. Samples outside the stream are missing. ``rows`` (default: all frames) selects
+    the output frames, so the streaming cleaner computes one row with this same code.
+    """
+    x = np.asarray(raw, dtype=np.float64)
+    offsets = np.asarray(offsets, dtype=np.int64)
+    n = len(x)
+    back = reach(offsets)
+    pad = int(max(back, lookahead, np.abs(offsets).max())) + 1
+    ext = np.concatenate([np.full(pad, np.nan), x, np.full(pad, np.nan)])
+    valid = np.isfinite(ext)
+    prev, nxt = _prev_next_valid(valid)
+    frames = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
+    v = frames[:, None] + pad  # output frames, in extended indices
+    s = v + offsets  # sample positions
+    cutoff = np.minimum(v + lookahead, pad + n - 1)
+    p, q = prev[s], nxt[s]
+    has_p, has_q = p >= v - back, q <= cutoff
+    safe = np.where(valid, ext, 0.0)
+    xp, xq = safe[np.clip(p, 0, None)], safe[np.clip(q, None, len(ext) - 1)]
+    both = has_p & has_q
+    w = np.where(both, (s - p) / np.where(both, np.maximum(q - p, 1), 1), 0.0)
+    out = np.where(both, xp + w * (xq - xp),
+                   np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
+    known = valid[s] & (s >= v - back)
+    return np.where(known, ext[s], out)
+
+
+HOLD_FRAMES = 32  # how far before its window a held value may come from (bounds live history)
+
+
+def reach(offsets: np.ndarray) -> int:
+    """Frames before an output frame that its window may depend on."""
+    return int(max(0, -int(np.min(offsets)))) + HOLD_FRAMES
+
+
+PAPER_OFFSETS = (np.arange(PAPER_TAPS) - PAPER_TAPS // 2) * PAPER_STRIDE  # -16, -12, ..., 16
+
+
+def masked_offsets(past: int, future: int = GAP_LOOKAHEAD) -> np.ndarray:
+    return np.arange(-past, future + 1)
+
+
+def masked_windows(raw: np.ndarray, past: int, future: int = GAP_LOOKAHEAD,
+                   rows: np.ndarray | None = None) -> np.ndarray:
+    """The default model's gap-stage input ``(len(rows), past + 1 + future, 4)`` for ``(n, 2)`` raw.
+
+    Channels 0-1: both elbows, bounded-interpolated as above (dense, every frame from v - past to
+    v + future); channels 2-3: 1.0 where that sample is missing. Frame v sits at index ``past``.
+    """
+    offsets = masked_offsets(past, future)
+    x = np.asarray(raw, dtype=np.float64).reshape(len(raw), 2)
+    frames = np.arange(len(x)) if rows is None else np.asarray(rows, dtype=np.int64)
+    values = np.stack([bounded_interpolation_windows(x[:, k], offsets, future, frames)
+                       for k in range(2)], -1)
+    pos = frames[:, None] + offsets
+    inside = (pos >= 0) & (pos < len(x))
+    missing = ~inside[:, :, None] | np.isnan(x[np.clip(pos, 0, max(len(x) - 1, 0))])
+    return np.concatenate([values, missing.astype(np.float64)], axis=-1)
+
+
+def paper_gap_inputs(raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+    """``(n, 2)`` raw -> ``(2, len(rows), 18)``: per target side, its 9 samples then the other's.
+
+    Index 0 is the left elbow as target; index 1 is the right elbow with the inputs mirrored (the
+    right elbow in the target slots, the left in the opposite slots), which is how one network
+    trained on the left elbow cleans both.
+    """
+    left = bounded_interpolation_windows(raw[:, 0], PAPER_OFFSETS, rows=rows)
+    right = bounded_interpolation_windows(raw[:, 1], PAPER_OFFSETS, rows=rows)
+    return np.stack([np.concatenate([left, right], 1), np.concatenate([right, left], 1)])
+
+
+def interior(n: int, margin: int) -> slice:
+    """Frames at least ``margin`` from both ends: the paper trains only on these (16 and 20)."""
+    return slice(margin, max(margin, n - margin))

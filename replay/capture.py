@@ -1,0 +1,91 @@
+"""JSONL captures of the daemon's ``angles.raw`` topic: one message per line, flushed per line.
+
+A capture is what the ``jsonl`` plugin or the control socket's ``record_start`` writes, and what
+``mocapfilter replay capture.jsonl`` plays back. Each line is the JSON payload of one message (the
+daemon's schema, see docs/protocol.md); lines of other topics, if present, carry ``"topic"`` and
+are skipped on replay.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from daemon.protocol import SCHEMA_VERSION, TOPIC_RAW, RawFrame, raw_payload
+from skeleton.errors import MocapFormatError
+
+
+class CaptureWriter:
+    """Append raw frames to a JSONL file, flushed per frame (a kill loses nothing written)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[str] | None = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+        self.frames = 0
+
+    def write(self, frame: RawFrame, publish_time: float | None = None) -> None:
+        self.write_payload({"topic": TOPIC_RAW, "schema": SCHEMA_VERSION,
+                            **raw_payload(frame, publish_time)})
+
+    def write_payload(self, payload: dict[str, Any]) -> None:
+        if self._file is None:
+            raise ValueError(f"capture {self.path} is closed")
+        self._file.write(json.dumps(payload, separators=(",", ":"), allow_nan=False) + "\n")
+        self._file.flush()
+        self.frames += 1
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def _angle(side: Any, path: Path, line: int, name: str) -> tuple[float, float]:
+    if not isinstance(side, dict):
+        raise MocapFormatError(path, line, f"expected an object for {name!r}")
+    angle, conf = side.get("angle"), side.get("confidence", 1.0)
+    for what, value in (("angle", angle), ("confidence", conf)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            raise MocapFormatError(path, line, f"{name}.{what} must be a number or null")
+    return (math.nan if angle is None else float(angle), 0.0 if conf is None else float(conf))
+
+
+def parse_capture_line(text: str, path: Path, line: int) -> RawFrame | None:
+    """One line -> a RawFrame, or None for a line of another topic; bad lines raise."""
+    try:
+        payload = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MocapFormatError(path, line, f"not JSON: {exc.msg}") from None
+    if not isinstance(payload, dict):
+        raise MocapFormatError(path, line, "expected a JSON object per line")
+    if payload.get("topic", TOPIC_RAW) != TOPIC_RAW:
+        return None
+    if payload.get("schema") != SCHEMA_VERSION:
+        raise MocapFormatError(path, line, f"expected schema {SCHEMA_VERSION}, got "
+                               f"{payload.get('schema')!r}")
+    try:
+        seq, t = payload["seq"], payload["capture_time"]
+    except KeyError as exc:
+        raise MocapFormatError(path, line, f"missing field {exc.args[0]!r}") from None
+    if isinstance(seq, bool) or not isinstance(seq, int):
+        raise MocapFormatError(path, line, "seq must be an integer")
+    if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+        raise MocapFormatError(path, line, "capture_time must be a finite number")
+    left, lc = _angle(payload.get("left"), path, line, "left")
+    right, rc = _angle(payload.get("right"), path, line, "right")
+    return RawFrame(seq, float(t), left, right, lc, rc)
+
+
+def read_capture(path: str | Path) -> Iterator[RawFrame]:
+    """Frames of a capture, lazily; a bad line raises MocapFormatError after the good ones."""
+    path = Path(path)
+    with open(path, encoding="utf-8") as handle:
+        for number, text in enumerate(handle, start=1):
+            if text.strip():
+                frame = parse_capture_line(text, path, number)
+                if frame is not None:
+                    yield frame

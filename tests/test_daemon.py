@@ -1,0 +1,185 @@
+"""The daemon end to end with real ZeroMQ sockets on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zmq
+
+from daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS
+from replay.capture import read_capture
+from replay.source import SAMPLE_SESSION, ReplaySource
+from tests.daemonkit import Collector, Running, config_for, request
+from tests.modelkit import random_models
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    return random_models(tmp_path_factory.mktemp("m"))["default"]
+
+
+@pytest.fixture
+def context():
+    ctx = zmq.Context()
+    yield ctx
+    ctx.destroy(linger=0)  # closes what a failed test left open, instead of hanging in term()
+
+
+def gated(config, gate):
+    src = config["source"]
+    return lambda: ReplaySource(src["path"] or None, fast=src["fast"], gate=gate)
+
+
+def ended(c: Collector) -> bool:
+    return any(p["event"] == "source.ended" for p in c.of(TOPIC_EVENT))
+
+
+def test_replay_reaches_a_subscriber_complete_in_order_and_equal_to_batch_cleaning(model, context):
+    config = config_for()
+    gate = threading.Event()
+    with Running(config, model, gated(config, gate)) as daemon:
+        sub = Collector(context, daemon.pub_endpoint)
+        time.sleep(0.3)  # let the subscription reach the publisher
+        gate.set()
+        assert sub.wait_for(ended)
+        assert sub.wait_for(lambda c: any(p["frames_out"] == 600 for p in c.of(TOPIC_STATUS)))
+        sub.close()
+    frames = list(read_capture(SAMPLE_SESSION))
+    clean = sub.of(TOPIC_CLEAN)
+    assert [p["seq"] for p in clean] == list(range(len(frames)))
+    assert len(sub.of(TOPIC_RAW)) == len(frames)
+    raw = np.array([[f.left, f.right] for f in frames])
+    got = np.array([[p["left"]["angle"], p["right"]["angle"]] for p in clean])
+    np.testing.assert_allclose(got, model.clean(raw), atol=1e-5, rtol=0)
+    filled = np.array([[p["left"]["filled"], p["right"]["filled"]] for p in clean])
+    np.testing.assert_array_equal(filled, np.isnan(raw))
+    for p in clean:
+        assert p["publish_time"] >= p["capture_time"] and p["latency"] >= 0
+        assert p["schema"] == 1
+
+
+def test_a_subscriber_that_never_reads_does_not_stall_the_daemon(model, context, tmp_path):
+    from skeleton.anglestream import AngleStream, write_angle_csv
+
+    n = 20000
+    write_angle_csv(AngleStream.from_angles(30 + 10 * np.sin(np.arange(n) / 9), np.full(n, 40.0),
+                                            30.0), tmp_path / "long.csv")
+    config = config_for(tmp_path / "long.csv", network={"sndhwm": 10})
+    stuck = context.socket(zmq.SUB)
+    stuck.setsockopt(zmq.RCVHWM, 10)
+    stuck.setsockopt_string(zmq.SUBSCRIBE, "")
+    with Running(config, model) as daemon:
+        stuck.connect(daemon.pub_endpoint)
+        start = time.monotonic()
+        while daemon.stats.frames_out < n and time.monotonic() - start < 60:
+            time.sleep(0.05)
+        assert daemon.stats.frames_out == n  # the stuck reader held nothing up
+        assert request(context, daemon.control_endpoint, {"cmd": "status"})["frames_out"] == n
+    stuck.close(0)
+
+
+def test_control_socket_answers_and_malformed_requests_get_errors(model, context):
+    config = config_for()
+    with Running(config, model) as daemon:
+        ep = daemon.control_endpoint
+        info = request(context, ep, {"cmd": "info"})
+        assert info["ok"] and info["schema"] == 1 and info["latency_frames"] == 20
+        assert info["lookahead"] == 16 and info["stride"] == 4 and info["fps"] == 30.0
+        assert info["endpoints"]["pub"] == daemon.pub_endpoint
+        for bad in (b"\xff\xfe", b"not json", b"[1,2]", json.dumps({"cmd": 5}).encode(),
+                    json.dumps({"cmd": "explode"}).encode(), json.dumps({"cmd": "record_stop"}).encode(),
+                    json.dumps({"cmd": "record_start"}).encode()):
+            reply = request(context, ep, bad)
+            assert reply["ok"] is False and reply["error"]
+        assert request(context, ep, {"cmd": "status"})["ok"]  # still serving
+        assert "status" in request(context, ep, {"cmd": "help"})["commands"]
+
+
+def test_daemon_survives_its_source_ending_and_keeps_serving(model, context):
+    config = config_for()
+    with Running(config, model) as daemon:
+        deadline = time.monotonic() + 20
+        while daemon.state != "ended" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert daemon.state == "ended"
+        time.sleep(0.2)
+        status = request(context, daemon.control_endpoint, {"cmd": "status"})
+        assert status["source"]["state"] == "ended" and status["frames_out"] == 600
+
+
+def test_malformed_recording_is_an_event_naming_the_line_and_the_daemon_keeps_serving(
+        model, context, tmp_path):
+    good = SAMPLE_SESSION.read_text().splitlines()[:50]
+    bad = tmp_path / "broken.jsonl"
+    bad.write_text("\n".join(good + ['{"schema": 1, "seq": "x"}']) + "\n")
+    config = config_for(bad)
+    gate = threading.Event()
+    with Running(config, model, gated(config, gate)) as daemon:
+        sub = Collector(context, daemon.pub_endpoint)
+        time.sleep(0.3)
+        gate.set()
+        assert sub.wait_for(lambda c: any(p["event"] == "source.failed" for p in c.of(TOPIC_EVENT)))
+        failed = [p for p in sub.of(TOPIC_EVENT) if p["event"] == "source.failed"][0]
+        assert "broken.jsonl:51" in failed["detail"]
+        assert sub.wait_for(lambda c: len(c.of(TOPIC_CLEAN)) == 50)  # nothing before it lost
+        assert request(context, daemon.control_endpoint, {"cmd": "status"})["ok"]
+        sub.close()
+
+
+def test_recording_the_raw_stream_through_the_control_socket(model, context, tmp_path):
+    config = config_for(fast=False)
+    with Running(config, model) as daemon:
+        path = tmp_path / "rec.jsonl"
+        assert request(context, daemon.control_endpoint,
+                       {"cmd": "record_start", "path": str(path)})["ok"]
+        time.sleep(0.5)
+        reply = request(context, daemon.control_endpoint, {"cmd": "record_stop"})
+        assert reply["ok"] and reply["frames"] > 5
+    frames = list(read_capture(path))
+    assert len(frames) == reply["frames"]
+    seqs = [f.seq for f in frames]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+
+
+def test_sigterm_mid_stream_loses_no_received_frame(context, tmp_path):
+    from tests.modelkit import random_models as make
+
+    make(tmp_path / "models")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[filter]\nmodel = "{tmp_path / "models" / "default"}"\n'
+                   '[network]\npub = "tcp://127.0.0.1:5591"\ncontrol = "tcp://127.0.0.1:5592"\n')
+    sub = Collector(context, "tcp://127.0.0.1:5591")
+    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "--config", str(cfg), "replay"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=os.environ | {"PYTHONUNBUFFERED": "1"})
+    try:
+        assert sub.wait_for(lambda c: len(c.of(TOPIC_RAW)) > 40, timeout=30)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, proc.stderr.read().decode()
+    sub.wait_for(lambda c: False, timeout=0.5)
+    sub.close()
+    raw = [p["seq"] for p in sub.of(TOPIC_RAW)]
+    clean = [p["seq"] for p in sub.of(TOPIC_CLEAN)]
+    assert raw and clean == list(range(clean[0], clean[0] + len(clean)))
+    assert clean[-1] >= raw[-1]  # every received frame was cleaned and published
+    assert len(clean) < 600  # it really stopped mid-stream
+
+
+def test_bad_config_is_a_clear_error(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[network]\nsndhwm = 0\n")
+    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "--config", str(cfg), "run"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "[network].sndhwm" in proc.stderr and "bad.toml" in proc.stderr

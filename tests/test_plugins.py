@@ -1,0 +1,432 @@
+"""Subscriber and plugins: real ZeroMQ sockets on loopback, every built-in plugin's output, the registry."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import re
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import zmq
+import zmq.auth
+
+from daemon.client import Subscriber, load_curve_keys
+from daemon.plugins import available_plugins, load_plugin, parse_options
+from daemon.plugins.base import PluginError
+from daemon.protocol import (
+    TOPIC_CLEAN,
+    TOPIC_EVENT,
+    TOPIC_RAW,
+    TOPIC_STATUS,
+    CleanFrame,
+    RawFrame,
+    clean_from_payload,
+    clean_payload,
+    decode,
+    encode,
+    raw_payload,
+)
+from models.cleanfile import back_to_rate
+from replay.capture import read_capture
+from skeleton.amc import AmcMotion, read_amc
+from skeleton.anglestream import read_angle_csv
+from skeleton.asf import read_asf
+from skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
+from skeleton.convert import amc_to_bvh
+from skeleton.sources import native_stream, to_rate
+
+CMU07 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu" / "07"
+EXAMPLE = Path(__file__).resolve().parent / "plugin_example"
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "plugins.md"
+
+
+def clean_msg(seq: int, left: float, right: float, raw_left: float = math.nan,
+              raw_right: float = math.nan) -> tuple[str, dict]:
+    """An angles.clean message as a subscriber decodes it (through the real encoder)."""
+    frame = CleanFrame(seq, seq / 30.0, left, right, raw_left, raw_right, math.isnan(raw_left),
+                       math.isnan(raw_right), time.time() - 0.05)
+    return decode(encode(TOPIC_CLEAN, clean_payload(frame)))
+
+
+def raw_msg(seq: int, left: float, right: float) -> tuple[str, dict]:
+    return decode(encode(TOPIC_RAW, raw_payload(RawFrame(seq, seq / 30.0, left, right))))
+
+
+def session(n: int = 40) -> list[tuple[str, dict]]:
+    """Cleaned frames 0..n-1 with a raw gap on the left (filled) and a null cleaned right value."""
+    out = []
+    for k in range(n):
+        raw_left = math.nan if 10 <= k < 15 else 20.0 + k
+        out.append(clean_msg(k, 20.0 + k + 0.25, 40.0 - k * 0.5, raw_left, 40.0 - k * 0.5 + 0.1))
+    return out
+
+
+def feed(plugin, messages) -> None:
+    plugin.start({})
+    for topic, payload in messages:
+        plugin.handle(topic, payload)
+
+
+# ------------------------------------------------------------------------------------ subscriber
+
+
+@pytest.fixture
+def pub():
+    ctx = zmq.Context.instance()
+    sock = ctx.socket(zmq.PUB)
+    sock.setsockopt(zmq.LINGER, 0)
+    port = sock.bind_to_random_port("tcp://127.0.0.1")
+    yield sock, f"tcp://127.0.0.1:{port}"
+    sock.close()
+
+
+def join(sock: zmq.Socket, sub: Subscriber) -> None:
+    """Publish status messages until one arrives: the subscription has reached the publisher."""
+    for _ in range(200):
+        sock.send_multipart(encode(TOPIC_STATUS, {"state": "probe"}))
+        got = sub.recv(0.02)
+        if got is not None and got[0] == TOPIC_STATUS:
+            while sub.recv(0.05) is not None:  # drain the other probes
+                pass
+            return
+    pytest.fail("the subscriber never received a message on loopback")
+
+
+def test_subscriber_receives_in_order_and_counts_lost_frames(pub):
+    sock, endpoint = pub
+    with Subscriber(endpoint, topics=(TOPIC_CLEAN, TOPIC_STATUS)) as sub:
+        join(sock, sub)
+        before = sub.received
+        dropped = {10, 11, 30}
+        sent = [k for k in range(50) if k not in dropped]
+        for k in sent:
+            sock.send_multipart(encode(*raw_msg(k, 1.0, 2.0)))  # not subscribed: never arrives
+            sock.send_multipart(encode(*clean_msg(k, k, -k, k, k)))
+            if k == 20:
+                sock.send_multipart([b"angles.clean", b"not json"])  # skipped and counted
+        got = []
+        while (message := sub.recv(5.0)) is not None:
+            got.append(message)
+            if message[1].get("seq") == sent[-1]:
+                break
+        assert [t for t, _ in got] == [TOPIC_CLEAN] * len(sent)
+        assert [p["seq"] for _, p in got] == sent
+        assert clean_from_payload(got[5][1]).right == -5.0
+        assert sub.lost == len(dropped) and sub.invalid == 1 and sub.received - before == len(sent)
+        sock.send_multipart(encode(*clean_msg(0, 0, 0)))  # a restarted daemon is not loss
+        sock.send_multipart(encode(*clean_msg(1, 0, 0)))
+        assert sub.recv(1.0)[1]["seq"] == 0 and sub.recv(1.0)[1]["seq"] == 1
+        assert sub.lost == len(dropped)
+        assert sub.recv(0.05) is None
+
+
+def test_subscriber_iterates_and_takes_curve_keys(tmp_path):
+    server_pub, server_secret = zmq.auth.create_certificates(str(tmp_path), "server")
+    _, client_secret = zmq.auth.create_certificates(str(tmp_path), "client")
+    keys = load_curve_keys(server_pub, client_secret)
+    with pytest.raises(ValueError, match="no secret key"):
+        load_curve_keys(server_pub, server_pub)
+    sock = zmq.Context.instance().socket(zmq.PUB)
+    sock.setsockopt(zmq.LINGER, 0)
+    public, secret = zmq.auth.load_certificate(server_secret)
+    sock.curve_secretkey, sock.curve_publickey, sock.curve_server = secret, public, True
+    port = sock.bind_to_random_port("tcp://127.0.0.1")
+    try:
+        with Subscriber(f"tcp://127.0.0.1:{port}", topics=("",), curve=keys) as sub:
+            join(sock, sub)
+            for k in range(3):
+                sock.send_multipart(encode(*clean_msg(k, k, k)))
+            got = []
+            for message in sub:
+                got.append((message[0], message[1]["seq"]))
+                if len(got) == 3:
+                    break
+            assert got == [(TOPIC_CLEAN, 0), (TOPIC_CLEAN, 1), (TOPIC_CLEAN, 2)]
+    finally:
+        sock.close()
+
+
+def test_published_stream_through_a_subscriber_into_a_plugin(pub, tmp_path):
+    sock, endpoint = pub
+    plugin = load_plugin("csv", path=str(tmp_path / "live.csv"))
+    messages = session(20)
+    with Subscriber(endpoint, topics=plugin.topics + (TOPIC_STATUS,)) as sub:
+        join(sock, sub)
+        for topic, payload in messages:
+            sock.send_multipart(encode(topic, payload))
+        plugin.start({})
+        while (message := sub.recv(5.0)) is not None:
+            plugin.handle(*message)
+            if message[1].get("seq") == messages[-1][1]["seq"]:
+                break
+    plugin.close()
+    stream = read_angle_csv(tmp_path / "live.csv")
+    np.testing.assert_array_equal(stream.left, [p["left"]["angle"] for _, p in messages])
+
+
+# ----------------------------------------------------------------------------------- built-ins
+
+
+def test_print_plain_lines_every_n(capsys):
+    plugin = load_plugin("print", every="2")
+    feed(plugin, session(12))
+    plugin.handle(TOPIC_EVENT, {"schema": 1, "event": "source_lost"})
+    plugin.close()
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split()[:4] == ["seq", "time", "s", "left"]
+    rows = lines[1:-1]
+    assert [int(r.split()[0]) for r in rows] == [0, 2, 4, 6, 8, 10]
+    assert rows[5].split()[2:5] == ["30.2", "35.0", "-"] and rows[5].split()[6] == "L"
+    assert rows[0].split()[6] == "-" and float(rows[0].split()[7]) > 0
+    assert lines[-1].startswith("# event") and "source_lost" in lines[-1]
+
+
+def test_print_redraws_in_place_on_a_terminal(monkeypatch):
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    out = Tty()
+    monkeypatch.setattr(sys, "stdout", out)
+    plugin = load_plugin("print")
+    feed(plugin, session(3))
+    plugin.close()
+    text = out.getvalue()
+    assert text.count("\n") == 2  # the header, and the final newline at close
+    assert text.count("\r\x1b[K") == 3
+
+
+def test_jsonl_writes_every_message_flushed(tmp_path):
+    path = tmp_path / "all.jsonl"
+    plugin = load_plugin("jsonl", path=str(path))
+    messages = [raw_msg(0, 10.0, math.nan), *session(3), (TOPIC_EVENT, {"schema": 1, "event": "x"})]
+    feed(plugin, messages)
+    lines = [json.loads(line) for line in path.read_text().splitlines()]  # before close
+    assert [line.pop("topic") for line in lines] == [t for t, _ in messages]
+    assert lines == [p for _, p in messages]
+    plugin.close()
+    raw_only = tmp_path / "raw.jsonl"
+    plugin = load_plugin("jsonl", path=str(raw_only), topics="angles.raw")
+    assert plugin.topics == (TOPIC_RAW,)
+    feed(plugin, [raw_msg(k, k, 2.0 * k) for k in range(4)] + session(2))
+    plugin.close()
+    frames = list(read_capture(raw_only))  # a raw capture replays
+    assert [f.seq for f in frames] == [0, 1, 2, 3] and frames[3].right == 6.0
+
+
+def test_csv_reads_back_as_an_angle_stream(tmp_path):
+    path, raw = tmp_path / "clean.csv", tmp_path / "raw.csv"
+    plugin = load_plugin("csv", path=str(path), raw=str(raw))
+    messages = [m for m in session(40) if m[1]["seq"] != 25]  # a lost frame stays a frame gap
+    messages[7][1]["right"]["angle"] = None
+    feed(plugin, messages)
+    plugin.handle(*clean_msg(3, 1.0, 1.0))  # a restarted daemon: skipped, the file stays valid
+    stream = read_angle_csv(path)  # before close: flushed per frame
+    expect = [p for _, p in messages]
+    np.testing.assert_array_equal(stream.frame, [p["seq"] for p in expect])
+    np.testing.assert_array_equal(stream.time, [round(p["capture_time"], 9) for p in expect])
+    np.testing.assert_array_equal(stream.left, [p["left"]["angle"] for p in expect])
+    right = [math.nan if p["right"]["angle"] is None else p["right"]["angle"] for p in expect]
+    np.testing.assert_array_equal(stream.right, right)
+    plugin.close()
+    assert path.read_text().splitlines()[0] == "frame,time,left,right" and plugin.skipped == 1
+    raw_stream = read_angle_csv(raw)
+    raw_left = [math.nan if p["left"]["raw"] is None else p["left"]["raw"] for p in expect]
+    np.testing.assert_array_equal(raw_stream.left, raw_left)
+    assert np.isnan(raw_stream.left[10:15]).all()
+
+
+def _replay_messages(stream30: np.ndarray, upto: int | None = None) -> list[tuple[str, dict]]:
+    """A 'cleaned' version of the source's own 30-fps elbows (smooth and different)."""
+    n = len(stream30) if upto is None else upto
+    cleaned = 0.8 * np.nan_to_num(stream30) + 5.0
+    return [clean_msg(k, cleaned[k, 0], cleaned[k, 1], stream30[k, 0], stream30[k, 1])
+            for k in range(n)]
+
+
+@pytest.fixture(scope="module")
+def cmu07() -> Path:
+    if not (CMU07 / "07_01.amc").is_file():
+        pytest.skip(f"{CMU07} is absent: the shared data folder is not beside this clone")
+    return CMU07
+
+
+def test_amc_writes_the_source_with_cleaned_elbows(cmu07, tmp_path):
+    source, asf = cmu07 / "07_01.amc", cmu07 / "07.asf"
+    grid = to_rate(native_stream(source, asf=asf, fps=120.0), 30.0)
+    stream30 = np.column_stack([grid.left, grid.right])
+    out = tmp_path / "clean.amc"
+    plugin = load_plugin("amc", source=str(source), asf=str(asf), fps="120", path=str(out))
+    messages = _replay_messages(stream30)
+    feed(plugin, messages)
+    plugin.close()
+    skeleton = read_asf(asf)
+    before, after = read_amc(source, skeleton), read_amc(out, skeleton)
+    assert list(before.channels) == list(after.channels) and after.comments == before.comments
+    np.testing.assert_array_equal(before.frames, after.frames)
+    for name in before.channels:
+        if name not in ("lradius", "rradius"):
+            np.testing.assert_array_equal(before.channels[name], after.channels[name])
+    cleaned = np.array([[p["left"]["angle"], p["right"]["angle"]] for _, p in messages])
+    curve = back_to_rate(cleaned, 120.0, len(before))
+    np.testing.assert_allclose(after.channels["lradius"][:, 0], curve[:, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(after.channels["rradius"][:, 0], curve[:, 1], rtol=0, atol=1e-12)
+
+
+def test_amc_keeps_the_source_where_the_stream_said_nothing(cmu07, tmp_path):
+    source = cmu07 / "07_01.amc"
+    grid = to_rate(native_stream(source, fps=120.0), 30.0)
+    out = tmp_path / "half.amc"
+    plugin = load_plugin("amc", source=str(source), fps="120", path=str(out))
+    half = len(grid) // 2
+    feed(plugin, _replay_messages(np.column_stack([grid.left, grid.right]), upto=half))
+    plugin.close()
+    skeleton = read_asf(cmu07 / "07.asf")
+    before, after = read_amc(source, skeleton), read_amc(out, skeleton)
+    tail = slice(half * 4, None)  # 120 fps: source frame 4k is grid frame k
+    np.testing.assert_array_equal(before.channels["lradius"][tail], after.channels["lradius"][tail])
+    assert not np.array_equal(before.channels["lradius"][:half * 4],
+                              after.channels["lradius"][:half * 4])
+
+
+def test_amc_options_are_checked(cmu07, tmp_path):
+    with pytest.raises(PluginError, match="needs source"):
+        load_plugin("amc")
+    with pytest.raises(PluginError, match="no option"):
+        load_plugin("amc", source=str(cmu07 / "07_01.amc"), fsp="120")
+    with pytest.raises(PluginError, match="fps"):
+        load_plugin("amc", source=str(cmu07 / "07_01.amc"), fps="fast")
+
+
+def test_bvh_writes_the_source_with_cleaned_elbows(cmu07, tmp_path):
+    skeleton = read_asf(cmu07 / "07.asf")
+    motion = read_amc(cmu07 / "07_02.amc", skeleton)
+    short = AmcMotion(motion.frames[:240], {k: v[:240] for k, v in motion.channels.items()},
+                      motion.angle_unit)
+    source = tmp_path / "in.bvh"
+    write_bvh(amc_to_bvh(skeleton, short, 120.0), source)
+    grid = to_rate(native_stream(source), 30.0)
+    out = tmp_path / "out.bvh"
+    plugin = load_plugin("bvh", source=str(source), path=str(out))
+    messages = _replay_messages(np.column_stack([grid.left, grid.right]))
+    feed(plugin, messages)
+    plugin.close()
+    before, after = read_bvh(source), read_bvh(out)
+    keep = np.ones(before.n_channels, dtype=bool)
+    for side in ("left", "right"):
+        keep[before.channel_index(find_arm(before, side)[1])] = False
+    np.testing.assert_array_equal(before.motion[:, keep], after.motion[:, keep])
+    cleaned = np.array([[p["left"]["angle"], p["right"]["angle"]] for _, p in messages])
+    curve = back_to_rate(cleaned, 120.0, len(before))
+    elbows = elbows_from_bvh(after)
+    np.testing.assert_allclose(elbows["left"], curve[:, 0], atol=1e-6)
+    np.testing.assert_allclose(elbows["right"], curve[:, 1], atol=1e-6)
+
+
+def test_osc_sends_the_documented_addresses():
+    from pythonosc.dispatcher import Dispatcher
+    from pythonosc.osc_server import ThreadingOSCUDPServer
+
+    got: list[tuple[str, tuple]] = []
+    dispatcher = Dispatcher()
+    dispatcher.set_default_handler(lambda address, *args: got.append((address, args)))
+    server = ThreadingOSCUDPServer(("127.0.0.1", 0), dispatcher)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        plugin = load_plugin("osc", port=str(server.server_address[1]))
+        feed(plugin, [clean_msg(7, 30.5, 45.25, math.nan, 45.0), raw_msg(8, 1.0, 2.0)])
+        plugin.close()
+        deadline = time.monotonic() + 5.0
+        while len(got) < 6 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        server.shutdown()
+        server.server_close()
+    received = dict(got)
+    assert len(got) == 6  # no /mocap/elbow/left/raw: that sample is missing
+    assert received == {"/mocap/elbow/left": (30.5,), "/mocap/elbow/left/filled": (1,),
+                        "/mocap/elbow/right": (45.25,), "/mocap/elbow/right/raw": (45.0,),
+                        "/mocap/elbow/right/filled": (0,), "/mocap/seq": (7,)}
+
+
+def test_plot_writes_a_png(tmp_path):
+    path = tmp_path / "take.png"
+    plugin = load_plugin("plot", path=str(path), width="800")
+    feed(plugin, [m for m in session(60) if m[1]["seq"] not in (40, 41)])
+    plugin.close()
+    image = cv2.imread(str(path))
+    assert image is not None and image.shape == (30 + 2 * (260 + 50), 800, 3)
+    assert (image < 250).any()  # something was drawn
+
+
+# ------------------------------------------------------------------------------------ registry
+
+
+def test_unknown_plugin_lists_the_known_ones():
+    with pytest.raises(PluginError) as err:
+        load_plugin("nope")
+    for name in ("amc", "bvh", "csv", "jsonl", "osc", "plot", "print"):
+        assert name in str(err.value)
+    assert set(available_plugins()) >= {"amc", "bvh", "csv", "jsonl", "osc", "plot", "print"}
+    with pytest.raises(PluginError, match="cannot import"):
+        load_plugin("no_such_module_here:Thing")
+    with pytest.raises(PluginError, match="not a plugin class"):
+        load_plugin("json:dumps")
+
+
+def test_parse_options():
+    assert parse_options(["path=out.csv", "every=2", "expr=a=b", "empty="]) == {
+        "path": "out.csv", "every": "2", "expr": "a=b", "empty": ""}
+    for bad in (["path"], ["=x"], ["a=1", "a=2"], ["two words=1"]):
+        with pytest.raises(PluginError):
+            parse_options(bad)
+    with pytest.raises(PluginError, match="every"):
+        load_plugin("print", every="0")
+
+
+def _check_peak(plugin, capsys) -> None:
+    feed(plugin, [clean_msg(k, 10.0 * k, 0.5, 0, 0) for k in range(4)])
+    plugin.close()
+    out = capsys.readouterr().out
+    assert "seq 2: left elbow peak 20.0 deg" in out and "seq 1:" not in out
+    assert "peak flexion: left 20.0 deg, right 0.0 deg" in out
+
+
+def test_example_plugin_loads_as_module_class(monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    plugin = load_plugin("mocapfilter_peak:PeakPlugin", step="15")
+    assert plugin.name == "peak" and plugin.topics == (TOPIC_CLEAN,)
+    _check_peak(plugin, capsys)
+
+
+def test_example_plugin_loads_from_its_entry_point(monkeypatch, tmp_path, capsys):
+    """As if installed: a dist-info with the pyproject's entry point, found by importlib.metadata."""
+    info = tmp_path / "mocapfilter_peak-0.1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: mocapfilter-peak\nVersion: 0.1.0\n")
+    declared = tomllib.loads((EXAMPLE / "pyproject.toml").read_text())["project"]["entry-points"]
+    lines = [f"{name} = {value}" for name, value in declared["mocapfilter.plugins"].items()]
+    (info / "entry_points.txt").write_text("[mocapfilter.plugins]\n" + "\n".join(lines) + "\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    assert available_plugins()["peak"] == "mocapfilter_peak:PeakPlugin"
+    plugin = load_plugin("peak", step="15")
+    _check_peak(plugin, capsys)
+    with pytest.raises(PluginError, match="no option"):
+        load_plugin("peak", stpe="1")
+
+
+def test_docs_show_the_tested_example():
+    text = DOCS.read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", text, re.DOTALL)
+    assert (EXAMPLE / "mocapfilter_peak.py").read_text() in blocks
+    assert 'peak = "mocapfilter_peak:PeakPlugin"' in text

@@ -1,0 +1,82 @@
+"""Network input windows: what a live cleaner can know, computed the same way in batch and live."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from models.windows import (
+    NEUTRAL_ANGLE,
+    PAPER_OFFSETS,
+    bounded_interpolation_windows,
+    masked_offsets,
+    masked_windows,
+    noise_windows,
+    paper_gap_inputs,
+    reach,
+)
+
+NAN = np.nan
+
+
+def test_gap_is_interpolated_only_when_its_end_is_within_the_lookahead():
+    x = np.array([0.0, NAN, NAN, NAN, 4.0, 5.0])
+    centre = bounded_interpolation_windows(x, np.array([0]), lookahead=2)[:, 0]
+    # frame 1: next valid (4) is 3 ahead > 2: hold 0; frame 2: 2 ahead: interpolate -> 2.
+    np.testing.assert_array_equal(centre, [0.0, 0.0, 2.0, 3.0, 4.0, 5.0])
+
+
+def test_leading_gap_takes_the_first_later_value_and_nothing_reads_neutral():
+    x = np.array([NAN, NAN, 7.0])
+    np.testing.assert_array_equal(bounded_interpolation_windows(x, np.array([0]), 16)[:, 0],
+                                  [7.0, 7.0, 7.0])
+    empty = bounded_interpolation_windows(np.full(4, NAN), np.array([-1, 0, 1]), 16)
+    assert np.all(empty == NEUTRAL_ANGLE)
+
+
+def test_samples_outside_the_stream_are_missing_and_held():
+    x = np.array([1.0, 2.0, 3.0])
+    w = bounded_interpolation_windows(x, PAPER_OFFSETS, 16)
+    np.testing.assert_array_equal(w[0], [1, 1, 1, 1, 1, 3, 3, 3, 3])  # after the end: last held
+    np.testing.assert_array_equal(w[2], [1, 1, 1, 1, 3, 3, 3, 3, 3])  # before the start: first
+
+
+def test_masked_windows_layout():
+    x = np.column_stack([np.arange(60.0), np.arange(60.0) + 100])
+    x[30, 0] = NAN
+    w = masked_windows(x, past=32)
+    assert w.shape == (60, 49, 4)
+    np.testing.assert_array_equal(w[40, 32, :2], [40.0, 140.0])  # centre at index `past`
+    assert w[40, 32 - 10, 2] == 1.0 and w[40, 32 - 10, 0] == 30.0  # the gap, interpolated
+    assert np.all(w[0, :32, 2:] == 1.0)  # before the stream: missing
+
+
+def test_paper_inputs_mirror_the_right_elbow():
+    x = np.column_stack([np.arange(40.0), np.arange(40.0) * 2])
+    inputs = paper_gap_inputs(x)
+    np.testing.assert_array_equal(inputs[0, 20, :9], inputs[1, 20, 9:])
+    np.testing.assert_array_equal(inputs[0, 20, 9:], inputs[1, 20, :9])
+    np.testing.assert_array_equal(inputs[0, 20, :9], 20 + PAPER_OFFSETS)
+
+
+def test_noise_windows_hold_the_edges():
+    g = np.arange(10.0).reshape(5, 2)
+    w = noise_windows(g)
+    assert w.shape == (5, 9, 2)
+    np.testing.assert_array_equal(w[0, :, 0], [0, 0, 0, 0, 0, 2, 4, 6, 8])
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 200), st.just(2)),
+              elements=st.one_of(st.just(NAN), st.floats(0, 150))), st.data())
+def test_one_row_from_a_bounded_history_equals_the_batch_row(raw, data):
+    """What the streaming cleaner relies on: a row needs only ``reach`` frames of history."""
+    v = data.draw(st.integers(0, len(raw) - 1))
+    lo, hi = max(0, v - reach(masked_offsets(32))), min(len(raw), v + 17)
+    one = masked_windows(raw[lo:hi], 32, rows=np.array([v - lo]))
+    np.testing.assert_array_equal(one[0], masked_windows(raw, 32)[v])
+    lo, hi = max(0, v - reach(PAPER_OFFSETS)), min(len(raw), v + 17)
+    one = paper_gap_inputs(raw[lo:hi], rows=np.array([v - lo]))
+    np.testing.assert_array_equal(one[:, 0], paper_gap_inputs(raw)[:, v])
