@@ -31,7 +31,7 @@ class Key:
     choices: tuple[str, ...] | None = None
 
 
-SOURCE_KINDS = ("replay", "camera")
+SOURCE_KINDS = ("replay",)  # the depthai camera source joins here when it lands
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "stream": {

@@ -16,12 +16,6 @@ log = logging.getLogger(__name__)
 def source_factory(config: dict) -> Callable[[], Source]:
     """A function that opens the configured source (called in the source thread)."""
     src = config["source"]
-    if src["kind"] == "camera":
-        def open_camera() -> Source:
-            from daemon.camera import CameraSource  # needs depthai and a device
-
-            return CameraSource(config)
-        return open_camera
 
     def open_replay() -> Source:
         from replay.source import ReplaySource

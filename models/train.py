@@ -158,7 +158,7 @@ def _train_paper_noise(gap: PaperGapNet, corrupted: list[CorruptTake], cfg: Trai
             p.grad = None
         loss = nn.functional.mse_loss(noise(x), y)
         loss.backward()
-        return float(loss), torch.cat([p.grad.flatten() for p in params])
+        return loss.item(), torch.cat([p.grad.flatten() for p in params])
 
     bar = Progress(cfg.paper_noise_iterations, "paper noise", enabled=progress)
     w0 = torch.cat([p.detach().flatten() for p in params])

@@ -183,3 +183,25 @@ def test_bad_config_is_a_clear_error(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "[network].sndhwm" in proc.stderr and "bad.toml" in proc.stderr
+
+
+def test_curve_daemon_serves_authorised_clients_and_nobody_else(model, context, tmp_path):
+    from daemon.client import Subscriber, load_curve_keys
+    from daemon.security import create_keys
+
+    server_pub, server_secret = create_keys(tmp_path / "keys", "server")
+    _, client_secret = create_keys(tmp_path / "authorized", "client")
+    _, stranger_secret = create_keys(tmp_path / "strangers", "stranger")
+    config = config_for(fast=False, network={"curve": True, "server_secret_key": str(server_secret),
+                                             "authorized_keys": str(tmp_path / "authorized")})
+    with Running(config, model) as daemon:
+        good = Subscriber(daemon.pub_endpoint, ("angles.",), context=context,
+                          curve=load_curve_keys(server_pub, client_secret))
+        bad = Subscriber(daemon.pub_endpoint, ("angles.",), context=context,
+                         curve=load_curve_keys(server_pub, stranger_secret))
+        plain = Subscriber(daemon.pub_endpoint, ("angles.",), context=context)
+        assert good.recv(5.0) is not None
+        time.sleep(1.0)
+        assert bad.recv(0.5) is None and plain.recv(0.5) is None
+        for s in (good, bad, plain):
+            s.close()
