@@ -57,35 +57,60 @@ def _curve(stream: AngleStream, cleaned: AngleStream) -> np.ndarray:
     return back_to_rate(np.stack([cleaned.left, cleaned.right], 1), stream.fps, len(stream))
 
 
-def _write_amc(source: Path, output: Path, asf: str | Path | None, stream: AngleStream,
-               cleaned: AngleStream) -> None:
-    from skeleton.amc import read_amc, write_amc
-    from skeleton.angles import ELBOW_BONE
-    from skeleton.asf import read_asf
+def set_amc_elbows(motion, skeleton, curve: np.ndarray) -> None:
+    """Write a flexion curve ``(n, 2)`` (deg) into the ``rx`` of lradius/rradius, in place.
 
-    skeleton = read_asf(asf or find_asf(source))
-    motion = read_amc(source, skeleton)
-    curve = _curve(stream, cleaned)
+    NaN entries keep the file's values; a frame where the bone was absent gets it back (at rest but
+    for the elbow). Shared by ``mocapfilter clean`` and the ``amc`` plugin.
+    """
+    from skeleton.angles import ELBOW_BONE
+
     for k, side in enumerate(("left", "right")):
         bone = ELBOW_BONE[side]
         if bone not in motion.channels:
             continue
         values = motion.channels[bone]
-        absent = np.isnan(values).all(axis=1)
-        values[absent] = 0.0  # a frame without the bone gets it back, at rest but for the elbow
+        known = np.isfinite(curve[:, k])
+        values[known & np.isnan(values).all(axis=1)] = 0.0
         dof = skeleton.bones[bone].dof
         index = dof.index("rx") if "rx" in dof else 0
-        values[:, index] = np.radians(curve[:, k]) if motion.angle_unit == "rad" else curve[:, k]
+        flexion = curve[known, k]
+        values[known, index] = np.radians(flexion) if motion.angle_unit == "rad" else flexion
+
+
+def set_bvh_elbows(bvh, curve: np.ndarray) -> None:
+    """Write a flexion curve ``(n, 2)`` (deg) into a BVH's elbow joints, in place.
+
+    NaN entries keep the file's values. Shared by ``mocapfilter clean`` and the ``bvh`` plugin.
+    """
+    from skeleton.bvh import find_arm
+    from skeleton.elbow_edit import set_elbow
+
+    for k, side in enumerate(("left", "right")):
+        arm = find_arm(bvh, side)
+        if arm is None:
+            continue
+        cols = bvh.channel_index(arm[1])
+        unknown = ~np.isfinite(curve[:, k])
+        before = bvh.motion[unknown, cols].copy()
+        set_elbow(bvh, side, np.where(unknown, 0.0, curve[:, k]))
+        bvh.motion[unknown, cols] = before
+
+
+def _write_amc(source: Path, output: Path, asf: str | Path | None, stream: AngleStream,
+               cleaned: AngleStream) -> None:
+    from skeleton.amc import read_amc, write_amc
+    from skeleton.asf import read_asf
+
+    skeleton = read_asf(asf or find_asf(source))
+    motion = read_amc(source, skeleton)
+    set_amc_elbows(motion, skeleton, _curve(stream, cleaned))
     write_amc(motion, output)
 
 
 def _write_bvh(source: Path, output: Path, stream: AngleStream, cleaned: AngleStream) -> None:
-    from skeleton.bvh import find_arm, read_bvh, write_bvh
-    from skeleton.elbow_edit import set_elbow
+    from skeleton.bvh import read_bvh, write_bvh
 
     bvh = read_bvh(source)
-    curve = _curve(stream, cleaned)
-    for k, side in enumerate(("left", "right")):
-        if find_arm(bvh, side) is not None:
-            set_elbow(bvh, side, curve[:, k])
+    set_bvh_elbows(bvh, _curve(stream, cleaned))
     write_bvh(bvh, output)

@@ -13,10 +13,9 @@ import logging
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from daemon.plugins.base import CleanTake, Plugin, PluginError, float_option
 from daemon.protocol import TOPIC_CLEAN
+from models.cleanfile import set_amc_elbows
 from skeleton.amc import read_amc, write_amc
 from skeleton.angles import ELBOW_BONE, SIDES
 from skeleton.asf import read_asf
@@ -58,18 +57,7 @@ class AmcPlugin(Plugin):
         if not len(self.take):
             log.warning("amc plugin: no cleaned frames received, %s not written", self.path)
             return
-        curve = self.take.at_source_rate(self.fps, len(self.motion))
-        for k, side in enumerate(SIDES):
-            bone = ELBOW_BONE[side]
-            if bone not in self.motion.channels:
-                continue
-            values = self.motion.channels[bone]
-            known = np.isfinite(curve[:, k])
-            values[known & np.isnan(values).all(axis=1)] = 0.0  # a frame without the bone gets it
-            dof = self.skeleton.bones[bone].dof
-            index = dof.index("rx") if "rx" in dof else 0
-            flexion = curve[known, k]
-            values[known, index] = np.radians(flexion) if self.motion.angle_unit == "rad" else flexion
+        set_amc_elbows(self.motion, self.skeleton, self.take.at_source_rate(self.fps, len(self.motion)))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         write_amc(self.motion, self.path)
         log.info("amc plugin: wrote %s (%d cleaned frames)", self.path, len(self.take))

@@ -17,6 +17,7 @@ import numpy as np
 
 from daemon.plugins.base import CleanTake, Plugin, PluginError, float_option
 from daemon.protocol import TOPIC_CLEAN
+from models.cleanfile import set_bvh_elbows
 from skeleton.angles import SIDES
 from skeleton.bvh import Bvh, find_arm, read_bvh, write_bvh
 from skeleton.elbow_edit import set_elbow
@@ -57,14 +58,7 @@ class BvhPlugin(Plugin):
             log.warning("bvh plugin: no cleaned frames received, %s not written", self.path)
             return
         curve = self.take.at_source_rate(self.fps, len(self.bvh))
-        for k, side in enumerate(SIDES):
-            if side not in self.arms:
-                continue
-            cols = self.bvh.channel_index(self.arms[side][1])
-            unknown = ~np.isfinite(curve[:, k])
-            before = self.bvh.motion[unknown, cols].copy()
-            set_elbow(self.bvh, side, np.where(unknown, 0.0, curve[:, k]))
-            self.bvh.motion[unknown, cols] = before  # untouched where the stream said nothing
+        set_bvh_elbows(self.bvh, curve)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         write_bvh(self.bvh, self.path)
         log.info("bvh plugin: wrote %s (%d cleaned frames)", self.path, len(self.take))
