@@ -36,7 +36,7 @@ class Intrinsics:
         return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]))
 
     def backproject(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Pixels ``(..., 2)`` at depths ``(...)`` (metres along the optical axis) to camera XYZ ``(..., 3)``."""
+        """Pixels ``(..., 2)`` at depths ``(...)`` (metres along the optical axis) to camera XYZ."""
         uv = np.asarray(uv, dtype=float)
         z = np.asarray(z, dtype=float)
         x = (uv[..., 0] - self.cx) * z / self.fx

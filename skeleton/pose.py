@@ -71,7 +71,8 @@ def ssd_anchors(size: int = DET_SIZE, strides: tuple[int, ...] = (8, 16, 32, 32,
         while j < len(strides) and strides[j] == strides[i]:
             j += 1
         cells = math.ceil(size / strides[i])
-        ys, xs = np.meshgrid((np.arange(cells) + 0.5) / cells, (np.arange(cells) + 0.5) / cells, indexing="ij")
+        centres = (np.arange(cells) + 0.5) / cells
+        ys, xs = np.meshgrid(centres, centres, indexing="ij")
         grid = np.stack([xs.ravel(), ys.ravel()], axis=1)
         out.append(np.repeat(grid, per_location * (j - i), axis=0))
         i = j
@@ -79,7 +80,8 @@ def ssd_anchors(size: int = DET_SIZE, strides: tuple[int, ...] = (8, 16, 32, 32,
 
 
 def decode_detections(raw_boxes: np.ndarray, raw_scores: np.ndarray, anchors: np.ndarray,
-                      size: int = DET_SIZE, threshold: float = SCORE_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
+                      size: int = DET_SIZE,
+                      threshold: float = SCORE_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
     """Boxes ``(K, 4)`` as (xmin, ymin, xmax, ymax) plus 4 keypoints ``(K, 4, 2)``, and scores ``(K,)``.
 
     Outputs are offsets in 1/size units from the anchor centre (anchor size 1). Returned coordinates
@@ -107,7 +109,8 @@ def iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
 
 
-def weighted_nms(dets: np.ndarray, scores: np.ndarray, threshold: float = NMS_IOU) -> tuple[np.ndarray, np.ndarray]:
+def weighted_nms(dets: np.ndarray, scores: np.ndarray,
+                 threshold: float = NMS_IOU) -> tuple[np.ndarray, np.ndarray]:
     """MediaPipe's weighted NMS: each cluster (IoU > threshold with its best) becomes the score-weighted
     mean of its members, keeping the best score. Averaging steadies keypoints more than hard NMS."""
     order = np.argsort(-scores, kind="stable")
