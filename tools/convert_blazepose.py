@@ -182,12 +182,14 @@ def canonical_names(model):
     bytes; identical constants are merged) and sort them."""
     import hashlib as _h
 
+    from onnx import numpy_helper
+
     g = model.graph
     rename, keep = {}, {}
     for init in g.initializer:
-        key = _h.sha256(init.data_type.to_bytes(4, "little") + repr(list(init.dims)).encode()
-                        + init.SerializeToString(deterministic=True).replace(
-                            init.name.encode(), b"")).hexdigest()[:20]
+        arr = numpy_helper.to_array(init)
+        key = _h.sha256(f"{init.data_type}|{list(init.dims)}|".encode()
+                        + np.ascontiguousarray(arr).tobytes()).hexdigest()[:20]
         new = f"const_{key}"
         rename[init.name] = new
         if new not in keep:
