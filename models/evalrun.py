@@ -42,7 +42,8 @@ def run_eval(data: str, work: Path, out: Path, seeds: tuple[int, ...], subjects:
     text = format_table(table)
     out.mkdir(parents=True, exist_ok=True)
     (out / "accuracy.json").write_text(json.dumps(to_json(table), indent=1) + "\n")
-    command = f"mocapfilter eval --data {data} --seeds {' '.join(map(str, seeds))}"
+    command = (f"mocapfilter eval --data {data} --seeds {' '.join(map(str, seeds))}"
+               + (f" --kinect {kinect}" if kinect else ""))
     sections = [f"Measured with `{command}`; methods: {', '.join(METHODS)}.", "", text]
     if kinect:
         shipped = {name: load_model(name) for name in available_models()}

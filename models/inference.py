@@ -26,7 +26,7 @@ from models.windows import (
 MODELS_DIR = Path(__file__).resolve().parent / "trained"
 DEFAULT_MODEL = "default"
 FLEXION_RANGE = (0.0, 180.0)  # deg: an elbow cannot bend past straight or fold through itself
-_BATCH = 65536  # rows per onnxruntime call: large enough to amortise the call, small in memory
+_BATCH = 16384  # rows per onnxruntime call: amortises the call, stays in cache (measured best)
 
 
 class ModelError(ValueError):
@@ -43,9 +43,10 @@ def available_models(root: Path = MODELS_DIR) -> list[str]:
 
 def _session(path: Path) -> ort.InferenceSession:
     options = ort.SessionOptions()
-    options.intra_op_num_threads = 1  # tiny graphs: threads cost more than they give
+    options.intra_op_num_threads = 2  # the 2-core target: ~2x on batches, +4 us on a single row
     options.inter_op_num_threads = 1
     options.log_severity_level = 3
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no busy-wait
     return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 

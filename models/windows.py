@@ -44,6 +44,12 @@ def _prev_next_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def bounded_interpolation_windows(raw: np.ndarray, offsets: np.ndarray,
                                   lookahead: int = GAP_LOOKAHEAD, rows: np.ndarray | None = None
                                   ) -> np.ndarray:
+    """See :func:`_bounded`; the windows only."""
+    return _bounded(raw, offsets, lookahead, rows)[0]
+
+
+def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEAD,
+             rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(n,)`` raw -> ``(len(rows), len(offsets))``: samples v + offsets around output frames v.
 
     What a live cleaner can know: for output frame v (computed when frame v + lookahead arrives) a
@@ -52,30 +58,46 @@ def bounded_interpolation_windows(raw: np.ndarray, offsets: np.ndarray,
     there is none before). Only samples from v - reach(offsets) on count (see :func:`reach`), so a
     live cleaner needs a bounded history; with no valid sample in reach at all a sample reads
     NEUTRAL_ANGLE. Samples outside the stream are missing. ``rows`` (default: all frames) selects
-    the output frames, so the streaming cleaner computes one row with this same code.
+    the output frames, so the streaming cleaner computes one row with this same code. Returns the
+    windows and where they hold a known (valid, in-reach) sample.
     """
     x = np.asarray(raw, dtype=np.float64)
     offsets = np.asarray(offsets, dtype=np.int64)
+    step = int(offsets[1] - offsets[0]) if len(offsets) > 1 else 1
+    if len(offsets) > 1 and not np.array_equal(np.diff(offsets), np.full(len(offsets) - 1, step)):
+        raise ValueError("offsets must be evenly spaced")
     n = len(x)
     back = reach(offsets)
     pad = int(max(back, lookahead, np.abs(offsets).max())) + 1
     ext = np.concatenate([np.full(pad, np.nan), x, np.full(pad, np.nan)])
     valid = np.isfinite(ext)
     prev, nxt = _prev_next_valid(valid)
-    frames = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
-    v = frames[:, None] + pad  # output frames, in extended indices
-    s = v + offsets  # sample positions
-    cutoff = np.minimum(v + lookahead, pad + n - 1)
-    p, q = prev[s], nxt[s]
-    has_p, has_q = p >= v - back, q <= cutoff
+    # Per sample (independent of the output frame): the interpolated value and the two holds.
     safe = np.where(valid, ext, 0.0)
-    xp, xq = safe[np.clip(p, 0, None)], safe[np.clip(q, None, len(ext) - 1)]
-    both = has_p & has_q
-    w = np.where(both, (s - p) / np.where(both, np.maximum(q - p, 1), 1), 0.0)
-    out = np.where(both, xp + w * (xq - xp),
-                   np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
-    known = valid[s] & (s >= v - back)
-    return np.where(known, ext[s], out)
+    xp, xq = safe[np.clip(prev, 0, None)], safe[np.clip(nxt, None, len(ext) - 1)]
+    idx = np.arange(len(ext))
+    both = (prev >= 0) & (nxt < len(ext))
+    w = np.where(both, (idx - prev) / np.where(both, np.maximum(nxt - prev, 1), 1), 0.0)
+    interp = xp + w * (xq - xp)
+    frames = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
+    v = frames + pad  # output frames, in extended indices
+    span = int(offsets[-1] - offsets[0]) + 1
+
+    positions = v[:, None] + offsets if rows is not None else None
+
+    def windows(a: np.ndarray) -> np.ndarray:  # a[v + offsets] for every output frame
+        if positions is not None:  # a few rows (live): plain indexing is cheapest
+            return a[positions]
+        view = sliding_window_view(a, span)[pad + offsets[0]:pad + offsets[0] + n]
+        return view[:, ::step]  # all rows: a view, no copy
+
+    cutoff = np.minimum(v + lookahead, pad + n - 1)[:, None]
+    has_p = windows(prev) >= (v - back)[:, None]
+    has_q = windows(nxt) <= cutoff
+    out = np.where(has_p & has_q, windows(interp),
+                   np.where(has_p, windows(xp), np.where(has_q, windows(xq), NEUTRAL_ANGLE)))
+    known = windows(valid) & (windows(idx) >= (v - back)[:, None])
+    return np.where(known, windows(ext), out), known
 
 
 HOLD_FRAMES = 32  # how far before its window a held value may come from (bounds live history)
@@ -102,13 +124,13 @@ def masked_windows(raw: np.ndarray, past: int, future: int = GAP_LOOKAHEAD,
     """
     offsets = masked_offsets(past, future)
     x = np.asarray(raw, dtype=np.float64).reshape(len(raw), 2)
-    frames = np.arange(len(x)) if rows is None else np.asarray(rows, dtype=np.int64)
-    values = np.stack([bounded_interpolation_windows(x[:, k], offsets, future, frames)
-                       for k in range(2)], -1)
-    pos = frames[:, None] + offsets
-    inside = (pos >= 0) & (pos < len(x))
-    missing = ~inside[:, :, None] | np.isnan(x[np.clip(pos, 0, max(len(x) - 1, 0))])
-    return np.concatenate([values, missing.astype(np.float64)], axis=-1)
+    count = len(x) if rows is None else len(rows)
+    out = np.empty((count, len(offsets), 4))
+    for k in range(2):
+        values, known = _bounded(x[:, k], offsets, future, rows)
+        out[:, :, k] = values
+        out[:, :, 2 + k] = ~known  # 1.0 where the sample is missing (or outside the stream)
+    return out
 
 
 def paper_gap_inputs(raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:

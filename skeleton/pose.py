@@ -32,6 +32,7 @@ SCORE_THRESHOLD = 0.5
 NMS_IOU = 0.3
 ROI_SCALE = 1.25
 PRESENCE_THRESHOLD = 0.5
+MIN_ROI_PX = 16.0  # a smaller tracked ROI cannot hold a person; the detector takes over
 
 REPO_MODEL_DIR = Path(__file__).resolve().parents[1] / "models" / "pose"
 SHARED_MODEL_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "models" / "pose"
@@ -269,7 +270,8 @@ class PoseTracker:
             return None
         dets, scores = weighted_nms(dets, scores)
         keypoints = apply_affine(matrix, dets[0, 4:12].reshape(4, 2) * DET_SIZE)
-        return roi_from_points(keypoints[0], keypoints[1]), float(scores[0])
+        roi = roi_from_points(keypoints[0], keypoints[1])
+        return (roi, float(scores[0])) if roi.size >= MIN_ROI_PX else None
 
     def landmarks(self, rgb: np.ndarray, roi: Roi) -> tuple[np.ndarray, np.ndarray, float, np.ndarray | None]:
         """Landmarks (39, 2) image px, visibility (39,), presence, image-space mask for one ROI."""
@@ -323,7 +325,8 @@ class PoseTracker:
                 result = PoseResult(points, vis, presence, mask, detected, roi)
                 break
             roi = None
-        self._roi = roi_from_points(result.landmarks[33], result.landmarks[34]) if result else None
+        nxt = roi_from_points(result.landmarks[33], result.landmarks[34]) if result else None
+        self._roi = nxt if nxt is not None and MIN_ROI_PX <= nxt.size < 1e5 else None  # degenerate: re-detect
         timings["total"] = (time.perf_counter() - t0) * 1000
         self.timings = timings
         return result

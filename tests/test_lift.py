@@ -139,12 +139,15 @@ def test_bonn_elbow_angles_plausible_and_depth_holes_are_gaps() -> None:
         arms = lifter.lift(pose.landmarks, pose.visibility, pose.mask, depth)
         for side, idx in (("left", (11, 13, 15)), ("right", (12, 14, 16))):
             arm = arms[side]
-            depth_ok = all(np.isfinite(joint_depth(depth, pose.landmarks[i], [], pose.mask)[0]) for i in idx)
+            uv = pose.landmarks[list(idx)]
+            near = ([uv[1]], [uv[0], uv[2]], [uv[1]])
+            depth_ok = all(np.isfinite(joint_depth(depth, uv[j], near[j], pose.mask)[0]) for j in range(3))
+            if not depth_ok:  # no valid depth at some joint of this arm: a gap, never a number
+                assert np.isnan(arm.angle) and arm.confidence == 0.0
+                holes += 1
             if np.isfinite(arm.angle):
                 valid.append(arm.angle)
                 assert 0 < arm.confidence <= 1
-            elif not depth_ok:
-                holes += 1
             else:
                 assert arm.confidence == 0.0
         # punch a hole in the depth at the left elbow: that arm must become a gap, not a guess
@@ -154,7 +157,7 @@ def test_bonn_elbow_angles_plausible_and_depth_holes_are_gaps() -> None:
             angle, conf = arm_angles(pose, punched, K, threshold=0.0)["left"]
             assert np.isnan(angle) and conf == 0.0
             checked += 1
-    assert len(valid) >= 30 and checked >= 20
+    assert len(valid) >= 30 and checked >= 20 and holes >= 1
     assert min(valid) >= 0 and max(valid) <= 160
     print(f"bonn: {len(valid)} valid arm angles {min(valid):.1f}-{max(valid):.1f} deg, "
           f"{holes} arms without depth, {checked} punched holes -> NaN")

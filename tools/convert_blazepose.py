@@ -14,11 +14,12 @@ Steps:
  2. replace the detector's DENSIFY ops (sparse fp16 weights) by dense fp16 constants read
     from tf.lite.Interpreter run with BUILTIN_WITHOUT_DEFAULT_DELEGATES;
  3. convert with tf2onnx at opset 17;
- 4. store the (fp16-exact) weights of the ONNX graph as fp16 initializers followed by a Cast
+ 4. canonical initializer names and node order, so that the files are byte-reproducible;
+ 5. store the (fp16-exact) weights of the ONNX graph as fp16 initializers followed by a Cast
     to fp32 (lossless: every such value is checked to round-trip exactly), halving the files;
- 5. check numerically: tflite interpreter vs onnxruntime on real frames and random inputs,
+ 6. check numerically: tflite interpreter vs onnxruntime on real frames and random inputs,
     and against reference ONNX files if given;
- 6. write models/pose/*.onnx, the licence and MODEL_CARD.md.
+ 7. write models/pose/*.onnx, the licence and MODEL_CARD.md.
 """
 from __future__ import annotations
 
@@ -201,6 +202,68 @@ def canonical_names(model):
                 node.input[i] = rename[x]
     del g.initializer[:]
     g.initializer.extend(keep[k] for k in sorted(keep))
+    # node order (among parallel branches) varies too: use the post-order of a depth-first
+    # walk from the graph outputs, visiting each node's inputs in order
+    producer = {o: n for n in g.node for o in n.output if o}
+    order, seen = [], set()
+
+    def visit(n):
+        stack = [(n, 0)]
+        while stack:
+            cur, i = stack.pop()
+            if i == 0:
+                if id(cur) in seen:
+                    continue
+                seen.add(id(cur))
+            ins = [x for x in cur.input if x in producer]
+            if i < len(ins):
+                stack.append((cur, i + 1))
+                nxt = producer[ins[i]]
+                if id(nxt) not in seen:
+                    stack.append((nxt, 0))
+            else:
+                order.append(cur)
+
+    for out in g.output:
+        if out.name in producer:
+            visit(producer[out.name])
+    nodes = [type(n)() for n in order]
+    for dst, src in zip(nodes, order, strict=True):
+        dst.CopyFrom(src)
+    del g.node[:]
+    g.node.extend(nodes)
+    # intermediate values and nodes carry run-dependent "__<counter>" suffixes: drop them and
+    # number duplicates in graph order
+    import re
+
+    fixed = {v.name for v in list(g.input) + list(g.output)} | set(keep)
+    used, vmap = set(fixed), {}
+
+    def uniq(base):
+        name, k = base, 1
+        while name in used:
+            name, k = f"{base}__{k}", k + 1
+        used.add(name)
+        return name
+
+    for node in g.node:
+        for i, x in enumerate(node.output):
+            if x and x not in fixed:
+                vmap[x] = uniq(re.sub(r"__\d+", "", x))
+                node.output[i] = vmap[x]
+        for i, x in enumerate(node.input):
+            if x in vmap:
+                node.input[i] = vmap[x]
+    names = set()
+    for node in g.node:
+        base, name, k = re.sub(r"__\d+", "", node.name), None, 0
+        name = base
+        while name in names:
+            k += 1
+            name = f"{base}__{k}"
+        names.add(name)
+        node.name = name
+    del g.value_info[:]
     return model
 
 
@@ -214,7 +277,7 @@ def ort_session(model_bytes_or_path):
 def run_ort(sess, x):
     name = sess.get_inputs()[0].name
     outs = sess.run(None, {name: x.astype(np.float32)})
-    return {o.name: v for o, v in zip(sess.get_outputs(), outs)}
+    return {o.name: v for o, v in zip(sess.get_outputs(), outs, strict=True)}
 
 
 # --------------------------------------------------------------- check inputs
@@ -338,7 +401,10 @@ def write_card(path, info):
       f"(max abs diff {info['densify_check']}).")
     a(f"3. `tf2onnx.convert.from_tflite(..., opset={OPSET})` (tf2onnx folds the DEQUANTIZE "
       "fp16->fp32 ops into fp32 constants).")
-    a("4. Every fp32 initializer whose values are exactly fp16 is stored as fp16 followed by a "
+    a("4. Byte-reproducible output: initializers are named after their content, and nodes "
+      "are put in a canonical order (depth-first from the outputs) with tf2onnx's run-dependent "
+      "`__<counter>` suffixes removed from names. Graph input/output names are unchanged.")
+    a("5. Every fp32 initializer whose values are exactly fp16 is stored as fp16 followed by a "
       "`Cast` to fp32 (lossless; onnxruntime folds the casts when it loads the model): "
       + ", ".join(f"{k}: {n} tensors" for k, n in info["fp16_tensors"].items())
       + ". Outputs equal those of the plain fp32 conversion exactly (max abs diff "
@@ -364,12 +430,15 @@ def write_card(path, info):
       "kernels (BUILTIN_WITHOUT_DEFAULT_DELEGATES), `tflite-xnnpack` = default interpreter, "
       "`ort` = onnxruntime CPU on the shipped file, `ref-onnx` = a reference conversion of the "
       "same tflite files.\n")
-    a("| model | output | ort vs tflite | ort vs tflite-xnnpack | ort vs ref-onnx |")
-    a("| --- | --- | --- | --- | --- |")
+    a("| model | output | max abs value | ort vs tflite | ort vs tflite-xnnpack | ort vs ref-onnx |")
+    a("| --- | --- | --- | --- | --- | --- |")
     for k, rows in info["checks"].items():
         for o, d in rows.items():
-            a(f"| {k} | `{o}` | {d['tflite']:.3g} | {d['xnnpack']:.3g} | "
+            a(f"| {k} | `{o}` | {d['scale']:.3g} | {d['tflite']:.3g} | {d['xnnpack']:.3g} | "
               + (f"{d['ref']:.3g}" if d.get("ref") is not None else "n/a") + " |")
+    a("\n(`Identity` of the landmark model is in 256-px crop units, so the landmark positions "
+      "agree to the stated number of pixels; `Identity_2` is a segmentation logit map whose "
+      "values reach about a thousand in magnitude.)")
     a("\n## Output files\n")
     for k, s in info["onnx_sha"].items():
         a(f"- `{k}.onnx`: {info['onnx_bytes'][k]:,} bytes, sha256 `{s}`")
@@ -460,6 +529,7 @@ def main(argv=None):
                    "xnnpack": max_abs(o16, run_tflite(it_xnn, x))}
             if sref is not None:
                 cmp["ref"] = max_abs(o16, run_ort(sref, x))
+            cmp["scale"] = {o: float(np.max(np.abs(v))) for o, v in o16.items()}
             for col, dd in cmp.items():
                 for o, v in dd.items():
                     r = rows.setdefault(o, {})
