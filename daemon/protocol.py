@@ -10,11 +10,12 @@ subscriber can detect loss and measure latency. See docs/protocol.md.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass
 from typing import Any
+
+import orjson
 
 SCHEMA_VERSION = 1
 TOPIC_RAW = "angles.raw"  # one per frame as soon as it arrives (NaN -> null)
@@ -57,9 +58,12 @@ def _num(x: float) -> float | None:
 
 
 def encode(topic: str, payload: dict[str, Any]) -> list[bytes]:
-    """``[topic, json]`` frames for a multipart send; adds the schema version."""
-    body = {"schema": SCHEMA_VERSION, **payload}
-    return [topic.encode("ascii"), json.dumps(body, separators=(",", ":"), allow_nan=False).encode()]
+    """``[topic, json]`` frames for a multipart send; adds the schema version.
+
+    orjson: shortest round-trip floats like ``repr``, ~15x faster than the json module, which
+    matters at 20,000 frames/s of replay (it writes non-finite floats as null, as the schema says).
+    """
+    return [topic.encode("ascii"), orjson.dumps({"schema": SCHEMA_VERSION, **payload})]
 
 
 def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
@@ -67,7 +71,10 @@ def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
     if len(frames) != 2:
         raise ValueError(f"expected a 2-part message [topic, json], got {len(frames)} parts")
     topic = frames[0].decode("ascii")
-    payload = json.loads(frames[1].decode("utf-8"))
+    try:
+        payload = orjson.loads(frames[1])
+    except orjson.JSONDecodeError as exc:
+        raise ValueError(f"message on {topic!r} is not JSON: {exc}") from None
     if not isinstance(payload, dict) or payload.get("schema") != SCHEMA_VERSION:
         raise ValueError(f"message on {topic!r} has no schema {SCHEMA_VERSION} JSON object")
     return topic, payload

@@ -33,7 +33,10 @@ from replay.capture import CaptureWriter
 log = logging.getLogger(__name__)
 VERSION = "0.1.0"
 LINGER_MS = 2000  # how long closing sockets may take to get queued messages out
-_BATCH = 512  # frames taken from the queue per turn of the loop
+_BATCH = 64  # queue items taken per turn of the loop
+_CHUNK = 256  # frames per queue item from a fast replay
+_NOBLOCK = int(zmq.NOBLOCK)
+_MORE_NOBLOCK = int(zmq.SNDMORE | zmq.NOBLOCK)
 DRAIN_S = 5.0  # at shutdown, how long to wait for a source thread that does not stop
 
 
@@ -108,8 +111,10 @@ class Daemon:
         self.control_endpoint = self.control.getsockopt_string(zmq.LAST_ENDPOINT)
 
     def _send(self, topic: str, payload: dict[str, Any]) -> None:
-        try:
-            self.pub.send_multipart(protocol.encode(topic, payload), flags=zmq.NOBLOCK)
+        head, body = protocol.encode(topic, payload)
+        try:  # two plain sends with int flags: send_multipart's enum arithmetic costs ~20 % here
+            self.pub.send(head, _MORE_NOBLOCK)
+            self.pub.send(body, _NOBLOCK)
         except zmq.Again:
             self.stats.send_dropped += 1
 
@@ -126,21 +131,34 @@ class Daemon:
             source = self.source_factory()
             self.source_name = source.name
             self.frames.put(("connected", source))
-            for frame in source.frames(self.source_stop):
-                while not self.source_stop.is_set():
-                    try:
-                        self.frames.put((frame, time.time()), timeout=0.1)
+            # A fast replay hands frames over in chunks (one queue operation per chunk); a paced
+            # or live source hands each frame over at once, so nothing waits for company.
+            chunk = _CHUNK if getattr(source, "fast", False) else 1
+            pending: list[tuple[RawFrame, float]] = []
+            try:
+                for frame in source.frames(self.source_stop):
+                    pending.append((frame, time.time()))
+                    if len(pending) >= chunk:
+                        self._hand_over(pending)
+                        pending = []
+                    if self.source_stop.is_set():
                         break
-                    except queue.Full:
-                        continue
-                if self.source_stop.is_set():
-                    break
+            finally:  # frames read before a failure are still cleaned and published
+                self._hand_over(pending)
             self.frames.put(("ended", None))
         except Exception as exc:  # a failing source is an event, not a traceback
             log.debug("source failed", exc_info=True)
             self.frames.put(("failed", f"{type(exc).__name__}: {exc}"))
         finally:
             self.frames.put((_END, None))
+
+    def _hand_over(self, frames: list[tuple[RawFrame, float]]) -> None:
+        while frames and not self.source_stop.is_set():
+            try:
+                self.frames.put(("frames", frames), timeout=0.1)
+                return
+            except queue.Full:
+                continue
 
     # ------------------------------------------------------------------ main loop
 
@@ -186,8 +204,8 @@ class Daemon:
                 break
         batch: list[tuple[RawFrame, float]] = []
         for item, extra in items:
-            if isinstance(item, RawFrame):
-                batch.append((item, extra))
+            if item == "frames":
+                batch.extend(extra)
                 continue
             self._on_frames(batch)
             batch = []
