@@ -38,6 +38,7 @@ _CHUNK = 256  # frames per queue item from a fast replay
 _NOBLOCK = int(zmq.NOBLOCK)
 _MORE_NOBLOCK = int(zmq.SNDMORE | zmq.NOBLOCK)
 DRAIN_S = 5.0  # at shutdown, how long to wait for a source thread that does not stop
+IDLE_WAIT_S = 0.02  # how long the loop waits for frames before it looks at the control socket
 
 
 class Source(Protocol):
@@ -173,7 +174,7 @@ class Daemon:
         self.ready.set()
         try:
             while not self.stop_event.is_set():
-                source_open = self._take_frames(timeout=0.005) and source_open
+                source_open = self._take_frames(timeout=IDLE_WAIT_S) and source_open
                 if not source_open and self.config["daemon"]["exit_on_source_end"]:
                     break
                 while dict(poller.poll(0)).get(self.control):
