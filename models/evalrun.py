@@ -54,9 +54,8 @@ def run_eval(data: str, work: Path, out: Path, seeds: tuple[int, ...], subjects:
     (out / "accuracy.md").write_text("\n".join(sections) + "\n")
     if update_cards:
         for name in available_models():
-            rows = [line for line in text.splitlines()
-                    if line.startswith("|") and (f"| {name} |" in line or "---" in line
-                                                 or "protocol" in line)]
+            first_table = text.split("\n\n")[0].splitlines()
+            rows = first_table[:2] + [line for line in first_table[2:] if f"| {name} |" in line]
             write_card(MODELS_DIR / name, f"Leave-one-subject-out on CMU (`{command}`):\n\n"
                        + "\n".join(rows))
     return "\n".join(sections)
