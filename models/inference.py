@@ -27,6 +27,7 @@ MODELS_DIR = Path(__file__).resolve().parent / "trained"
 DEFAULT_MODEL = "default"
 FLEXION_RANGE = (0.0, 180.0)  # deg: an elbow cannot bend past straight or fold through itself
 _BATCH = 16384  # rows per onnxruntime call: amortises the call, stays in cache (measured best)
+_LIVE_ROWS = 64  # up to this many rows go to the single-threaded session
 
 
 class ModelError(ValueError):
@@ -41,9 +42,29 @@ def available_models(root: Path = MODELS_DIR) -> list[str]:
                   if (p / "gap.onnx").is_file() and (p / "noise.onnx").is_file())
 
 
-def _session(path: Path) -> ort.InferenceSession:
+@dataclass
+class Stage:
+    """One ONNX network with two sessions: 2 threads for batches, 1 for the live path's few rows
+    (a second thread halves batch time but adds wake-up cost to a single row)."""
+
+    batch: ort.InferenceSession
+    live: ort.InferenceSession
+
+    @classmethod
+    def load(cls, path: Path) -> Stage:
+        return cls(_session(path, threads=2), _session(path, threads=1))
+
+    def run(self, x: np.ndarray) -> np.ndarray:
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if len(x) <= _LIVE_ROWS:
+            return self.live.run(None, {"x": x})[0]
+        return np.concatenate([self.batch.run(None, {"x": x[s:s + _BATCH]})[0]
+                               for s in range(0, len(x), _BATCH)])
+
+
+def _session(path: Path, threads: int) -> ort.InferenceSession:
     options = ort.SessionOptions()
-    options.intra_op_num_threads = 2  # the 2-core target: ~2x on batches, +4 us on a single row
+    options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
     options.log_severity_level = 3
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no busy-wait
@@ -57,8 +78,8 @@ class CleaningModel:
     name: str
     kind: str  # "paper" (interpolated strided windows, one elbow per row) or "masked"
     past: int  # masked: frames of history in a gap window
-    gap: ort.InferenceSession
-    noise: ort.InferenceSession
+    gap: Stage
+    noise: Stage
     folder: Path
 
     def gap_inputs(self, raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
@@ -74,7 +95,7 @@ class CleaningModel:
 
     def run_gap(self, inputs: np.ndarray) -> np.ndarray:
         """Gap-stage outputs ``(n, 2)`` for the rows of :meth:`gap_inputs`."""
-        out = _run(self.gap, inputs)
+        out = self.gap.run(inputs)
         if self.kind == "paper":
             return out.reshape(2, -1).T
         return out
@@ -83,9 +104,9 @@ class CleaningModel:
         """Cleaned ``(m, 2)`` for windows ``(m, 9, 2)`` of gap outputs, within FLEXION_RANGE."""
         if self.kind == "paper":
             rows = np.concatenate([gap_out[:, :, 0], gap_out[:, :, 1]])  # (2m, 9)
-            out = _run(self.noise, rows).reshape(2, -1).T
+            out = self.noise.run(rows).reshape(2, -1).T
         else:
-            out = _run(self.noise, gap_out)
+            out = self.noise.run(gap_out)
         return np.clip(out, *FLEXION_RANGE)
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
@@ -97,14 +118,6 @@ class CleaningModel:
         return self.run_noise(noise_windows(g))
 
 
-def _run(session: ort.InferenceSession, x: np.ndarray) -> np.ndarray:
-    x = np.ascontiguousarray(x, dtype=np.float64)
-    if len(x) <= _BATCH:
-        return session.run(None, {"x": x})[0]
-    return np.concatenate([session.run(None, {"x": x[s:s + _BATCH]})[0]
-                           for s in range(0, len(x), _BATCH)])
-
-
 def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR) -> CleaningModel:
     """A shipped model by name (``default``, ``paper``) or a model folder by path."""
     folder = Path(name_or_path)
@@ -114,12 +127,12 @@ def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR
         known = ", ".join(available_models(root)) or "none"
         raise ModelError(f"no model {str(name_or_path)!r}: expected a folder with gap.onnx and "
                          f"noise.onnx (shipped models: {known})")
-    gap = _session(folder / "gap.onnx")
-    meta = gap.get_modelmeta().custom_metadata_map
+    gap = Stage.load(folder / "gap.onnx")
+    meta = gap.live.get_modelmeta().custom_metadata_map
     try:
         kind, past = meta["mocapfilter.kind"], int(meta.get("mocapfilter.past", "0"))
     except (KeyError, ValueError):
         raise ModelError(f"{folder / 'gap.onnx'}: missing mocapfilter metadata "
                          f"(got {json.dumps(meta)})") from None
     return CleaningModel(meta.get("mocapfilter.name", folder.name), kind, past, gap,
-                         _session(folder / "noise.onnx"), folder)
+                         Stage.load(folder / "noise.onnx"), folder)

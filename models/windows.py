@@ -72,6 +72,9 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
     ext = np.concatenate([np.full(pad, np.nan), x, np.full(pad, np.nan)])
     valid = np.isfinite(ext)
     prev, nxt = _prev_next_valid(valid)
+    if rows is not None:
+        return _bounded_rows(ext, valid, prev, nxt, np.asarray(rows, dtype=np.int64) + pad,
+                             offsets, lookahead, back, pad + n - 1)
     # Per sample (independent of the output frame): the interpolated value and the two holds.
     safe = np.where(valid, ext, 0.0)
     xp, xq = safe[np.clip(prev, 0, None)], safe[np.clip(nxt, None, len(ext) - 1)]
@@ -83,13 +86,10 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
     v = frames + pad  # output frames, in extended indices
     span = int(offsets[-1] - offsets[0]) + 1
 
-    positions = v[:, None] + offsets if rows is not None else None
 
-    def windows(a: np.ndarray) -> np.ndarray:  # a[v + offsets] for every output frame
-        if positions is not None:  # a few rows (live): plain indexing is cheapest
-            return a[positions]
+    def windows(a: np.ndarray) -> np.ndarray:  # a[v + offsets] for every output frame, as views
         view = sliding_window_view(a, span)[pad + offsets[0]:pad + offsets[0] + n]
-        return view[:, ::step]  # all rows: a view, no copy
+        return view[:, ::step]
 
     cutoff = np.minimum(v + lookahead, pad + n - 1)[:, None]
     has_p = windows(prev) >= (v - back)[:, None]
@@ -98,6 +98,25 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
                    np.where(has_p, windows(xp), np.where(has_q, windows(xq), NEUTRAL_ANGLE)))
     known = windows(valid) & (windows(idx) >= (v - back)[:, None])
     return np.where(known, windows(ext), out), known
+
+
+def _bounded_rows(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,
+                  v: np.ndarray, offsets: np.ndarray, lookahead: int, back: int, last: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_bounded` for a few output frames ``v`` (extended indices): the same arithmetic,
+    evaluated only at their samples (the live path, one row per frame)."""
+    s = v[:, None] + offsets
+    p, q = prev[s], nxt[s]
+    lower = (v - back)[:, None]
+    has_p, has_q = p >= lower, q <= np.minimum(v + lookahead, last)[:, None]
+    safe = np.where(valid, ext, 0.0)
+    xp, xq = safe[np.clip(p, 0, None)], safe[np.clip(q, None, len(ext) - 1)]
+    both = (p >= 0) & (q < len(ext))
+    w = np.where(both, (s - p) / np.where(both, np.maximum(q - p, 1), 1), 0.0)
+    interp = xp + w * (xq - xp)
+    out = np.where(has_p & has_q, interp, np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
+    known = valid[s] & (s >= lower)
+    return np.where(known, ext[s], out), known
 
 
 HOLD_FRAMES = 32  # how far before its window a held value may come from (bounds live history)
