@@ -13,8 +13,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from daemon.plugins.base import CleanTake, Plugin, PluginError, float_option
-from daemon.protocol import TOPIC_CLEAN
+from daemon.plugins.base import PluginError, TakePlugin, float_option
 from models.cleanfile import set_amc_elbows
 from skeleton.amc import read_amc, write_amc
 from skeleton.angles import ELBOW_BONE, SIDES
@@ -25,7 +24,7 @@ from skeleton.sources import find_asf
 log = logging.getLogger(__name__)
 
 
-class AmcPlugin(Plugin):
+class AmcPlugin(TakePlugin):
     name = "amc"
 
     def __init__(self, source: str | None = None, asf: str | None = None, fps: Any = None,
@@ -47,16 +46,8 @@ class AmcPlugin(Plugin):
         if not any(ELBOW_BONE[side] in self.motion.channels for side in SIDES):
             raise PluginError(f"{self.source} has no elbow bones ({', '.join(ELBOW_BONE.values())})")
         self.path = Path(path) if path else Path(f"{self.source.stem}_clean.amc")
-        self.take = CleanTake()
 
-    def handle(self, topic: str, payload: dict[str, Any]) -> None:
-        if topic == TOPIC_CLEAN:
-            self.take.add(payload)
-
-    def close(self) -> None:
-        if not len(self.take):
-            log.warning("amc plugin: no cleaned frames received, %s not written", self.path)
-            return
+    def write(self) -> None:
         set_amc_elbows(self.motion, self.skeleton, self.take.at_source_rate(self.fps, len(self.motion)))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         write_amc(self.motion, self.path)

@@ -9,6 +9,7 @@ once at the end (Ctrl-C, the stream ending, or an error), so files written at cl
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Iterable
 from typing import Any
@@ -16,6 +17,8 @@ from typing import Any
 import numpy as np
 
 from daemon.protocol import TOPIC_CLEAN
+
+log = logging.getLogger(__name__)
 
 
 class PluginError(ValueError):
@@ -143,3 +146,30 @@ class CleanTake:
 
         grid = len(resampled_times(n, fps, PIPELINE_FPS))
         return back_to_rate(self.cleaned(grid), fps, n)
+
+
+class TakePlugin(Plugin):
+    """A plugin that keeps the session's cleaned frames and writes one file at close.
+
+    Subclasses set ``self.path`` and implement :meth:`write`; with no frame received nothing is
+    written (and the log says so), so a listener started too late never clobbers a file.
+    """
+
+    path: Any = None
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__(**options)
+        self.take = CleanTake()
+
+    def handle(self, topic: str, payload: dict[str, Any]) -> None:
+        if topic == TOPIC_CLEAN:
+            self.take.add(payload)
+
+    def close(self) -> None:
+        if not len(self.take):
+            log.warning("%s plugin: no cleaned frames received, %s not written", self.name, self.path)
+            return
+        self.write()
+
+    def write(self) -> None:
+        raise NotImplementedError

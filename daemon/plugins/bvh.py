@@ -15,8 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from daemon.plugins.base import CleanTake, Plugin, PluginError, float_option
-from daemon.protocol import TOPIC_CLEAN
+from daemon.plugins.base import PluginError, TakePlugin, float_option
 from models.cleanfile import set_bvh_elbows
 from skeleton.angles import SIDES
 from skeleton.bvh import Bvh, find_arm, read_bvh, write_bvh
@@ -25,7 +24,7 @@ from skeleton.elbow_edit import set_elbow
 log = logging.getLogger(__name__)
 
 
-class BvhPlugin(Plugin):
+class BvhPlugin(TakePlugin):
     name = "bvh"
 
     def __init__(self, source: str | None = None, fps: Any = None, path: str | None = None,
@@ -47,16 +46,8 @@ class BvhPlugin(Plugin):
             except ValueError as exc:
                 raise PluginError(f"{self.source}: {exc}") from None
         self.path = Path(path) if path else Path(f"{self.source.stem}_clean.bvh")
-        self.take = CleanTake()
 
-    def handle(self, topic: str, payload: dict[str, Any]) -> None:
-        if topic == TOPIC_CLEAN:
-            self.take.add(payload)
-
-    def close(self) -> None:
-        if not len(self.take):
-            log.warning("bvh plugin: no cleaned frames received, %s not written", self.path)
-            return
+    def write(self) -> None:
         curve = self.take.at_source_rate(self.fps, len(self.bvh))
         set_bvh_elbows(self.bvh, curve)
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -13,30 +13,21 @@ from typing import Any
 
 import numpy as np
 
-from daemon.plugins.base import CleanTake, Plugin, int_option
-from daemon.protocol import TOPIC_CLEAN
+from daemon.plugins.base import TakePlugin, int_option
 from models.plot import Curve, plot_panels
 
 log = logging.getLogger(__name__)
 
 
-class PlotPlugin(Plugin):
+class PlotPlugin(TakePlugin):
     name = "plot"
 
     def __init__(self, path: str = "angles.png", width: Any = 1000, **options: Any) -> None:
         super().__init__(**options)
         self.path = Path(path)
         self.width = int_option("width", width, minimum=200)
-        self.take = CleanTake()
 
-    def handle(self, topic: str, payload: dict[str, Any]) -> None:
-        if topic == TOPIC_CLEAN:
-            self.take.add(payload)
-
-    def close(self) -> None:
-        if not len(self.take):
-            log.warning("plot plugin: no cleaned frames received, %s not written", self.path)
-            return
+    def write(self) -> None:
         got = self.take.received()
         # Put lost seqs back as NaN so lines break there instead of bridging the loss.
         seq = np.arange(got["seq"][0], got["seq"][-1] + 1)
