@@ -31,7 +31,7 @@ class Key:
     choices: tuple[str, ...] | None = None
 
 
-SOURCE_KINDS = ("replay",)  # the depthai camera source joins here when it lands
+SOURCE_KINDS = ("replay", "camera")
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "stream": {
@@ -50,6 +50,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "loop": Key(bool, False, "replay: start again at the end"),
         "asf": Key(str, "", "replay of an AMC: its skeleton (empty: the .asf beside it)"),
         "source_fps": Key(float, 0.0, "replay of an AMC: its rate (0: from the CMU index)", 0.0, 1000.0),
+    },
+    "camera": {
+        "fps": Key(float, 30.0, "camera frame rate", 1.0, 60.0),
+        "width": Key(int, 640, "colour (and aligned depth) width in pixels", 160, 1920),
+        "height": Key(int, 480, "colour (and aligned depth) height in pixels", 120, 1080),
+        "min_confidence": Key(float, 0.5, "per-arm confidence below which the raw angle is missing",
+                              0.0, 1.0),
+        "device_timeout_ms": Key(int, 1000, "how long to look for a device", 100, 60000),
     },
     "network": {
         "pub": Key(str, "tcp://127.0.0.1:5560", "PUB endpoint (loopback only by default)"),

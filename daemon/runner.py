@@ -16,6 +16,16 @@ log = logging.getLogger(__name__)
 def source_factory(config: dict) -> Callable[[], Source]:
     """A function that opens the configured source (called in the source thread)."""
     src = config["source"]
+    if src["kind"] == "camera":
+        cam = config["camera"]
+
+        def open_camera() -> Source:
+            from daemon.camera import CameraSource  # depthai is only imported when used
+
+            return CameraSource(fps=cam["fps"], width=cam["width"], height=cam["height"],
+                                threshold=cam["min_confidence"],
+                                device_timeout_ms=cam["device_timeout_ms"])
+        return open_camera
 
     def open_replay() -> Source:
         from replay.source import ReplaySource

@@ -205,3 +205,17 @@ def test_curve_daemon_serves_authorised_clients_and_nobody_else(model, context, 
         assert bad.recv(0.5) is None and plain.recv(0.5) is None
         for s in (good, bad, plain):
             s.close()
+
+
+def test_camera_source_without_a_device_is_an_event_and_the_daemon_keeps_serving(model, context):
+    import depthai as dai
+
+    if dai.Device.getAllAvailableDevices():
+        pytest.skip("a camera is connected: the no-device path cannot be shown")
+    config = config_for(source={"kind": "camera"}, camera={"device_timeout_ms": 300})
+    with Running(config, model) as daemon:
+        deadline = time.monotonic() + 15
+        while daemon.state != "failed" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        status = request(context, daemon.control_endpoint, {"cmd": "status"})
+        assert status["ok"] and status["source"]["state"] == "failed"
