@@ -210,10 +210,9 @@ class Daemon:
                 continue
             self._on_frames(batch)
             batch = []
-            if item == "connected":
-                self.state = "running"
+            if item == "connected":  # the source object exists; it counts as connected at its
+                self.state = "opening"  # first frame (a camera may still fail to open)
                 self.pipeline = Pipeline(self.model, self.config["stream"]["fps"], extra.source_fps)
-                self.event("source.connected", extra.name)
             elif item in ("ended", "failed"):
                 self._finish_pipeline()
                 self.state = item
@@ -227,6 +226,9 @@ class Daemon:
         """Publish each frame raw as it is, then clean them all in one pass."""
         if not batch:
             return
+        if self.state == "opening":
+            self.state = "running"
+            self.event("source.connected", self.source_name)
         now = time.monotonic()
         for frame, _ in batch:
             self._send(protocol.TOPIC_RAW, protocol.raw_payload(frame))
