@@ -65,7 +65,3 @@ def load_takes(data_dir: str | Path, subjects: list[str] | None = None) -> list[
                               np.stack([angles["left"], angles["right"]], axis=1),
                               descriptions.get((int(subject), int(trial)), "")))
     return takes
-
-
-def subjects_of(takes: list[Take]) -> list[str]:
-    return sorted({t.subject for t in takes})

@@ -162,8 +162,3 @@ def paper_gap_inputs(raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndar
     left = bounded_interpolation_windows(raw[:, 0], PAPER_OFFSETS, rows=rows)
     right = bounded_interpolation_windows(raw[:, 1], PAPER_OFFSETS, rows=rows)
     return np.stack([np.concatenate([left, right], 1), np.concatenate([right, left], 1)])
-
-
-def interior(n: int, margin: int) -> slice:
-    """Frames at least ``margin`` from both ends: the paper trains only on these (16 and 20)."""
-    return slice(margin, max(margin, n - margin))
