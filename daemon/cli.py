@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import sys
 from collections.abc import Sequence
@@ -62,12 +63,19 @@ def cmd_clean(args: argparse.Namespace, config: dict) -> int:
     return 0
 
 
-def cmd_train(args: argparse.Namespace, config: dict) -> int:
+def _from_train_extra(module: str, name: str, command: str):
+    """``module.name``, or None (said on stderr) when the training extra (torch) is missing."""
     try:
-        from models.trainrun import train_and_save
+        return getattr(importlib.import_module(module), name)
     except ImportError as exc:
-        print(f"mocapfilter train needs the training extra (pip install -e '.[train]'): {exc}",
+        print(f"mocapfilter {command} needs the training extra (pip install -e '.[train]'): {exc}",
               file=sys.stderr)
+        return None
+
+
+def cmd_train(args: argparse.Namespace, config: dict) -> int:
+    train_and_save = _from_train_extra("models.trainrun", "train_and_save", "train")
+    if train_and_save is None:
         return 1
     names = ("paper", "default") if args.model == "all" else (args.model,)
     for name in names:
@@ -78,11 +86,8 @@ def cmd_train(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_eval(args: argparse.Namespace, config: dict) -> int:
-    try:
-        from models.evalrun import run_eval
-    except ImportError as exc:
-        print(f"mocapfilter eval needs the training extra (pip install -e '.[train]'): {exc}",
-              file=sys.stderr)
+    run_eval = _from_train_extra("models.evalrun", "run_eval", "eval")
+    if run_eval is None:
         return 1
     print(run_eval(args.data, Path(args.work), Path(args.out), tuple(args.seeds), args.subjects,
                    kinect=args.kinect, update_cards=args.update_cards, quick=args.quick))

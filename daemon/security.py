@@ -28,26 +28,25 @@ def start_authenticator(context: zmq.Context, authorized_keys: str | Path) -> Th
     return auth
 
 
+def _key_pair(path: str | Path) -> tuple[bytes, bytes]:
+    """(public, secret) from a ``.key_secret`` file; a public-only file is a clear error."""
+    public, secret = zmq.auth.load_certificate(str(path))
+    if secret is None:
+        raise ValueError(f"{path} holds no secret key (use the .key_secret file)")
+    return public, secret
+
+
 def make_server(socket: zmq.Socket, secret_key_file: str | Path) -> None:
     """Turn ``socket`` into a CurveZMQ server with the daemon's key pair."""
     path = Path(secret_key_file)
     if not path.is_file():
         raise FileNotFoundError(f"[network].server_secret_key: no file {path}")
-    public, secret = zmq.auth.load_certificate(str(path))
-    if secret is None:
-        raise ValueError(f"{path} holds no secret key (use the .key_secret file)")
-    socket.curve_secretkey = secret
-    socket.curve_publickey = public
+    socket.curve_publickey, socket.curve_secretkey = _key_pair(path)
     socket.curve_server = True
 
 
 def make_client(socket: zmq.Socket, server_public_file: str | Path,
                 client_secret_file: str | Path) -> None:
     """Turn ``socket`` into a CurveZMQ client of the server whose public key file is given."""
-    server_public, _ = zmq.auth.load_certificate(str(server_public_file))
-    public, secret = zmq.auth.load_certificate(str(client_secret_file))
-    if secret is None:
-        raise ValueError(f"{client_secret_file} holds no secret key (use the .key_secret file)")
-    socket.curve_serverkey = server_public
-    socket.curve_publickey = public
-    socket.curve_secretkey = secret
+    socket.curve_serverkey, _ = zmq.auth.load_certificate(str(server_public_file))
+    socket.curve_publickey, socket.curve_secretkey = _key_pair(client_secret_file)

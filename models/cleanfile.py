@@ -17,13 +17,13 @@ from skeleton.resample import PIPELINE_FPS, resample
 from skeleton.sources import detect_kind, find_asf, native_stream, to_rate
 
 
-def clean_stream(model: CleaningModel, stream: AngleStream) -> tuple[AngleStream, np.ndarray]:
-    """The cleaned stream on the 30-fps grid, and the raw ``(n, 2)`` it was cleaned from."""
+def clean_stream(model: CleaningModel, stream: AngleStream) -> AngleStream:
+    """The cleaned stream on the 30-fps grid."""
     grid = to_rate(stream, PIPELINE_FPS)
     raw = np.stack([grid.left, grid.right], axis=1)
     cleaned = model.clean(raw).astype(float) if len(raw) else np.zeros((0, 2))
     out = AngleStream(grid.frame, grid.time, cleaned[:, 0], cleaned[:, 1], PIPELINE_FPS)
-    return out, raw
+    return out
 
 
 def back_to_rate(cleaned30: np.ndarray, fps: float, n: int) -> np.ndarray:
@@ -43,7 +43,7 @@ def clean_file(model: CleaningModel, source: str | Path, output: str | Path,
     source = Path(source)
     kind = kind or detect_kind(source)
     stream = native_stream(source, asf=asf, fps=fps, kind=kind)
-    cleaned, _ = clean_stream(model, stream)
+    cleaned = clean_stream(model, stream)
     if kind in ("angles", "kinect"):
         write_angle_csv(cleaned, output)
     elif kind == "amc":

@@ -194,16 +194,11 @@ def kinect_report(kinect_dir: str | Path, models: dict[str, CleaningModel],
                   plot_dir: Path | None = None) -> str:
     """Clean the real Kinect elbow curves: smoothness (vs the raw input) and range of motion kept."""
     from models.plot import Curve, plot_panels
-    from skeleton.anglestream import AngleStream
-    from skeleton.kinect import kinect_elbows, read_kinect_csv
-    from skeleton.sources import to_rate
+    from skeleton.sources import native_stream, to_rate
 
     lines = ["| file | method | smoothness vs raw | range of motion kept (L / R) |", "|---|---|---:|---:|"]
     for path in sorted(Path(kinect_dir).glob("*.csv")):
-        rec = read_kinect_csv(path)
-        angles = kinect_elbows(rec)
-        frame = np.rint(rec.time * rec.fps).astype(np.int64)
-        stream = to_rate(AngleStream(frame, rec.time, angles["left"], angles["right"], rec.fps), 30.0)
+        stream = to_rate(native_stream(path, kind="kinect"), 30.0)
         raw = np.stack([stream.left, stream.right], 1)
         filled = baselines.linear_interpolation(raw)
         rom_raw = range_of_motion(filled)

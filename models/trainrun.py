@@ -25,7 +25,6 @@ def train_config(seed: int = 0, quick: bool = False) -> TrainConfig:
 def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 0,
                    quick: bool = False, command: str = "", progress: bool = True) -> Path:
     """Train model ``name`` ("paper" or "default") on every take under ``data``; write ``folder``."""
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     cfg = train_config(seed, quick)
     takes = load_takes(data)
     if not takes:
