@@ -39,6 +39,18 @@ class RawFrame:
 
 
 @dataclass(frozen=True)
+class SourceEvent:
+    """Something a source tells the daemon between frames (``source.lost``, ``source.reconnected``).
+
+    A source yields it from ``frames()`` in line with its frames; the daemon publishes it on the
+    event topic and keeps the source's state for the heartbeat.
+    """
+
+    name: str
+    detail: str = ""
+
+
+@dataclass(frozen=True)
 class CleanFrame:
     """The cleaned output for one frame on the daemon's uniform 30-fps grid."""
 

@@ -24,7 +24,7 @@ import zmq
 from daemon import protocol
 from daemon.control import RequestError, handle
 from daemon.pipeline import Pipeline
-from daemon.protocol import CleanFrame, RawFrame
+from daemon.protocol import CleanFrame, RawFrame, SourceEvent
 from daemon.security import make_server, start_authenticator
 from models.inference import CleaningModel
 from models.windows import GAP_LOOKAHEAD, LATENCY, PAPER_STRIDE
@@ -47,7 +47,7 @@ class Source(Protocol):
     name: str
     source_fps: float
 
-    def frames(self, stop: threading.Event) -> Iterator[RawFrame]: ...
+    def frames(self, stop: threading.Event) -> Iterator[RawFrame | SourceEvent]: ...
 
 
 @dataclass
@@ -68,6 +68,7 @@ class Stats:
 
 
 _END = object()
+SOURCE_STATES = {"source.lost": "lost", "source.reconnected": "running"}  # event -> heartbeat state
 
 
 class Daemon:
@@ -138,6 +139,11 @@ class Daemon:
             pending: list[tuple[RawFrame, float]] = []
             try:
                 for frame in source.frames(self.source_stop):
+                    if isinstance(frame, SourceEvent):  # in line with the frames around it
+                        self._hand_over(pending)
+                        pending = []
+                        self.frames.put(("event", frame))
+                        continue
                     pending.append((frame, time.time()))
                     if len(pending) >= chunk:
                         self._hand_over(pending)
@@ -213,6 +219,9 @@ class Daemon:
             if item == "connected":  # the source object exists; it counts as connected at its
                 self.state = "opening"  # first frame (a camera may still fail to open)
                 self.pipeline = Pipeline(self.model, self.config["stream"]["fps"], extra.source_fps)
+            elif item == "event":
+                self.state = SOURCE_STATES.get(extra.name, self.state)
+                self.event(extra.name, extra.detail or self.source_name)
             elif item in ("ended", "failed"):
                 self._finish_pipeline()
                 self.state = item

@@ -219,3 +219,41 @@ def test_camera_source_without_a_device_is_an_event_and_the_daemon_keeps_serving
             time.sleep(0.05)
         status = request(context, daemon.control_endpoint, {"cmd": "status"})
         assert status["ok"] and status["source"]["state"] == "failed"
+
+
+class _FlakySource:
+    """A source that loses its device mid-take and gets it back (what CameraSource yields)."""
+
+    name, source_fps, fast = "flaky", 30.0, True
+
+    def __init__(self, gate: threading.Event) -> None:
+        self.gate = gate
+
+    def frames(self, stop):
+        from daemon.protocol import RawFrame, SourceEvent
+
+        self.gate.wait(5)
+        for i in range(40):
+            yield RawFrame(i, i / 30, 40.0, 50.0)
+        yield SourceEvent("source.lost", "flaky: unplugged")
+        yield SourceEvent("source.reconnected", "flaky")
+        for i in range(60, 100):  # the frames the device missed become missing samples
+            yield RawFrame(i, i / 30, 40.0, 50.0)
+
+
+def test_source_events_are_published_in_line_with_the_frames(model, context):
+    gate = threading.Event()
+    with Running(config_for(), model, lambda: _FlakySource(gate)) as daemon:
+        sub = Collector(context, daemon.pub_endpoint)
+        time.sleep(0.3)
+        gate.set()
+        assert sub.wait_for(ended)
+        sub.close()
+    events = [p["event"] for p in sub.of(TOPIC_EVENT)]
+    assert events == ["source.connected", "source.lost", "source.reconnected", "source.ended"]
+    lost = next(p for p in sub.of(TOPIC_EVENT) if p["event"] == "source.lost")
+    assert lost["seq"] == 39 and lost["detail"] == "flaky: unplugged"
+    clean = sub.of(TOPIC_CLEAN)
+    assert [p["seq"] for p in clean] == list(range(100))
+    assert all(p["left"]["filled"] for p in clean[40:60])
+    assert not any(p["left"]["filled"] for p in clean[:40] + clean[60:])
