@@ -22,14 +22,15 @@ import logging  # noqa: E402
 import math  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
-from collections.abc import Iterator  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
+from dataclasses import dataclass, replace  # noqa: E402
 from datetime import timedelta  # noqa: E402
-from typing import Any, NamedTuple  # noqa: E402
+from typing import Any, NamedTuple, Protocol  # noqa: E402
 
 import depthai as dai  # noqa: E402
 import numpy as np  # noqa: E402
 
-from daemon.protocol import RawFrame  # noqa: E402
+from daemon.protocol import RawFrame, SourceEvent  # noqa: E402
 from skeleton.lift import ArmLifter, Intrinsics, arm_angles  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -39,11 +40,17 @@ DEPTH = "depth"
 OAK_DEPTH_SCALE_M = 0.001  # StereoDepth's depth output is uint16 millimetres
 DEVICE_TIMEOUT_MS = 1000
 QUEUE_POLL = timedelta(milliseconds=200)  # how often the frame loop looks at the stop event
+RECONNECT_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)  # waits between reopen attempts; the last repeats
+END = object()  # Graph.next_group: the recording is over (a device never ends by itself)
 NAN = float("nan")
 
 
 class CameraError(RuntimeError):
     """The camera cannot be used (none connected, or it went away)."""
+
+
+class CameraLost(CameraError):
+    """The device went away mid-session (unplugged, USB reset): the source reopens it."""
 
 
 class FrameAngles(NamedTuple):
@@ -99,6 +106,7 @@ class PairConsumer:
         self.lifter = lifter if lifter is not None else ArmLifter(intrinsics)
         self.depth_scale_m = depth_scale_m
         self.failures = 0
+        self.images: tuple[np.ndarray, np.ndarray] | None = None  # the last pair's (BGR, depth)
         self._last_seq = -1
         self._last_time = NAN
 
@@ -118,9 +126,11 @@ class PairConsumer:
         except Exception:  # noqa: BLE001 - must not raise into depthai
             seq, stamp = self._last_seq + 1, time.monotonic()
         self._last_seq, self._last_time = seq, stamp
+        self.images = None
         try:
             rgb = group[RGB].getCvFrame()
             depth = group[DEPTH].getFrame()
+            self.images = (rgb, depth)
             angles = angles_from_pair(rgb, depth, self.depth_scale_m, self.intrinsics, self.tracker,
                                       self.lifter, self.threshold)
         except Exception as exc:  # noqa: BLE001 - a bad frame is a missing sample, never a crash
@@ -155,6 +165,140 @@ def build_camera_pipeline(pipeline: dai.Pipeline, fps: float, width: int, height
     return sync.out.createOutputQueue(maxSize=4, blocking=False)
 
 
+class Graph(Protocol):
+    """An open producer of synced colour + depth ``MessageGroup``s: the OAK device, or a recorded
+    session played through a host-side ``Sync`` (replay/session_source.py)."""
+
+    name: str
+    intrinsics: Intrinsics
+    depth_scale_m: float
+
+    def next_group(self, timeout: timedelta) -> Any:
+        """A MessageGroup, None when nothing came within ``timeout``, or :data:`END`.
+
+        Raises :class:`CameraLost` when the device went away."""
+        ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class ContinuousClock:
+    """One unbroken (seq, time) line across reopenings of a device whose counters restart.
+
+    After a reconnection the first frame is placed as many frame periods after the last one as the
+    wall clock says the device was away, so the gap reaches the cleaner as missing samples.
+    """
+
+    fps: float
+    _offset: tuple[int, float] = (0, 0.0)
+    _last: tuple[int, float, float] | None = None  # (seq, time, wall) of the last frame out
+    _reopened: bool = False
+
+    def reopened(self) -> None:
+        self._reopened = True
+
+    def place(self, seq: int, capture_time: float, wall: float) -> tuple[int, float]:
+        if self._reopened and self._last is not None:
+            last_seq, last_time, last_wall = self._last
+            periods = max(1, round((wall - last_wall) * self.fps))
+            self._offset = (last_seq + periods - seq, last_time + periods / self.fps - capture_time)
+        self._reopened = False
+        out = (seq + self._offset[0], capture_time + self._offset[1])
+        self._last = (*out, wall)
+        return out
+
+
+FrameTap = Callable[[RawFrame, "np.ndarray | None", "np.ndarray | None", Graph], None]
+"""Called with each frame, its colour and depth images (None when unreadable) and the open graph."""
+
+
+class GraphSource:
+    """The daemon's ``Source`` for colour + depth: pose, lift and angles on every synced pair.
+
+    The same loop serves the live OAK camera and recorded sessions. A device that goes away is a
+    ``source.lost`` event, reopened with backoff (:data:`RECONNECT_BACKOFF_S`) until it is back
+    (``source.reconnected``); the frames it missed become missing samples. ``tap`` sees every frame
+    with its images (the recorder); ``loop`` replays a recording again and again as one take.
+    """
+
+    fast = False  # hand each frame to the daemon as it comes (pose sets the pace, not chunking)
+
+    def __init__(self, open_graph: Callable[[], Graph], name: str, fps: float, threshold: float = 0.5,
+                 model_dir: str | None = None, tap: FrameTap | None = None, loop: bool = False,
+                 reconnect: bool = True, backoff_s: tuple[float, ...] = RECONNECT_BACKOFF_S,
+                 gate: threading.Event | None = None) -> None:
+        self.open_graph, self.name, self.source_fps = open_graph, name, float(fps)
+        self.gate = gate  # when given, opening waits for it (subscribers connect first)
+        self.threshold, self.model_dir, self.tap, self.loop = float(threshold), model_dir, tap, loop
+        self.reconnect, self.backoff_s = reconnect, backoff_s
+        self.consumer: PairConsumer | None = None
+
+    def _reopen(self, stop: threading.Event) -> Graph | None:
+        """Try again and again (waiting per ``backoff_s``) until the graph opens or ``stop``."""
+        for attempt in range(1 << 30):
+            if stop.wait(self.backoff_s[min(attempt, len(self.backoff_s) - 1)]):
+                return None
+            try:
+                return self.open_graph()
+            except CameraError as exc:
+                log.info("%s: reopen attempt %d failed: %s", self.name, attempt + 1, exc)
+        return None
+
+    def frames(self, stop: threading.Event) -> Iterator[RawFrame | SourceEvent]:
+        """Open the graph (a failure to open raises), then frames until ``stop`` or the end."""
+        from skeleton.pose import PoseTracker  # onnxruntime is only loaded when a camera is used
+
+        while self.gate is not None and not self.gate.wait(0.05):
+            if stop.is_set():
+                return
+        graph: Graph | None = self.open_graph()
+        tracker = PoseTracker(model_dir=self.model_dir)
+        clock = ContinuousClock(self.source_fps)
+        try:
+            while graph is not None and not stop.is_set():
+                consumer = self.consumer = PairConsumer(graph.intrinsics, tracker,
+                                                        threshold=self.threshold,
+                                                        depth_scale_m=graph.depth_scale_m)
+                try:
+                    while not stop.is_set():
+                        group = graph.next_group(QUEUE_POLL)
+                        if group is None:
+                            continue
+                        if group is END:
+                            break
+                        frame = consumer(group)
+                        seq, stamp = clock.place(frame.seq, frame.capture_time, time.monotonic())
+                        frame = replace(frame, seq=seq, capture_time=stamp)
+                        if self.tap is not None:
+                            rgb, depth = consumer.images or (None, None)
+                            self.tap(frame, rgb, depth, graph)
+                        yield frame
+                    if stop.is_set():
+                        return
+                except CameraLost as exc:
+                    graph.close()
+                    graph = None
+                    if not self.reconnect:
+                        raise
+                    yield SourceEvent("source.lost", f"{self.name}: {exc}")
+                    graph = self._reopen(stop)
+                    if graph is not None:
+                        tracker.reset()
+                        clock.reopened()
+                        yield SourceEvent("source.reconnected", self.name)
+                    continue
+                graph.close()  # the recording ended
+                graph = None
+                if self.loop:
+                    graph = self.open_graph()
+                    clock.reopened()
+                    tracker.reset()
+        finally:
+            if graph is not None:
+                graph.close()
+
+
 def _open_pipeline() -> dai.Pipeline:
     try:
         return dai.Pipeline()
@@ -163,40 +307,54 @@ def _open_pipeline() -> dai.Pipeline:
                           ) from None
 
 
-class CameraSource:
-    """The daemon's ``Source`` for a live OAK camera (colour + stereo depth aligned to colour)."""
+class DeviceGraph:
+    """The live OAK camera: the device graph started, intrinsics read from its calibration."""
 
     name = "oak"
 
+    def __init__(self, fps: float, width: int, height: int) -> None:
+        self.pipeline = _open_pipeline()
+        try:
+            self.queue = build_camera_pipeline(self.pipeline, fps, width, height)
+            calib = self.pipeline.getDefaultDevice().readCalibration()
+            k = calib.getCameraIntrinsics(dai.CameraBoardSocket.CAM_A, width, height)
+            self.intrinsics = Intrinsics.from_matrix(np.asarray(k))
+            self.depth_scale_m = OAK_DEPTH_SCALE_M
+            self.pipeline.start()
+        except RuntimeError as exc:
+            self.close()
+            raise CameraError(f"the OAK camera could not be started: {exc}") from None
+
+    def next_group(self, timeout: timedelta) -> Any:
+        if not self.pipeline.isRunning():
+            raise CameraLost("the camera pipeline stopped (device disconnected?)")
+        try:
+            return self.queue.get(timeout)
+        except RuntimeError as exc:  # depthai raises on a queue whose device went away
+            raise CameraLost(f"the camera stopped sending ({exc})") from None
+
+    def close(self) -> None:
+        try:
+            self.pipeline.stop()
+            self.pipeline.wait()
+        except RuntimeError as exc:  # a device already gone cannot be stopped cleanly
+            log.debug("closing the camera pipeline: %s", exc)
+
+
+class CameraSource(GraphSource):
+    """The daemon's ``Source`` for a live OAK camera (colour + stereo depth aligned to colour).
+
+    Opening raises :class:`CameraError` (quickly: ``device_timeout_ms``) when no camera is found;
+    a camera lost later is reopened with backoff.
+    """
+
     def __init__(self, fps: float = 30.0, width: int = 640, height: int = 480, threshold: float = 0.5,
-                 device_timeout_ms: int = DEVICE_TIMEOUT_MS, model_dir: str | None = None) -> None:
-        self.source_fps = float(fps)
-        self.width, self.height, self.threshold = int(width), int(height), float(threshold)
+                 device_timeout_ms: int = DEVICE_TIMEOUT_MS, model_dir: str | None = None,
+                 tap: FrameTap | None = None) -> None:
+        self.width, self.height = int(width), int(height)
         self.device_timeout_ms = int(device_timeout_ms)
-        self.model_dir = model_dir
+        super().__init__(self._open_device, "oak", fps, threshold, model_dir, tap)
 
-    def frames(self, stop: threading.Event) -> Iterator[RawFrame]:
-        """Open the device, yield one RawFrame per synced pair until ``stop`` is set.
-
-        Raises :class:`CameraError` when no camera is found or the pipeline stops on its own.
-        """
-        from skeleton.pose import PoseTracker  # onnxruntime is only loaded when a camera is used
-
+    def _open_device(self) -> Graph:
         os.environ.setdefault("DEPTHAI_SEARCH_TIMEOUT", str(self.device_timeout_ms))
-        with _open_pipeline() as pipeline:
-            out = build_camera_pipeline(pipeline, self.source_fps, self.width, self.height)
-            calib = pipeline.getDefaultDevice().readCalibration()
-            k = calib.getCameraIntrinsics(dai.CameraBoardSocket.CAM_A, self.width, self.height)
-            intrinsics = Intrinsics.from_matrix(np.asarray(k))
-            consumer = PairConsumer(intrinsics, PoseTracker(model_dir=self.model_dir),
-                                    threshold=self.threshold)
-            pipeline.start()
-            while not stop.is_set():
-                if not pipeline.isRunning():
-                    raise CameraError("the OAK camera pipeline stopped (device disconnected?)")
-                group = out.get(QUEUE_POLL)
-                if group is None:
-                    continue
-                yield consumer(group)
-            pipeline.stop()
-            pipeline.wait()
+        return DeviceGraph(self.source_fps, self.width, self.height)

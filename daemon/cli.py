@@ -111,6 +111,67 @@ def cmd_replay(args: argparse.Namespace, config: dict) -> int:
     return 0
 
 
+def cmd_record(args: argparse.Namespace, config: dict) -> int:
+    import signal
+    import threading
+    import time
+
+    from daemon.camera import CameraError, CameraSource
+    from replay.recorder import SessionRecorder
+
+    cam = config["camera"]
+    output = args.output or time.strftime("session-%Y%m%d-%H%M%S.mcap")
+    recorder = SessionRecorder(output, cam["fps"])
+    source = CameraSource(fps=cam["fps"], width=cam["width"], height=cam["height"],
+                          threshold=cam["min_confidence"], device_timeout_ms=cam["device_timeout_ms"],
+                          tap=recorder)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        record(source, recorder, stop, args.seconds)
+    except CameraError as exc:
+        print(f"mocapfilter record: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        recorder.close()
+    print(f"wrote {output}: {recorder.frames} frames", file=sys.stderr)
+    return 0
+
+
+def record(source, recorder, stop, seconds: float | None, report_every_s: float = 1.0) -> None:
+    """Pull frames from ``source`` (its tap is ``recorder``) until ``stop`` or ``seconds``."""
+    import time
+
+    from daemon.protocol import SourceEvent
+
+    start = last_report = time.monotonic()
+    found = 0
+    for item in source.frames(stop):
+        now = time.monotonic()
+        if isinstance(item, SourceEvent):
+            print(f"{item.name}: {item.detail}", file=sys.stderr)
+        elif item.left_confidence > 0 or item.right_confidence > 0:
+            found += 1
+        if now - last_report >= report_every_s:
+            last_report = now
+            print(f"{recorder.frames} frames, {recorder.frames / (now - start):.1f} fps, arms found in "
+                  f"{found / max(recorder.frames, 1):.0%}", file=sys.stderr)
+        if seconds is not None and now - start >= seconds:
+            stop.set()
+
+
+def cmd_import_rgbd(args: argparse.Namespace, config: dict) -> int:
+    from replay.rgbd_import import import_rgbd
+    from skeleton.lift import Intrinsics
+
+    fx, fy, cx, cy = args.intrinsics
+    frames = import_rgbd(args.folder, args.output, Intrinsics(fx, fy, cx, cy),
+                         depth_units_per_m=args.depth_units_per_m, fps=args.fps)
+    print(f"wrote {args.output}: {frames} frames", file=sys.stderr)
+    return 0
+
+
 def cmd_keys(args: argparse.Namespace, config: dict) -> int:
     from daemon.security import create_keys
 
@@ -212,10 +273,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=cmd_run)
 
     rp = sub.add_parser(
-        "replay", help="run the daemon on a recording (CSV, AMC, BVH or JSONL capture)",
+        "replay", help="run the daemon on a recording (CSV, AMC, BVH, JSONL capture, session)",
         description="Run the daemon on a recording, paced at its real rate (or --fast), and exit "
                     "when it ends. Without RECORDING, the bundled sample session.")
-    rp.add_argument("recording", nargs="?", help="angle-stream CSV, AMC, BVH or JSONL capture")
+    rp.add_argument("recording", nargs="?",
+                    help="angle-stream CSV, AMC, BVH, JSONL capture, or an RGB-D session (.mcap: "
+                         "pose and lifting run as on the live camera)")
     rp.add_argument("--fast", action="store_true", help="as fast as possible")
     rp.add_argument("--loop", action="store_true", help="start again at the end")
     rp.add_argument("--asf", help="skeleton of an AMC recording")
@@ -249,6 +312,30 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--plot", default="mocapfilter_demo.png", help="PNG to write at the end")
     dm.add_argument("--fast", action="store_true", help="replay as fast as possible")
     dm.set_defaults(func=cmd_demo)
+
+    rec = sub.add_parser(
+        "record", help="record the live OAK camera to a session (.mcap)",
+        description="Record colour, lossless 16-bit depth, intrinsics, timestamps and the raw elbow "
+                    "angles of the live camera ([camera] in config.toml) until Ctrl-C or --seconds. "
+                    "Each frame is flushed as it is written: a kill loses at most the last one. "
+                    "Replay it with: mocapfilter replay SESSION.mcap")
+    rec.add_argument("-o", "--output", help="session file (default: session-DATE-TIME.mcap)")
+    rec.add_argument("--seconds", type=float, help="stop after this long")
+    rec.set_defaults(func=cmd_record)
+
+    imp = sub.add_parser(
+        "import-rgbd", help="convert a TUM/Bonn folder of colour + 16-bit depth PNGs to a session",
+        description="Read FOLDER/associations.txt (or rgb.txt + depth.txt, paired by nearest "
+                    "timestamp), the colour and depth PNGs it lists, and write a session that "
+                    "`mocapfilter replay` runs through the live camera's pose and lifting path.")
+    imp.add_argument("folder", help="folder with rgb/, depth/ and associations.txt")
+    imp.add_argument("-o", "--output", required=True, help="session file to write (.mcap)")
+    imp.add_argument("--intrinsics", type=float, nargs=4, required=True,
+                     metavar=("FX", "FY", "CX", "CY"), help="colour camera intrinsics (pixels)")
+    imp.add_argument("--depth-units-per-m", type=float, default=5000.0,
+                     help="depth PNG value per metre (TUM and Bonn: 5000, the default)")
+    imp.add_argument("--fps", type=float, help="nominal rate (default: from the timestamps)")
+    imp.set_defaults(func=cmd_import_rgbd)
 
     keys = sub.add_parser("keys", help="create CurveZMQ key pairs for [network].curve",
                           description="Write NAME.key (public) and NAME.key_secret files.")

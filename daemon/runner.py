@@ -6,11 +6,17 @@ import logging
 import signal
 import threading
 from collections.abc import Callable
+from pathlib import Path
 
 from daemon.service import Daemon, Source
 from models.inference import load_model
 
 log = logging.getLogger(__name__)
+
+
+def is_session(path: str) -> bool:
+    """A recorded RGB-D session (replay/session.py) rather than an angle recording."""
+    return Path(path).suffix.lower() == ".mcap"
 
 
 def source_factory(config: dict) -> Callable[[], Source]:
@@ -30,6 +36,11 @@ def source_factory(config: dict) -> Callable[[], Source]:
     def open_replay() -> Source:
         from replay.source import ReplaySource
 
+        if is_session(src["path"]):  # colour + depth: pose and lifting, as from the live camera
+            from replay.session_source import session_source
+
+            return session_source(src["path"], fast=src["fast"], loop=src["loop"],
+                                  threshold=config["camera"]["min_confidence"])
         return ReplaySource(src["path"] or None, fast=src["fast"], loop=src["loop"],
                             asf=src["asf"] or None, fps=src["source_fps"] or None)
     return open_replay

@@ -1,0 +1,55 @@
+"""Recording a live colour + depth source to a session, frame by frame as it is processed.
+
+:class:`SessionRecorder` is a :class:`~daemon.camera.GraphSource` tap: it sees each frame's colour,
+depth and raw angles right after pose and lifting, and appends them to the session (one flushed chunk
+per frame, so a kill loses at most the frame in flight). It opens the session at the first frame,
+when the image size and the intrinsics are known.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from daemon.protocol import RawFrame
+from replay.session import JPEG_QUALITY, SessionInfo, SessionWriter
+
+
+class SessionRecorder:
+    """Write every frame a source delivers (with images) to ``path``; thread-safe ``close``."""
+
+    def __init__(self, path: str | Path, fps: float, source: str = "oak",
+                 jpeg_quality: int = JPEG_QUALITY) -> None:
+        self.path, self.fps, self.source, self.jpeg_quality = Path(path), float(fps), source, jpeg_quality
+        self.writer: SessionWriter | None = None
+        self.skipped = 0  # frames whose images could not be read (their angles are missing too)
+        self._lock = threading.Lock()
+        self._closed = False
+
+    @property
+    def frames(self) -> int:
+        return self.writer.frames if self.writer is not None else 0
+
+    def __call__(self, frame: RawFrame, rgb: np.ndarray | None, depth: np.ndarray | None,
+                 graph: Any) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            if rgb is None or depth is None:
+                self.skipped += 1
+                return
+            if self.writer is None:
+                info = SessionInfo(width=rgb.shape[1], height=rgb.shape[0], fps=self.fps,
+                                   depth_scale_m=graph.depth_scale_m, intrinsics=graph.intrinsics,
+                                   source=self.source)
+                self.writer = SessionWriter(self.path, info, self.jpeg_quality)
+            self.writer.write(frame.seq, frame.capture_time, rgb, depth, frame)
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            if self.writer is not None:
+                self.writer.close()

@@ -1,0 +1,97 @@
+"""Replaying a recorded RGB-D session through the live camera's own path.
+
+:class:`SessionGraph` plays a session's frames as real ``dai.ImgFrame``s (BGR888i colour, RAW16
+depth) into a host-side depthai ``Sync`` node, exactly the pairing node of the device graph, and
+hands out its ``MessageGroup``s; :func:`session_source` puts it under the same
+:class:`~daemon.camera.GraphSource` loop (pose, lifting, angles) as the OAK camera. A damaged
+session replays up to the damage, then its :class:`~skeleton.errors.MocapFormatError` ends the source
+(the daemon publishes it as ``source.failed``, naming the file and the last good frame).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+from daemon.camera import DEPTH, END, RGB, GraphSource, dai
+from replay.session import SessionFrame, SessionReader
+
+SYNC_WAIT = timedelta(seconds=5)  # a host Sync answers in microseconds; this only bounds a bug
+
+
+def img_frame(image: Any, kind: Any, seq: int, capture_time: float) -> dai.ImgFrame:
+    """A depthai frame as the device would send it: image, sequence number and timestamp."""
+    frame = dai.ImgFrame()
+    frame.setCvFrame(image, kind)
+    frame.setSequenceNum(seq)
+    frame.setTimestamp(timedelta(seconds=capture_time))
+    return frame
+
+
+class SessionGraph:
+    """A session played into a host ``Sync``: the :class:`~daemon.camera.Graph` of a recording.
+
+    Paced at the recorded timestamps, or as fast as the consumer takes the groups with ``fast``.
+    """
+
+    def __init__(self, path: str | Path, fast: bool = False) -> None:
+        self.reader = SessionReader(path)
+        info = self.reader.info
+        self.name = f"session:{self.reader.path.name}"
+        self.intrinsics, self.depth_scale_m, self.fast = info.intrinsics, info.depth_scale_m, fast
+        self._frames: Iterator[SessionFrame] = self.reader.frames()
+        self._pending: SessionFrame | None = None
+        self._clock: tuple[float, float] | None = None  # (wall, capture time) of the first frame
+        self.pipeline = dai.Pipeline(createImplicitDevice=False)
+        sync = self.pipeline.create(dai.node.Sync)
+        sync.setRunOnHost(True)
+        self._rgb = sync.inputs[RGB].createInputQueue(blocking=True)
+        self._depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
+        self._out = sync.out.createOutputQueue(maxSize=4, blocking=True)
+        self.pipeline.start()
+
+    def _due_in(self, frame: SessionFrame) -> float:
+        if self.fast:
+            return 0.0
+        now = time.monotonic()
+        if self._clock is None:
+            self._clock = (now, frame.capture_time)
+        return self._clock[0] + (frame.capture_time - self._clock[1]) - now
+
+    def next_group(self, timeout: timedelta) -> Any:
+        """The next frame's MessageGroup once it is due; None while waiting; END after the last."""
+        if self._pending is None:
+            self._pending = next(self._frames, None)
+            if self._pending is None:
+                return END
+        wait = self._due_in(self._pending)
+        if wait > timeout.total_seconds():
+            time.sleep(timeout.total_seconds())
+            return None
+        if wait > 0:
+            time.sleep(wait)
+        frame, self._pending = self._pending, None
+        self._rgb.send(img_frame(frame.rgb, dai.ImgFrame.Type.BGR888i, frame.seq, frame.capture_time))
+        self._depth.send(img_frame(frame.depth, dai.ImgFrame.Type.RAW16, frame.seq, frame.capture_time))
+        group = self._out.get(SYNC_WAIT)
+        if group is None:
+            raise RuntimeError(f"{self.name}: the host Sync paired nothing for frame {frame.seq}")
+        return group
+
+    def close(self) -> None:
+        self.reader.close()
+        if self.pipeline.isRunning():
+            self.pipeline.stop()
+        self.pipeline.wait()
+
+
+def session_source(path: str | Path, fast: bool = False, loop: bool = False, threshold: float = 0.5,
+                   model_dir: str | None = None, gate: threading.Event | None = None) -> GraphSource:
+    """The daemon's source for a recorded session (opens it now, so a bad file fails at once)."""
+    fps = SessionReader(path).info.fps
+    return GraphSource(lambda: SessionGraph(path, fast), f"session:{Path(path).name}", fps,
+                       threshold=threshold, model_dir=model_dir, loop=loop, reconnect=False, gate=gate)
