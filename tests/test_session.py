@@ -222,9 +222,10 @@ def test_session_replays_through_host_sync_pose_and_lifting(pairs, tmp_path) -> 
 def test_paced_session_replay_keeps_the_recorded_rate(pairs, tmp_path) -> None:
     path = small_session(pairs, tmp_path / "s.mcap", 8)
     source = session_source(path, fast=False)
+    start = time.monotonic()
     arrivals = [time.monotonic() for _ in source.frames(threading.Event())]
-    span = pairs[7].time - pairs[0].time
-    assert arrivals[-1] - arrivals[0] >= span - 0.01
+    # frame 7 is not sent before its recorded time after frame 0 (pose may add to that, never less)
+    assert len(arrivals) == 8 and arrivals[-1] - start >= pairs[7].time - pairs[0].time
 
 
 def test_damaged_session_replays_up_to_the_damage_then_raises(pairs, tmp_path) -> None:
