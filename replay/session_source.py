@@ -17,8 +17,11 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
-from daemon.camera import DEPTH, END, RGB, GraphSource, dai
+from daemon.camera import DEPTH, END, RGB, GraphSource  # first: it turns depthai telemetry off
 from replay.session import SessionFrame, SessionReader
+
+# isort: split
+import depthai as dai
 
 SYNC_WAIT = timedelta(seconds=5)  # a host Sync answers in microseconds; this only bounds a bug
 
