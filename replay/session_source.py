@@ -10,6 +10,7 @@ session replays up to the damage, then its :class:`~skeleton.errors.MocapFormatE
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from collections.abc import Iterator
@@ -24,6 +25,7 @@ from replay.session import SessionFrame, SessionReader
 import depthai as dai
 
 SYNC_WAIT = timedelta(seconds=5)  # a host Sync answers in microseconds; this only bounds a bug
+PREFETCH = 4  # frames decoded ahead
 
 
 def img_frame(image: Any, kind: Any, seq: int, capture_time: float) -> dai.ImgFrame:
@@ -33,6 +35,60 @@ def img_frame(image: Any, kind: Any, seq: int, capture_time: float) -> dai.ImgFr
     frame.setSequenceNum(seq)
     frame.setTimestamp(timedelta(seconds=capture_time))
     return frame
+
+
+class Prefetch:
+    """Read and decode the next frames in a thread while pose runs on the current one.
+
+    Image decoding (PNG colour of an imported session: ~18 ms) releases the GIL, so it overlaps
+    with the pose models. The reader's error, if any, comes out after the frames before it.
+    """
+
+    def __init__(self, frames: Iterator[SessionFrame], depth: int = PREFETCH) -> None:
+        self._frames = frames
+        self._queue: queue.Queue[SessionFrame | BaseException | None] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="session-prefetch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        item: SessionFrame | BaseException | None = None
+        try:
+            for frame in self._frames:
+                if not self._put(frame):
+                    return
+        except Exception as exc:  # noqa: BLE001 - handed to the consumer, raised there
+            item = exc
+        self._put(item)
+
+    def _put(self, item: SessionFrame | BaseException | None) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def __iter__(self) -> Prefetch:
+        return self
+
+    def __next__(self) -> SessionFrame:
+        item = self._queue.get()
+        if item is None:
+            self._queue.put(None)  # stay at the end
+            raise StopIteration
+        if isinstance(item, BaseException):
+            self._queue.put(item)
+            raise item
+        return item
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        close = getattr(self._frames, "close", None)
+        if close is not None and not self._thread.is_alive():
+            close()
 
 
 class SessionGraph:
@@ -46,7 +102,7 @@ class SessionGraph:
         info = self.reader.info
         self.name = f"session:{self.reader.path.name}"
         self.intrinsics, self.depth_scale_m, self.fast = info.intrinsics, info.depth_scale_m, fast
-        self._frames: Iterator[SessionFrame] = self.reader.frames()
+        self._frames = Prefetch(self.reader.frames())
         self._pending: SessionFrame | None = None
         self._clock: tuple[float, float] | None = None  # (wall, capture time) of the first frame
         self.pipeline = dai.Pipeline(createImplicitDevice=False)
@@ -86,7 +142,7 @@ class SessionGraph:
         return group
 
     def close(self) -> None:
-        self.reader.close()
+        self._frames.close()
         if self.pipeline.isRunning():
             self.pipeline.stop()
         self.pipeline.wait()
