@@ -30,6 +30,7 @@ from typing import Any, NamedTuple, Protocol  # noqa: E402
 import depthai as dai  # noqa: E402
 import numpy as np  # noqa: E402
 
+from daemon.config import ALIGN_MODES, DEPTH_PRESETS  # noqa: E402
 from daemon.protocol import RawFrame, SourceEvent  # noqa: E402
 from skeleton.lift import ArmLifter, Intrinsics, arm_angles  # noqa: E402
 
@@ -141,27 +142,40 @@ class PairConsumer:
         return RawFrame(seq, stamp, *angles)
 
 
-def build_camera_pipeline(pipeline: dai.Pipeline, fps: float, width: int, height: int
-                          ) -> dai.MessageQueue:
-    """The device graph: colour CAM_A, mono CAM_B/CAM_C -> StereoDepth aligned to CAM_A, both into a
-    Sync node; returns the host queue of synced ``MessageGroup``s ("rgb", "depth").
 
-    Needs a real device (untested without one).
+
+def build_camera_pipeline(pipeline: dai.Pipeline, fps: float, width: int, height: int,
+                          depth_preset: str = "DEFAULT", align: str = "auto") -> dai.MessageQueue:
+    """The device graph: colour CAM_A, mono CAM_B/CAM_C -> StereoDepth, depth aligned to CAM_A
+    (by StereoDepth itself on RVC2, by an ImageAlign node on RVC4), both into a Sync node; returns
+    the host queue of synced ``MessageGroup``s ("rgb", "depth").
+
+    Needs a real device (untested without one; type-checked against depthai's stubs).
     """
+    if align == "auto":
+        rvc4 = pipeline.getDefaultDevice().getPlatform() == dai.Platform.RVC4
+        align = "image_align" if rvc4 else "stereo"
     colour = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_A)
     left = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_B)
     right = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_C)
     rgb_out = colour.requestOutput((width, height), dai.ImgFrame.Type.BGR888i, fps=fps)
     stereo = pipeline.create(dai.node.StereoDepth)
-    stereo.setDefaultProfilePreset(dai.node.StereoDepth.PresetMode.DEFAULT)
-    stereo.setDepthAlign(dai.CameraBoardSocket.CAM_A)
-    stereo.setOutputSize(width, height)
+    stereo.setDefaultProfilePreset(getattr(dai.node.StereoDepth.PresetMode, depth_preset))
     left.requestOutput((640, 400), fps=fps).link(stereo.left)
     right.requestOutput((640, 400), fps=fps).link(stereo.right)
     sync = pipeline.create(dai.node.Sync)
     sync.setSyncThreshold(timedelta(seconds=0.5 / fps))
     rgb_out.link(sync.inputs[RGB])
-    stereo.depth.link(sync.inputs[DEPTH])
+    if align == "image_align":
+        aligner = pipeline.create(dai.node.ImageAlign)
+        aligner.setOutputSize(width, height)
+        stereo.depth.link(aligner.input)
+        rgb_out.link(aligner.inputAlignTo)
+        aligner.outputAligned.link(sync.inputs[DEPTH])
+    else:
+        stereo.setDepthAlign(dai.CameraBoardSocket.CAM_A)
+        stereo.setOutputSize(width, height)
+        stereo.depth.link(sync.inputs[DEPTH])
     return sync.out.createOutputQueue(maxSize=4, blocking=False)
 
 
@@ -312,10 +326,11 @@ class DeviceGraph:
 
     name = "oak"
 
-    def __init__(self, fps: float, width: int, height: int) -> None:
+    def __init__(self, fps: float, width: int, height: int, depth_preset: str = "DEFAULT",
+                 align: str = "auto") -> None:
         self.pipeline = _open_pipeline()
         try:
-            self.queue = build_camera_pipeline(self.pipeline, fps, width, height)
+            self.queue = build_camera_pipeline(self.pipeline, fps, width, height, depth_preset, align)
             calib = self.pipeline.getDefaultDevice().readCalibration()
             k = calib.getCameraIntrinsics(dai.CameraBoardSocket.CAM_A, width, height)
             self.intrinsics = Intrinsics.from_matrix(np.asarray(k))
@@ -350,11 +365,14 @@ class CameraSource(GraphSource):
 
     def __init__(self, fps: float = 30.0, width: int = 640, height: int = 480, threshold: float = 0.5,
                  device_timeout_ms: int = DEVICE_TIMEOUT_MS, model_dir: str | None = None,
-                 tap: FrameTap | None = None) -> None:
+                 tap: FrameTap | None = None, depth_preset: str = "DEFAULT", align: str = "auto") -> None:
+        if depth_preset not in DEPTH_PRESETS or align not in ALIGN_MODES:
+            raise ValueError(f"depth_preset must be one of {DEPTH_PRESETS}, align one of {ALIGN_MODES}")
         self.width, self.height = int(width), int(height)
+        self.depth_preset, self.align = depth_preset, align
         self.device_timeout_ms = int(device_timeout_ms)
         super().__init__(self._open_device, "oak", fps, threshold, model_dir, tap)
 
     def _open_device(self) -> Graph:
         os.environ.setdefault("DEPTHAI_SEARCH_TIMEOUT", str(self.device_timeout_ms))
-        return DeviceGraph(self.source_fps, self.width, self.height)
+        return DeviceGraph(self.source_fps, self.width, self.height, self.depth_preset, self.align)

@@ -124,7 +124,7 @@ def cmd_record(args: argparse.Namespace, config: dict) -> int:
     recorder = SessionRecorder(output, cam["fps"])
     source = CameraSource(fps=cam["fps"], width=cam["width"], height=cam["height"],
                           threshold=cam["min_confidence"], device_timeout_ms=cam["device_timeout_ms"],
-                          tap=recorder)
+                          tap=recorder, depth_preset=cam["depth_preset"], align=cam["align"])
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -32,6 +32,11 @@ class Key:
 
 
 SOURCE_KINDS = ("replay", "camera")
+# depthai's StereoDepth.PresetMode names, and the ways to align depth to colour (kept here, not
+# imported from daemon.camera, so that reading a config never loads depthai)
+DEPTH_PRESETS = ("DEFAULT", "ACCURACY", "DENSITY", "FAST_ACCURACY", "FAST_DENSITY", "FACE",
+                 "HIGH_DETAIL", "ROBOTICS")
+ALIGN_MODES = ("auto", "stereo", "image_align")
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "stream": {
@@ -58,6 +63,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "min_confidence": Key(float, 0.5, "per-arm confidence below which the raw angle is missing",
                               0.0, 1.0),
         "device_timeout_ms": Key(int, 1000, "how long to look for a device", 100, 60000),
+        "depth_preset": Key(str, "DEFAULT", "StereoDepth preset", choices=DEPTH_PRESETS),
+        "align": Key(str, "auto", "how depth is aligned to colour", choices=ALIGN_MODES),
     },
     "network": {
         "pub": Key(str, "tcp://127.0.0.1:5560", "PUB endpoint (loopback only by default)"),

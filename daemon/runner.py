@@ -30,7 +30,8 @@ def source_factory(config: dict) -> Callable[[], Source]:
 
             return CameraSource(fps=cam["fps"], width=cam["width"], height=cam["height"],
                                 threshold=cam["min_confidence"],
-                                device_timeout_ms=cam["device_timeout_ms"])
+                                device_timeout_ms=cam["device_timeout_ms"],
+                                depth_preset=cam["depth_preset"], align=cam["align"])
         return open_camera
 
     def open_replay() -> Source:

@@ -190,3 +190,16 @@ def test_hardware_camera_rate_and_depth() -> None:
     assert len(stamps) >= 30
     rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
     assert rate == pytest.approx(fps, rel=0.15)
+
+
+def test_config_depth_presets_are_depthais_own() -> None:
+    from daemon.config import DEPTH_PRESETS
+
+    assert set(DEPTH_PRESETS) == set(dai.node.StereoDepth.PresetMode.__members__)
+
+
+def test_bad_depth_preset_or_alignment_is_refused_before_any_device_search() -> None:
+    with pytest.raises(ValueError, match="depth_preset must be one of"):
+        CameraSource(depth_preset="SHARP")
+    with pytest.raises(ValueError, match="align one of"):
+        CameraSource(align="magic")
