@@ -168,28 +168,33 @@ def test_telemetry_off_unless_the_user_set_it(user, expected) -> None:
     assert result.stdout.strip().splitlines()[-1] == expected
 
 
-def test_hardware_camera_rate_and_depth() -> None:
+def test_hardware_camera_rate_depth_and_intrinsics() -> None:
+    """With a camera: the product's device graph gives 30 fps, uint16 depth at the colour size, and
+    intrinsics (read from the calibration) that match the colour frames' own transformation."""
     if not devices():
         pytest.skip("no OAK camera connected")
     width, height, fps = 640, 480, 30.0
-    with dai.Pipeline() as p:
-        out = camera.build_camera_pipeline(p, fps, width, height)
-        p.start()
-        stamps = []
+    graph = camera.DeviceGraph(fps, width, height)
+    stamps = []
+    try:
         deadline = time.monotonic() + 10.0
         while len(stamps) < 90 and time.monotonic() < deadline:
-            group = out.get(timedelta(seconds=1))
+            group = graph.next_group(timedelta(seconds=1))
             if group is None:
                 continue
             rgb, depth = group[camera.RGB].getCvFrame(), group[camera.DEPTH].getFrame()
             assert rgb.shape == (height, width, 3)
             assert depth.dtype == np.uint16 and depth.shape == (height, width)
             stamps.append(group[camera.RGB].getTimestamp().total_seconds())
-        p.stop()
-        p.wait()
+            own = np.asarray(group[camera.RGB].getTransformation().getIntrinsicMatrix())
+    finally:
+        graph.close()
     assert len(stamps) >= 30
     rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
     assert rate == pytest.approx(fps, rel=0.15)
+    k = graph.intrinsics
+    np.testing.assert_allclose([k.fx, k.fy, k.cx, k.cy], [own[0, 0], own[1, 1], own[0, 2], own[1, 2]],
+                               rtol=0.01)
 
 
 def test_config_depth_presets_are_depthais_own() -> None:
