@@ -7,6 +7,7 @@ the same functions feed the streaming cleaner, so batch and live output agree.
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ import onnxruntime as ort
 
 from models.windows import (
     PAPER_OFFSETS,
+    bounded_row,
     masked_offsets,
     masked_windows,
     noise_windows,
@@ -28,6 +30,10 @@ DEFAULT_MODEL = "default"
 FLEXION_RANGE = (0.0, 180.0)  # deg: an elbow cannot bend past straight or fold through itself
 _BATCH = 16384  # rows per onnxruntime call: amortises the call, stays in cache (measured best)
 _LIVE_ROWS = 64  # up to this many rows go to the single-threaded session
+_PAPER_OFFSETS = tuple(int(o) for o in PAPER_OFFSETS)
+# Above this many rows, windows for every frame (sliding views) and then a selection beat the
+# per-row gathers (measured: 2x at 2,048 rows of a 2,100-frame history, equal at 256).
+_ROWS_VIA_ALL = 512
 
 
 class ModelError(ValueError):
@@ -84,6 +90,11 @@ class CleaningModel:
 
     def gap_inputs(self, raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""
+        if rows is not None and len(rows) > _ROWS_VIA_ALL:  # the same values, computed faster
+            rows = np.asarray(rows)
+            if self.kind == "paper":
+                return paper_gap_inputs(raw)[:, rows].reshape(-1, 18)
+            return masked_windows(raw, self.past)[rows]
         if self.kind == "paper":
             return paper_gap_inputs(raw, rows).reshape(-1, 18)  # left rows, then right rows
         return masked_windows(raw, self.past, rows=rows)
@@ -108,6 +119,39 @@ class CleaningModel:
         else:
             out = self.noise.run(gap_out)
         return np.clip(out, *FLEXION_RANGE)
+
+    @functools.cached_property
+    def _row_offsets(self) -> tuple[int, ...]:
+        return tuple(int(o) for o in masked_offsets(self.past))
+
+    def gap_row(self, left: list[float], right: list[float], v: int) -> tuple[float, float]:
+        """The gap stage for the one frame ``v`` of the raw history ``left``, ``right`` (plain
+        lists, NaN = missing, the last item is the newest frame): the values of
+        ``run_gap(gap_inputs(raw, rows=[v]))`` (the same window, the same single-row session),
+        without numpy's per-call overhead on one row. The live path: one call per frame."""
+        if self.kind == "paper":
+            lv = bounded_row(left, v, _PAPER_OFFSETS)[0]
+            rv = bounded_row(right, v, _PAPER_OFFSETS)[0]
+            out = self.gap.live.run(None, {"x": np.array((lv + rv, rv + lv))})[0]  # (2, 1)
+            return float(out[0, 0]), float(out[1, 0])
+        offsets = self._row_offsets
+        lv, lm = bounded_row(left, v, offsets)
+        rv, rm = bounded_row(right, v, offsets)
+        x = np.array((lv, rv, lm, rm)).T.copy()[None]  # (1, past + 1 + lookahead, 4), C order
+        out = self.gap.live.run(None, {"x": x})[0]  # (1, 2)
+        return float(out[0, 0]), float(out[0, 1])
+
+    def noise_row(self, left: list[float], right: list[float]) -> tuple[float, float]:
+        """``run_noise`` for one window: the 9 gap outputs of each elbow as plain lists; the
+        cleaned (left, right) within FLEXION_RANGE (clipped as ``np.clip`` does, NaN kept)."""
+        if self.kind == "paper":
+            out = self.noise.live.run(None, {"x": np.array((left, right))})[0]  # (2, 1)
+            a, b = float(out[0, 0]), float(out[1, 0])
+        else:
+            out = self.noise.live.run(None, {"x": np.array((left, right)).T.copy()[None]})[0]
+            a, b = float(out[0, 0]), float(out[0, 1])
+        lo, hi = FLEXION_RANGE
+        return (lo if a < lo else hi if a > hi else a), (lo if b < lo else hi if b > hi else b)
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
         """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing)."""

@@ -3,9 +3,14 @@
 When frame t arrives, the gap stage runs for frame t - 16 (its lookahead is now complete) and the
 noise stage for frame t - 20 (its 4 gap outputs ahead are now known). At the end of the stream,
 :meth:`StreamingCleaner.flush` computes the remaining frames as if missing samples followed. Both
-stages use the same window functions as batch cleaning, on a bounded history, so the output equals
+stages use the same window rules as batch cleaning, on a bounded history, so the output equals
 ``CleaningModel.clean`` on the whole take, first and last frames included. Frames may be pushed one
 at a time (live) or many at once (fast replay): the result is the same, only cheaper per frame.
+
+The history is kept in plain lists: one live frame computes one window row in plain Python
+(:meth:`CleaningModel.gap_row`, :meth:`CleaningModel.noise_row`), where numpy's per-call overhead
+on arrays this small would cost more than the arithmetic; many frames at once go through the
+vectorised batch window code.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from models.inference import CleaningModel
 from models.windows import GAP_LOOKAHEAD, LATENCY, NOISE_HALF
 
 _NOISE_OFFSETS = np.arange(-NOISE_HALF, NOISE_HALF + 1)
+_NOISE_SPAN = 2 * NOISE_HALF + 1
 
 
 class StreamingCleaner:
@@ -24,32 +30,86 @@ class StreamingCleaner:
 
     def __init__(self, model: CleaningModel) -> None:
         self.model = model
-        self.raw = np.zeros((0, 2))  # recent raw frames; raw[0] is frame raw_start
+        self._reach = model.reach
+        self.raw_left: list[float] = []  # recent raw frames; raw_left[0] is frame raw_start
+        self.raw_right: list[float] = []
         self.raw_start = 0
-        self.gap = np.zeros((0, 2))  # recent gap outputs; gap[0] is frame gap_start
+        self.gap_left: list[float] = []  # recent gap outputs; gap_left[0] is frame gap_start
+        self.gap_right: list[float] = []
         self.gap_start = 0
         self.received = 0  # frames pushed so far
         self.gap_done = 0  # frames whose gap output exists
         self.emitted = 0  # frames whose cleaned value was returned
 
+    @property
+    def raw(self) -> np.ndarray:
+        """The raw history ``(k, 2)``; row 0 is frame raw_start."""
+        return np.array((self.raw_left, self.raw_right), dtype=np.float64).T.reshape(-1, 2)
+
+    @property
+    def gap(self) -> np.ndarray:
+        """The gap outputs kept ``(k, 2)``; row 0 is frame gap_start."""
+        return np.array((self.gap_left, self.gap_right), dtype=np.float64).T.reshape(-1, 2)
+
     def push(self, left: float, right: float) -> list[tuple[int, np.ndarray]]:
         """Add the next frame; returns the frames that became final (zero or one)."""
-        return self.push_many(np.array([[left, right]], dtype=np.float64))
+        try:
+            left, right = float(left), float(right)
+        except TypeError:  # e.g. None: whatever numpy makes of it, as push_many does
+            return self.push_many(np.array([[left, right]], dtype=np.float64))
+        self.raw_left.append(left)
+        self.raw_right.append(right)
+        self.received += 1
+        v = self.received - GAP_LOOKAHEAD - 1  # the frame whose lookahead just became complete
+        if v != self.gap_done:  # not the steady state (the first frames, or after push_many)
+            self._gap_until(self.received - GAP_LOOKAHEAD)
+            out = self._noise_until(self.received - LATENCY)
+        else:
+            gl, gr = self.model.gap_row(self.raw_left, self.raw_right, v - self.raw_start)
+            self.gap_left.append(gl)
+            self.gap_right.append(gr)
+            self.gap_done = v + 1
+            u = v - NOISE_HALF  # its noise window, gap outputs u - 4 .. u + 4, is now complete
+            lo = u - NOISE_HALF - self.gap_start
+            if u == self.emitted and lo >= 0:
+                cl, cr = self.model.noise_row(self.gap_left[lo:lo + _NOISE_SPAN],
+                                              self.gap_right[lo:lo + _NOISE_SPAN])
+                self.emitted = u + 1
+                out = [(u, np.array((cl, cr)))]
+            else:  # the first frames: their windows reach before frame 0
+                out = self._noise_until(u + 1)
+        self._trim()
+        return out
 
     def push_many(self, values: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add ``(k, 2)`` frames at once."""
         values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
-        self.raw = np.concatenate([self.raw, values])
+        if len(values) == 1:
+            return self.push(float(values[0, 0]), float(values[0, 1]))
+        first, cleaned = self.push_block(values)
+        return list(zip(range(first, first + len(cleaned)), cleaned, strict=True))
+
+    def push_block(self, values: np.ndarray) -> tuple[int, np.ndarray]:
+        """:meth:`push_many` for many frames, its result as one array: ``(first, cleaned)``, the
+        cleaned values ``(m, 2)`` of frames first .. first + m - 1 (m may be 0)."""
+        values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
+        self.raw_left.extend(values[:, 0].tolist())
+        self.raw_right.extend(values[:, 1].tolist())
         self.received += len(values)
         self._gap_until(self.received - GAP_LOOKAHEAD)
-        out = self._noise_until(self.received - LATENCY)
+        out = self._noise_block(self.received - LATENCY)
         self._trim()
         return out
 
     def flush(self) -> list[tuple[int, np.ndarray]]:
         """End of stream: the cleaned values of every frame not yet returned, in order."""
+        first, cleaned = self.flush_block()
+        return list(zip(range(first, first + len(cleaned)), cleaned, strict=True))
+
+    def flush_block(self) -> tuple[int, np.ndarray]:
+        """:meth:`flush` as one array, like :meth:`push_block`."""
         self._gap_until(self.received)
-        out = self._noise_until(self.received)
+        out = self._noise_block(self.received)
         self._trim()
         return out
 
@@ -59,26 +119,35 @@ class StreamingCleaner:
             return
         rows = np.arange(self.gap_done, end) - self.raw_start
         g = self.model.run_gap(self.model.gap_inputs(self.raw, rows))
-        self.gap = np.concatenate([self.gap, g])
+        self.gap_left.extend(g[:, 0].tolist())
+        self.gap_right.extend(g[:, 1].tolist())
         self.gap_done = end
 
     def _noise_until(self, end: int) -> list[tuple[int, np.ndarray]]:
         """Cleaned values for frames emitted .. end-1; gap outputs past the ends repeat the nearest."""
-        if end <= self.emitted:
-            return []
-        frames = np.arange(self.emitted, end)
+        first, cleaned = self._noise_block(end)
+        return list(zip(range(first, first + len(cleaned)), cleaned, strict=True))
+
+    def _noise_block(self, end: int) -> tuple[int, np.ndarray]:
+        """:meth:`_noise_until` as ``(first frame, cleaned (m, 2))``."""
+        first = self.emitted
+        if end <= first:
+            return first, np.zeros((0, 2))
+        frames = np.arange(first, end)
         index = np.clip(frames[:, None] + _NOISE_OFFSETS, 0, self.gap_done - 1) - self.gap_start
         cleaned = self.model.run_noise(self.gap[index])
         self.emitted = end
-        return list(zip(frames.tolist(), cleaned, strict=True))
+        return first, cleaned
 
     def _trim(self) -> None:
         """Keep only the history the next frames can touch (memory stays flat all day)."""
-        keep_raw = max(0, self.gap_done - self.model.reach) - self.raw_start
+        keep_raw = max(0, self.gap_done - self._reach) - self.raw_start
         if keep_raw > 0:
-            self.raw = self.raw[keep_raw:]
+            del self.raw_left[:keep_raw]
+            del self.raw_right[:keep_raw]
             self.raw_start += keep_raw
         keep_gap = max(0, self.emitted - NOISE_HALF) - self.gap_start
         if keep_gap > 0:
-            self.gap = self.gap[keep_gap:]
+            del self.gap_left[:keep_gap]
+            del self.gap_right[:keep_gap]
             self.gap_start += keep_gap

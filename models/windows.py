@@ -10,6 +10,8 @@ makes batch cleaning and streaming give the same numbers on every frame, first a
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -125,6 +127,62 @@ HOLD_FRAMES = 32  # how far before its window a held value may come from (bounds
 def reach(offsets: np.ndarray) -> int:
     """Frames before an output frame that its window may depend on."""
     return int(max(0, -int(np.min(offsets)))) + HOLD_FRAMES
+
+
+def bounded_row(col: list[float], v: int, offsets: tuple[int, ...],
+                lookahead: int = GAP_LOOKAHEAD) -> tuple[list[float], list[float]]:
+    """:func:`_bounded` for the one output frame ``v`` of a plain list ``col`` (the live path).
+
+    The same rules and the same float operations in the same order as the numpy code (so the
+    values are identical, bit for bit: ``tests/test_windows.py``), in plain Python, because on one
+    row of a short history every numpy call costs more than the arithmetic. ``col`` is the stream
+    so far (its last item is the stream's last frame), NaN = missing; indices outside it are missing;
+    ``offsets`` increase evenly. Returns the window's values and, per sample, 1.0 where it is
+    missing (not a known sample).
+    """
+    n = len(col)
+    first, last = v + offsets[0], v + offsets[-1]
+    step = offsets[1] - offsets[0] if len(offsets) > 1 else 1
+    if first >= 0 and last < n:
+        values = col[first:last + 1:step]
+    else:
+        values = [col[s] if 0 <= s < n else math.nan for s in range(first, last + 1, step)]
+    missing = [0.0 if x == x else 1.0 for x in values]
+    if 1.0 not in missing:
+        return values, missing
+    lower = v - max(0, -offsets[0]) - HOLD_FRAMES  # v - reach(offsets): the oldest usable sample
+    cutoff = min(v + lookahead, n - 1)  # the newest sample an interpolation may reach
+    none = lower - 1
+    p = none  # the last valid sample before the current one (none: none in reach)
+    q = none  # the first valid sample after it (cutoff + 1: none); searched again once passed
+    done = max(lower, 0) - 1  # every sample up to here has been looked at for p
+    for i, m in enumerate(missing):
+        if not m:
+            continue
+        s = first + i * step
+        j = (s if s < n else n) - 1
+        while j > done:  # each sample is looked at once for p, and once for q
+            if col[j] == col[j]:
+                p = j
+                break
+            j -= 1
+        if s > done:
+            done = s if s < n else n - 1
+        if q <= s:
+            q = s + 1 if s >= -1 else 0
+            while q <= cutoff and col[q] != col[q]:
+                q += 1
+        if p > none:
+            if q <= cutoff:
+                xp = col[p]
+                values[i] = xp + (s - p) / (q - p) * (col[q] - xp)
+            else:
+                values[i] = col[p]
+        elif q <= cutoff:
+            values[i] = col[q]
+        else:
+            values[i] = NEUTRAL_ANGLE
+    return values, missing
 
 
 PAPER_OFFSETS = (np.arange(PAPER_TAPS) - PAPER_TAPS // 2) * PAPER_STRIDE  # -16, -12, ..., 16

@@ -87,3 +87,72 @@ def test_history_stays_bounded_on_a_long_stream(models):
         cleaner.push(float(t % 90), np.nan if t % 7 == 0 else 30.0)
     assert len(cleaner.raw) <= cleaner.model.reach + 1 + 16 + 1
     assert len(cleaner.gap) <= 2 * 4 + 1 + 16
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 130), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1),
+       st.sampled_from(["paper", "masked", "centre", "three", "strided"]), st.sampled_from([16, 5, 0]))
+def test_the_live_row_is_the_batch_row_bit_for_bit(n, gap_chance, seed, layout, lookahead):
+    """The pure-Python window row of the live path has exactly the numpy code's values and flags."""
+    from models.windows import PAPER_OFFSETS, _bounded, bounded_row, masked_offsets
+
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 150, n)
+    x[rng.uniform(size=n) < gap_chance] = np.nan
+    offsets = {"paper": PAPER_OFFSETS, "masked": masked_offsets(32), "centre": np.array([0]),
+               "three": np.array([-1, 0, 1]), "strided": np.arange(-9, 10, 3)}[layout]
+    v = int(rng.integers(0, n))
+    want, known = _bounded(x, offsets, lookahead, np.array([v]))
+    values, missing = bounded_row(x.tolist(), v, tuple(int(o) for o in offsets), lookahead)
+    np.testing.assert_array_equal(np.array(values), want[0])
+    np.testing.assert_array_equal(np.array(missing), (~known[0]).astype(float))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 120), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1))
+def test_the_live_stages_give_the_batch_stages_values_exactly(models, n, gap_chance, seed):
+    """gap_row / noise_row (one frame, plain lists) equal run_gap / run_noise on the same row."""
+    raw = random_take(np.random.default_rng(seed), n, gap_chance)
+    v = int(np.random.default_rng(seed).integers(0, n))
+    for name, model in models.items():
+        want = model.run_gap(model.gap_inputs(raw, np.array([v])))[0]
+        got = model.gap_row(raw[:, 0].tolist(), raw[:, 1].tolist(), v)
+        np.testing.assert_array_equal(got, want, err_msg=name)
+        window = np.random.default_rng(seed).uniform(-20, 200, (1, 9, 2))
+        want = model.run_noise(window)[0]
+        got = model.noise_row(window[0, :, 0].tolist(), window[0, :, 1].tolist())
+        np.testing.assert_array_equal(got, want, err_msg=name)
+
+
+def test_live_pushes_and_pushes_of_many_frames_mix(models):
+    """The one-frame path and the many-frame path share one history."""
+    raw = random_take(np.random.default_rng(7), 300, 0.3)
+    for name, model in models.items():
+        cleaner = StreamingCleaner(model)
+        out = []
+        for start, size in zip(range(0, 300, 50), [1, 37, 2, 1, 45, 1], strict=False):
+            out.extend(cleaner.push_many(raw[start:start + size]))
+            for left, right in raw[start + size:start + 50]:
+                out.extend(cleaner.push(left, right))
+        out.extend(cleaner.flush())
+        assert [f for f, _ in out] == list(range(300)), name
+        np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=1e-5,
+                                   rtol=0, err_msg=name)
+
+
+def test_many_rows_at_once_take_the_all_frames_window_path_with_the_same_values(models):
+    """Above a few hundred rows gap_inputs computes every frame's window and selects: same values."""
+    from models.windows import masked_windows, paper_gap_inputs
+
+    raw = random_take(np.random.default_rng(11), 1500, 0.3)
+    rows = np.arange(40, 1400)
+    for name, model in models.items():
+        if model.kind == "paper":
+            want = paper_gap_inputs(raw, rows).reshape(-1, 18)
+        else:
+            want = masked_windows(raw, model.past, rows=rows)
+        np.testing.assert_array_equal(model.gap_inputs(raw, rows), want, err_msg=name)
+        cleaner = StreamingCleaner(model)
+        out = cleaner.push_many(raw[:1200]) + cleaner.push_many(raw[1200:]) + cleaner.flush()
+        np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=1e-5,
+                                   rtol=0, err_msg=name)
