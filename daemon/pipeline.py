@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,12 +21,14 @@ from models.streaming import StreamingCleaner
 MAX_INSERTED_FRAMES = 30 * 600  # a jump longer than 10 minutes is a clock error, not a gap
 
 
-@dataclass
-class _GridFrame:
+class _GridFrame(NamedTuple):  # a tuple: one is made per frame, at up to 20,000 frames/s
     capture_time: float
     left: float
     right: float
     received_time: float
+
+
+_NAN = math.nan
 
 
 class GridResampler:
@@ -59,11 +61,13 @@ class GridResampler:
         if self.first_seq is None:
             self.first_seq, self.first_time = frame.seq, frame.capture_time
         index = self._source_index(frame)
-        out: list[_GridFrame] = []
         if self.last is not None:
             self.dropped += index - self.last_index - 1
         prev, prev_index = self.last, self.last_index
         self.last, self.last_index = frame, index
+        if self.source_fps == self.fps:  # the grid is the source's: no interpolation
+            return self._push_same_rate(frame, index, received_time)
+        out: list[_GridFrame] = []
         ratio = self.source_fps / self.fps  # source frames per grid frame
         while True:
             pos = self.next_grid * ratio  # grid frame position in source frames
@@ -81,6 +85,53 @@ class GridResampler:
             out.append(_GridFrame(self.first_time + self.next_grid / self.fps, left, right,
                                   received_time))
             self.next_grid += 1
+        return out
+
+    def push_many(self, frames: list[tuple[RawFrame, float]]) -> list[tuple]:
+        """:meth:`push` for each ``(frame, received_time)``, the grid frames of all of them in one
+        list, as plain tuples in :class:`_GridFrame`'s layout (a fast replay hands over thousands)."""
+        if self.source_fps != self.fps or not frames:
+            return [g for frame, received in frames for g in self.push(frame, received)]
+        out: list[tuple] = []
+        if self.last is None:
+            out += self.push(*frames[0])
+            frames = frames[1:]
+        # The same-rate loop of push/_source_index/_push_same_rate, with its state in locals.
+        append, nan, limit = out.append, _NAN, MAX_INSERTED_FRAMES
+        first, fps, source_fps = self.first_time, self.fps, self.source_fps
+        last, last_index, g, dropped = self.last, self.last_index, self.next_grid, 0
+        for frame, received in frames:
+            by_seq = frame.seq - last.seq
+            by_time = round((frame.capture_time - last.capture_time) * source_fps)
+            step = by_seq if by_seq > by_time else by_time
+            step = 1 if step < 1 else limit if step > limit else step
+            index = last_index + step
+            dropped += step - 1
+            if g == index:
+                append((first + g / fps, frame.left, frame.right, received))
+                g += 1
+            elif g < index:
+                for k in range(g, index):
+                    append((first + k / fps, nan, nan, received))
+                append((first + index / fps, frame.left, frame.right, received))
+                g = index + 1
+            last, last_index = frame, index
+        self.last, self.last_index, self.next_grid = last, last_index, g
+        self.dropped += dropped
+        return out
+
+    def _push_same_rate(self, frame: RawFrame, index: int, received_time: float
+                        ) -> list[_GridFrame]:
+        """What the loop above gives when grid and source rates are equal (grid frame g is source
+        frame g), without its per-frame float arithmetic: frames skipped since the last are missing."""
+        first, fps, g = self.first_time, self.fps, self.next_grid
+        if g > index:
+            return []
+        self.next_grid = index + 1
+        if g == index:
+            return [_GridFrame(first + g / fps, frame.left, frame.right, received_time)]
+        out = [_GridFrame(first + k / fps, _NAN, _NAN, received_time) for k in range(g, index)]
+        out.append(_GridFrame(first + index / fps, frame.left, frame.right, received_time))
         return out
 
 
@@ -103,24 +154,56 @@ class Pipeline:
 
     def feed_many(self, frames: list[tuple[RawFrame, float]]) -> list[CleanFrame]:
         """Add several source frames at once (fast replay): one network call for all of them."""
-        grid = [g for frame, received in frames for g in self.grid.push(frame, received)]
-        if not grid:
-            return []
-        self.pending.extend(grid)
-        values = np.array([(g.left, g.right) for g in grid], dtype=np.float64)
-        return self._finish(self.cleaner.push_many(values))
+        return [CleanFrame(*row) for row in self.feed_rows(frames)]
 
     def flush(self) -> list[CleanFrame]:
         """End of stream: every frame still inside the cleaner's lookahead."""
-        return self._finish(self.cleaner.flush())
+        return [CleanFrame(*row) for row in self.flush_rows()]
 
-    def _finish(self, results: list) -> list[CleanFrame]:
-        out = []
-        for index, value in results:
-            g = self.pending.popleft()
-            assert index == self.emitted, "the cleaner returns frames in order"
-            out.append(CleanFrame(index, g.capture_time, float(value[0]), float(value[1]),
-                                  g.left, g.right, math.isnan(g.left), math.isnan(g.right),
-                                  g.received_time))
-            self.emitted += 1
-        return out
+    def feed_rows(self, frames: list[tuple[RawFrame, float]]) -> list[tuple]:
+        """:meth:`feed_many` with each frame as a plain tuple of the :class:`CleanFrame` fields,
+        in their order."""
+        return self._rows(*self.feed_block(frames))
+
+    def flush_rows(self) -> list[tuple]:
+        """:meth:`flush` as plain tuples (see :meth:`feed_rows`)."""
+        return self._rows(*self.flush_block())
+
+    def feed_block(self, frames: list[tuple[RawFrame, float]]
+                   ) -> tuple[int, list[list[float]], list[tuple]]:
+        """What the daemon publishes from, without an object per frame: ``(first, cleaned,
+        grid)``, the frames first, first + 1, ... that became final, their cleaned ``[left,
+        right]`` and their grid frames ``(capture_time, raw left, raw right, received_time)``."""
+        grid = self.grid.push(*frames[0]) if len(frames) == 1 else self.grid.push_many(frames)
+        if not grid:
+            return self.emitted, [], []
+        self.pending.extend(grid)
+        if len(grid) == 1:  # live: one frame, no arrays
+            done = self.cleaner.push(grid[0][1], grid[0][2])
+            if not done:
+                return self.emitted, [], []
+            first, cleaned = done[0][0], [value.tolist() for _, value in done]
+        else:
+            values = np.array([(g[1], g[2]) for g in grid], dtype=np.float64)
+            first, block = self.cleaner.push_block(values)
+            cleaned = block.tolist()
+        return first, cleaned, self._take_pending(first, len(cleaned))
+
+    def flush_block(self) -> tuple[int, list[list[float]], list[tuple]]:
+        """End of stream, as :meth:`feed_block`: every frame still inside the lookahead."""
+        first, block = self.cleaner.flush_block()
+        cleaned = block.tolist()
+        return first, cleaned, self._take_pending(first, len(cleaned))
+
+    def _take_pending(self, first: int, count: int) -> list[tuple]:
+        assert first == self.emitted, "the cleaner returns frames in order"
+        pop = self.pending.popleft
+        self.emitted += count
+        return [pop() for _ in range(count)]
+
+    @staticmethod
+    def _rows(first: int, cleaned: list[list[float]], grid: list[tuple]) -> list[tuple]:
+        isnan = math.isnan
+        return [(index, g[0], c[0], c[1], g[1], g[2], isnan(g[1]), isnan(g[2]), g[3])
+                for index, c, g in zip(range(first, first + len(cleaned)), cleaned, grid,
+                                       strict=True)]

@@ -37,6 +37,20 @@ class RawFrame:
     left_confidence: float = 1.0
     right_confidence: float = 1.0
 
+    def __init__(self, seq: int, capture_time: float, left: float, right: float,
+                 left_confidence: float = 1.0, right_confidence: float = 1.0) -> None:
+        # What the generated frozen __init__ does, without its object.__setattr__ call per field:
+        # a source makes one or two of these per frame (1.2 us instead of 3.1 us each here), in a
+        # thread that shares the GIL with the daemon's loop. Still frozen, compared and hashed
+        # by its fields.
+        d = self.__dict__
+        d["seq"] = seq
+        d["capture_time"] = capture_time
+        d["left"] = left
+        d["right"] = right
+        d["left_confidence"] = left_confidence
+        d["right_confidence"] = right_confidence
+
 
 @dataclass(frozen=True)
 class SourceEvent:
@@ -113,6 +127,41 @@ def clean_payload(frame: CleanFrame, publish_time: float | None = None) -> dict[
         "right": {"angle": _num(frame.right), "raw": _num(frame.raw_right),
                   "filled": frame.filled_right},
     }
+
+
+# The daemon's hot path: the same bytes as ``encode(topic, raw_payload(...))[1]`` (and
+# ``clean_payload``), built in one step. A plain float goes to orjson as it is (orjson writes a
+# non-finite float as null, as _num makes it); anything else goes through _num.
+_dumps = orjson.dumps
+_isnan = math.isnan
+
+
+def raw_message(frame: RawFrame, publish_time: float) -> bytes:
+    """The ``angles.raw`` payload bytes of ``frame``, sent at ``publish_time``."""
+    left, right = frame.left, frame.right
+    lc, rc = frame.left_confidence, frame.right_confidence
+    return _dumps({
+        "schema": SCHEMA_VERSION, "seq": frame.seq, "capture_time": frame.capture_time,
+        "publish_time": publish_time,
+        "left": {"angle": left if type(left) is float else _num(left),
+                 "confidence": lc if type(lc) is float else _num(lc)},
+        "right": {"angle": right if type(right) is float else _num(right),
+                  "confidence": rc if type(rc) is float else _num(rc)}})
+
+
+def clean_message(seq: int, capture_time: float, left: float, right: float, raw_left: float,
+                  raw_right: float, received_time: float, publish_time: float) -> bytes:
+    """The ``angles.clean`` payload bytes of the :class:`CleanFrame` with these fields (filled
+    where the raw value is NaN, as the pipeline sets it), sent at ``publish_time``."""
+    return _dumps({
+        "schema": SCHEMA_VERSION, "seq": seq, "capture_time": capture_time,
+        "publish_time": publish_time, "latency": publish_time - received_time,
+        "left": {"angle": left if type(left) is float else _num(left),
+                 "raw": raw_left if type(raw_left) is float else _num(raw_left),
+                 "filled": _isnan(raw_left)},
+        "right": {"angle": right if type(right) is float else _num(right),
+                  "raw": raw_right if type(raw_right) is float else _num(raw_right),
+                  "filled": _isnan(raw_right)}})
 
 
 def clean_from_payload(payload: dict[str, Any]) -> CleanFrame:

@@ -9,6 +9,7 @@ cleans, publishes and flushes every frame already received before the sockets cl
 
 from __future__ import annotations
 
+import itertools
 import logging
 import queue
 import statistics
@@ -24,7 +25,7 @@ import zmq
 from daemon import protocol
 from daemon.control import RequestError, handle
 from daemon.pipeline import Pipeline
-from daemon.protocol import CleanFrame, RawFrame, SourceEvent
+from daemon.protocol import RawFrame, SourceEvent
 from daemon.security import make_server, start_authenticator
 from models.inference import CleaningModel
 from models.windows import GAP_LOOKAHEAD, LATENCY, PAPER_STRIDE
@@ -37,6 +38,8 @@ _BATCH = 64  # queue items taken per turn of the loop
 _CHUNK = 256  # frames per queue item from a fast replay
 _NOBLOCK = int(zmq.NOBLOCK)
 _MORE_NOBLOCK = int(zmq.SNDMORE | zmq.NOBLOCK)
+_RAW_HEAD = protocol.TOPIC_RAW.encode("ascii")
+_CLEAN_HEAD = protocol.TOPIC_CLEAN.encode("ascii")
 DRAIN_S = 5.0  # at shutdown, how long to wait for a source thread that does not stop
 IDLE_WAIT_S = 0.02  # how long the loop waits for frames before it looks at the control socket
 
@@ -238,28 +241,50 @@ class Daemon:
         if self.state == "opening":
             self.state = "running"
             self.event("source.connected", self.source_name)
-        now = time.monotonic()
-        for frame, _ in batch:
-            self._send(protocol.TOPIC_RAW, protocol.raw_payload(frame))
-            if self.recorder is not None:
-                self.recorder.write(frame)
-            self.stats.arrivals.append(now)
-        self.stats.frames_in += len(batch)
+        send, message, wall, recorder = self.pub.send, protocol.raw_message, time.time, self.recorder
+        dropped = 0
+        for frame, _ in batch:  # the loop of _send, inlined: this runs for every frame
+            body = message(frame, wall())
+            try:
+                send(_RAW_HEAD, _MORE_NOBLOCK)
+                send(body, _NOBLOCK)
+            except zmq.Again:
+                dropped += 1
+            if recorder is not None:
+                recorder.write(frame)
+        stats = self.stats
+        stats.send_dropped += dropped
+        stats.arrivals.extend(itertools.repeat(time.monotonic(), len(batch)))
+        stats.frames_in += len(batch)
         self.last = (batch[-1][0].seq, batch[-1][0].capture_time)
         if self.pipeline is not None:
-            self._publish(self.pipeline.feed_many(batch))
+            self._publish(*self.pipeline.feed_block(batch))
 
-    def _publish(self, frames: list[CleanFrame]) -> None:
-        for frame in frames:
-            payload = protocol.clean_payload(frame)
-            self._send(protocol.TOPIC_CLEAN, payload)
-            self.stats.frames_out += 1
-            self.stats.departures.append(time.monotonic())
-            self.stats.latencies.append(payload["latency"])
+    def _publish(self, first: int, cleaned: list[list[float]], grid: list[tuple]) -> None:
+        """Publish cleaned frames first, first + 1, ... (see :meth:`Pipeline.feed_block`)."""
+        if not cleaned:
+            return
+        send, message, wall, clock = self.pub.send, protocol.clean_message, time.time, \
+            time.monotonic
+        departures, latencies = self.stats.departures, self.stats.latencies
+        dropped = 0
+        for seq, (left, right), (capture_time, raw_left, raw_right, received) in zip(
+                range(first, first + len(cleaned)), cleaned, grid, strict=True):
+            now = wall()
+            body = message(seq, capture_time, left, right, raw_left, raw_right, received, now)
+            try:
+                send(_CLEAN_HEAD, _MORE_NOBLOCK)
+                send(body, _NOBLOCK)
+            except zmq.Again:
+                dropped += 1
+            departures.append(clock())
+            latencies.append(now - received)
+        self.stats.send_dropped += dropped
+        self.stats.frames_out += len(cleaned)
 
     def _finish_pipeline(self) -> None:
         if self.pipeline is not None:
-            self._publish(self.pipeline.flush())
+            self._publish(*self.pipeline.flush_block())
             self.pipeline = None
 
     # ------------------------------------------------------------------ status and control

@@ -134,7 +134,7 @@ def bounded_row(col: list[float], v: int, offsets: tuple[int, ...],
     """:func:`_bounded` for the one output frame ``v`` of a plain list ``col`` (the live path).
 
     The same rules and the same float operations in the same order as the numpy code (so the
-    values are identical, bit for bit: ``tests/test_windows.py``), in plain Python, because on one
+    values are identical, bit for bit: ``tests/test_streaming.py``), in plain Python, because on one
     row of a short history every numpy call costs more than the arithmetic. ``col`` is the stream
     so far (its last item is the stream's last frame), NaN = missing; indices outside it are missing;
     ``offsets`` increase evenly. Returns the window's values and, per sample, 1.0 where it is

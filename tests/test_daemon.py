@@ -257,3 +257,81 @@ def test_source_events_are_published_in_line_with_the_frames(model, context):
     assert [p["seq"] for p in clean] == list(range(100))
     assert all(p["left"]["filled"] for p in clean[40:60])
     assert not any(p["left"]["filled"] for p in clean[:40] + clean[60:])
+
+
+def test_the_hot_path_messages_are_the_documented_payloads_byte_for_byte():
+    """raw_message / clean_message (the daemon's per-frame encoders) give exactly the bytes of
+    encode(topic, raw_payload / clean_payload), NaN, infinities and numpy scalars included."""
+    import math
+
+    from daemon.protocol import (
+        CleanFrame,
+        RawFrame,
+        clean_message,
+        clean_payload,
+        encode,
+        raw_message,
+        raw_payload,
+    )
+
+    values = [12.5, math.nan, math.inf, -math.inf, -0.0, 0.1 + 0.2, np.float64(31.0), 7,
+              np.float32(0.9), np.float64(np.nan)]
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        left, right, lc, rc, raw_left, raw_right = (values[i] for i in
+                                                    rng.integers(0, len(values), 6))
+        frame = RawFrame(int(rng.integers(0, 10**6)), float(rng.uniform(0, 1e4)), left, right,
+                         lc, rc)
+        t = float(rng.uniform(1.7e9, 1.8e9))
+        assert raw_message(frame, t) == encode(TOPIC_RAW, raw_payload(frame, t))[1]
+        clean = CleanFrame(frame.seq, frame.capture_time, left, right, raw_left, raw_right,
+                           math.isnan(raw_left), math.isnan(raw_right), t - 0.6)
+        body = clean_message(clean.seq, clean.capture_time, left, right, raw_left, raw_right,
+                             clean.received_time, t)
+        assert body == encode(TOPIC_CLEAN, clean_payload(clean, t))[1]
+
+
+def test_raw_frame_is_still_a_frozen_dataclass():
+    """RawFrame's hand-written __init__ (speed) keeps the dataclass' fields, defaults and rules."""
+    import dataclasses
+
+    from daemon.protocol import RawFrame
+
+    frame = RawFrame(3, 0.1, 10.0, np.nan)
+    assert [f.name for f in dataclasses.fields(RawFrame)] == [
+        "seq", "capture_time", "left", "right", "left_confidence", "right_confidence"]
+    assert (frame.left_confidence, frame.right_confidence) == (1.0, 1.0)
+    assert RawFrame(3, 0.1, 10.0, 20.0, 0.5) == RawFrame(seq=3, capture_time=0.1, left=10.0,
+                                                           right=20.0, left_confidence=0.5)
+    assert hash(RawFrame(1, 0.0, 1.0, 2.0)) == hash(RawFrame(1, 0.0, 1.0, 2.0))
+    assert dataclasses.replace(frame, seq=4).seq == 4
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        frame.seq = 5
+
+
+def test_pipeline_rows_are_the_clean_frames_fields(model):
+    """feed_rows / flush_rows (what the daemon publishes from) carry exactly feed_many's frames."""
+    import dataclasses
+
+    from daemon.pipeline import Pipeline
+    from daemon.protocol import RawFrame
+
+    rng = np.random.default_rng(5)
+    frames = [RawFrame(s, s / 30, float(rng.uniform(0, 90)) if rng.uniform() > 0.2 else np.nan,
+                       40.0) for s in range(300) if rng.uniform() > 0.05]
+    a, b = Pipeline(model), Pipeline(model)
+    rows, objects = [], []
+    for start, size in ((0, 1), (1, 40), (41, 1), (42, 1), (43, 100), (143, 1)):
+        chunk = [(f, 1.0) for f in frames[start:start + size]]
+        rows += a.feed_rows(chunk)
+        objects += b.feed_many(chunk)
+    for f in frames[144:]:
+        rows += a.feed_rows([(f, 2.0)])
+        objects += b.feed(f, 2.0)
+    rows += a.flush_rows()
+    objects += b.flush()
+    assert [r[0] for r in rows] == list(range(len(rows)))
+    assert len(rows) == frames[-1].seq - frames[0].seq + 1
+    for row, frame in zip(rows, objects, strict=True):
+        got, want = np.array(row, dtype=float), np.array(dataclasses.astuple(frame), dtype=float)
+        np.testing.assert_array_equal(got, want)

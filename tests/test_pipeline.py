@@ -71,3 +71,24 @@ def test_pipeline_emits_every_grid_frame_once_in_order_equal_to_batch(model):
     np.testing.assert_allclose([[c.left, c.right] for c in out], model.clean(raw), atol=1e-5)
     np.testing.assert_array_equal([c.filled_left for c in out], np.isnan(raw[:, 0]))
     assert pipe.dropped == n - len(frames)
+
+
+def test_push_many_is_push_frame_by_frame():
+    """The grid's many-frame loop (fast replays) gives exactly push's grid frames and state."""
+    rng = np.random.default_rng(9)
+    for fps in (30.0, 60.0, 25.0):
+        frames, seq, t = [], 0, 0.0
+        for _ in range(400):
+            jump = int(rng.choice([1, 1, 1, 1, 2, 3, 0, -1, 40]))
+            seq += jump
+            t += (jump if rng.uniform() < 0.8 else int(rng.integers(0, 5))) / fps
+            value = float(rng.uniform(0, 90)) if rng.uniform() > 0.2 else math.nan
+            frames.append((RawFrame(seq, t, value, -value), float(rng.uniform())))
+        one, many = GridResampler(30.0, fps), GridResampler(30.0, fps)
+        want = [tuple(g) for f, r in frames for g in one.push(f, r)]
+        got = []
+        for start in range(0, len(frames), 37):
+            got += [tuple(g) for g in many.push_many(frames[start:start + 37])]
+        np.testing.assert_array_equal(np.array(got), np.array(want))
+        assert (many.dropped, many.next_grid, many.last_index) == (
+            one.dropped, one.next_grid, one.last_index)
