@@ -9,8 +9,10 @@ be measured is NaN with confidence 0: a gap for the downstream filter, never a z
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -69,28 +71,35 @@ class BoneCheck:
     min_history: int = 5
 
 
+_STRIP = np.array([-1.0, 0.0, 1.0])[:, None]  # the 3-px wide strip along a limb, across it
+
+
+@lru_cache(maxsize=8)
+def _window(r: int) -> tuple[np.ndarray, np.ndarray]:
+    """Column and row offsets of the (2r+1)^2 square around a keypoint."""
+    du, dv = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1))
+    return du.ravel().astype(float), dv.ravel().astype(float)
+
+
 def sample_pixels(point: np.ndarray, neighbours: list[np.ndarray], shape: tuple[int, int],
                   cfg: DepthSampling) -> tuple[np.ndarray, np.ndarray]:
     """Integer pixel rows/cols (inside the image) around ``point`` and along the first ``cfg.along``
     of each segment towards a neighbour (a 3-px wide strip), without duplicates."""
     h, w = shape
     u0, v0 = float(point[0]), float(point[1])
-    r = cfg.window
-    du, dv = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1))
-    us = [np.round(u0) + du.ravel()]
-    vs = [np.round(v0) + dv.ravel()]
+    du, dv = _window(cfg.window)
+    us = [np.round(u0) + du]
+    vs = [np.round(v0) + dv]
     for nb in neighbours:
         if nb is None or not np.all(np.isfinite(nb)):
             continue
-        d = np.asarray(nb, dtype=float) - (u0, v0)
-        length = float(np.hypot(*d))
+        d0, d1 = float(nb[0]) - u0, float(nb[1]) - v0
+        length = math.hypot(d0, d1)
         if length < 1:
             continue
         t = np.linspace(0, cfg.along, max(2, int(cfg.along * length) + 1))
-        normal = np.array([-d[1], d[0]]) / length
-        for off in (-1, 0, 1):
-            us.append(np.round(u0 + t * d[0] + off * normal[0]))
-            vs.append(np.round(v0 + t * d[1] + off * normal[1]))
+        us.append(np.round(u0 + t * d0 + _STRIP * (-d1 / length)).ravel())
+        vs.append(np.round(v0 + t * d1 + _STRIP * (d0 / length)).ravel())
     u = np.concatenate(us).astype(int)
     v = np.concatenate(vs).astype(int)
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
