@@ -89,7 +89,9 @@ class Daemon:
         self.stats = Stats()
         self.state = "starting"
         self.source_name = ""
-        self.recorder: CaptureWriter | None = None
+        self.recorder: CaptureWriter | None = None  # raw angles (JSONL), written in this thread
+        self.session_recorder: Any = None  # colour + depth (replay.recorder), the source's tap
+        self.source: Source | None = None
         self.pipeline: Pipeline | None = None
         self.last: tuple[int, float] = (-1, 0.0)  # (seq, capture_time) of the newest frame
         self.heartbeats = 0
@@ -221,6 +223,7 @@ class Daemon:
             batch = []
             if item == "connected":  # the source object exists; it counts as connected at its
                 self.state = "opening"  # first frame (a camera may still fail to open)
+                self.source = extra
                 self.pipeline = Pipeline(self.model, self.config["stream"]["fps"], extra.source_fps)
             elif item == "event":
                 self.state = SOURCE_STATES.get(extra.name, self.state)
@@ -303,7 +306,7 @@ class Daemon:
             "frames_in": self.stats.frames_in, "frames_out": self.stats.frames_out,
             "dropped_frames": self.pipeline.dropped if self.pipeline else 0,
             "send_dropped": self.stats.send_dropped,
-            "recording": str(self.recorder.path) if self.recorder else None,
+            "recording": self._recording(),
         }
 
     def info(self) -> dict[str, Any]:
@@ -320,22 +323,44 @@ class Daemon:
         self.heartbeats += 1
         self._send(protocol.TOPIC_STATUS, self.status())
 
+    def _recording(self) -> str | None:
+        active = self.recorder or self.session_recorder
+        return str(active.path) if active is not None else None
+
     def _record_start(self, request: dict[str, Any]) -> dict[str, Any]:
         path = request.get("path")
         if not isinstance(path, str) or not path:
-            raise RequestError('record_start needs "path": the JSONL capture to write')
-        if self.recorder is not None:
-            raise RequestError(f"already recording to {self.recorder.path}")
-        self.recorder = CaptureWriter(path)
+            raise RequestError('record_start needs "path": a JSONL capture of the raw angles '
+                               '(.jsonl) or, from a camera or session source, an RGB-D session (.mcap)')
+        if self._recording() is not None:
+            raise RequestError(f"already recording to {self._recording()}")
+        if path.lower().endswith(".mcap"):
+            source = self.source
+            if source is None or not hasattr(source, "tap"):
+                raise RequestError(f"{self.source_name or 'the source'} delivers no images to record "
+                                   "as a session: record a .jsonl capture of the raw angles instead")
+            from replay.recorder import SessionRecorder
+
+            self.session_recorder = SessionRecorder(path, source.source_fps, source=source.name)
+            source.tap = self.session_recorder  # the source thread writes each frame it delivers
+        else:
+            self.recorder = CaptureWriter(path)
         self.event("recording.started", path)
         return {"path": path}
 
     def _record_stop(self, request: dict[str, Any]) -> dict[str, Any]:
-        if self.recorder is None:
+        if self.recorder is not None:
+            path, frames = str(self.recorder.path), self.recorder.frames
+            self.recorder.close()
+            self.recorder = None
+        elif self.session_recorder is not None:
+            if self.source is not None and getattr(self.source, "tap", None) is self.session_recorder:
+                self.source.tap = None  # type: ignore[attr-defined]
+            path, frames = str(self.session_recorder.path), self.session_recorder.frames
+            self.session_recorder.close()
+            self.session_recorder = None
+        else:
             raise RequestError("not recording")
-        path, frames = str(self.recorder.path), self.recorder.frames
-        self.recorder.close()
-        self.recorder = None
         self.event("recording.stopped", path)
         return {"path": path, "frames": frames}
 
@@ -359,6 +384,9 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
+        if self.session_recorder is not None:
+            self.session_recorder.close()
+            self.session_recorder = None
         self.pub.close()
         self.control.close()
         if self.auth is not None:

@@ -377,3 +377,52 @@ def test_replay_command_runs_a_session_to_its_end(pairs, tmp_path, caplog) -> No
     caplog.set_level("INFO", logger="daemon.service")
     assert main(["--config", str(cfg), "replay", str(path), "--fast"]) == 0
     assert "event source.ended session:s.mcap" in caplog.text
+
+
+def test_the_daemon_records_a_session_through_its_control_socket(pairs, tmp_path, context) -> None:
+    from models.inference import load_model
+    from tests.daemonkit import Collector, Running, config_for, request
+
+    source_path = small_session(pairs, tmp_path / "src.mcap", 10)
+    out = tmp_path / "take.mcap"
+    gate = threading.Event()
+    with Running(config_for(source_path), load_model("default"),
+                 lambda: session_source(source_path, fast=True, gate=gate)) as daemon:
+        deadline = time.monotonic() + 10
+        while daemon.source is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sub = Collector(context, daemon.pub_endpoint, topics=("event",))
+        time.sleep(0.3)
+        reply = request(context, daemon.control_endpoint, {"cmd": "record_start", "path": str(out)})
+        assert reply["ok"], reply
+        gate.set()
+        assert sub.wait_for(lambda c: any(p["event"] == "source.ended" for p in c.of("event")), 60)
+        status = request(context, daemon.control_endpoint, {"cmd": "status"})
+        assert status["recording"] == str(out)
+        reply = request(context, daemon.control_endpoint, {"cmd": "record_stop"})
+        assert reply["ok"] and reply["frames"] == 10, reply
+        sub.close()
+    events = [p["event"] for p in sub.of("event")]
+    assert events[0] == "recording.started" and events[-1] == "recording.stopped"
+    got = list(SessionReader(out).frames())
+    assert [f.seq for f in got] == list(range(10)) and all(f.angles is not None for f in got)
+    originals = list(SessionReader(source_path).frames())
+    assert all(np.array_equal(a.depth, b.depth) for a, b in zip(got, originals, strict=True))
+
+
+def test_an_angle_only_source_cannot_record_a_session(tmp_path, context) -> None:
+    from models.inference import load_model
+    from tests.daemonkit import Running, config_for, request
+
+    config = config_for(fast=False)
+    config["source"]["loop"] = True
+    with Running(config, load_model("default")) as daemon:
+        deadline = time.monotonic() + 10
+        while daemon.source is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        reply = request(context, daemon.control_endpoint,
+                        {"cmd": "record_start", "path": str(tmp_path / "x.mcap")})
+        assert not reply["ok"] and "delivers no images" in reply["error"]
+        reply = request(context, daemon.control_endpoint,
+                        {"cmd": "record_start", "path": str(tmp_path / "x.jsonl")})
+        assert reply["ok"]
