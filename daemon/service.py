@@ -120,10 +120,16 @@ class Daemon:
     def _send(self, topic: str, payload: dict[str, Any]) -> None:
         head, body = protocol.encode(topic, payload)
         try:  # two plain sends with int flags: send_multipart's enum arithmetic costs ~20 % here
-            self.pub.send(head, _MORE_NOBLOCK)
-            self.pub.send(body, _NOBLOCK)
+            self._pub_send(head, _MORE_NOBLOCK)
+            self._pub_send(body, _NOBLOCK)
         except zmq.Again:
             self.stats.send_dropped += 1
+
+    @property
+    def _pub_send(self) -> Callable[[bytes, int], Any]:
+        """The PUB socket's send without pyzmq's Python wrapper (which only adds the DRAFT
+        routing_id/group arguments, then calls this): 1.1 instead of 2.2-3.4 us a message part."""
+        return super(zmq.Socket, self.pub).send
 
     def event(self, name: str, detail: str = "") -> None:
         log.info("event %s %s", name, detail)
@@ -244,7 +250,7 @@ class Daemon:
         if self.state == "opening":
             self.state = "running"
             self.event("source.connected", self.source_name)
-        send, message, wall, recorder = self.pub.send, protocol.raw_message, time.time, self.recorder
+        send, message, wall, recorder = self._pub_send, protocol.raw_message, time.time, self.recorder
         dropped = 0
         for frame, _ in batch:  # the loop of _send, inlined: this runs for every frame
             body = message(frame, wall())
@@ -267,7 +273,7 @@ class Daemon:
         """Publish cleaned frames first, first + 1, ... (see :meth:`Pipeline.feed_block`)."""
         if not cleaned:
             return
-        send, message, wall, clock = self.pub.send, protocol.clean_message, time.time, \
+        send, message, wall, clock = self._pub_send, protocol.clean_message, time.time, \
             time.monotonic
         departures, latencies = self.stats.departures, self.stats.latencies
         dropped = 0
