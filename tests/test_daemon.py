@@ -335,3 +335,41 @@ def test_pipeline_rows_are_the_clean_frames_fields(model):
     for row, frame in zip(rows, objects, strict=True):
         got, want = np.array(row, dtype=float), np.array(dataclasses.astuple(frame), dtype=float)
         np.testing.assert_array_equal(got, want)
+
+
+class _SlowSource:
+    """A live-like source: a frame every 0.15 s (longer than the loop's longest sleep), noting
+    when each one left it."""
+
+    name, source_fps, fast = "slow", 30.0, False
+
+    def __init__(self) -> None:
+        self.sent: dict[int, float] = {}
+
+    def frames(self, stop):
+        from daemon.protocol import RawFrame
+
+        for i in range(12):
+            if stop.wait(0.15):
+                return
+            self.sent[i] = time.time()
+            yield RawFrame(i, i / 30, 40.0, 50.0)
+
+
+def test_an_idle_loop_still_publishes_each_frame_and_answers_requests_at_once(model, context):
+    """The loop sleeps up to IDLE_WAIT_S in one poll; a queued frame and a control request each
+    wake it (they do not wait for the timeout)."""
+    source = _SlowSource()
+    with Running(config_for(), model, lambda: source) as daemon:
+        sub = Collector(context, daemon.pub_endpoint, topics=(TOPIC_RAW,))
+        waits = []
+        for _ in range(5):
+            start = time.monotonic()
+            assert request(context, daemon.control_endpoint, {"cmd": "status"})["ok"]
+            waits.append(time.monotonic() - start)
+            time.sleep(0.07)
+        assert sub.wait_for(lambda c: len(c.of(TOPIC_RAW)) == 12, timeout=10)
+        sub.close()
+    delays = [p["publish_time"] - source.sent[p["seq"]] for p in sub.of(TOPIC_RAW)]
+    assert np.median(delays) < 0.03, delays  # not IDLE_WAIT_S (0.1 s)
+    assert np.median(waits) < 0.03, waits
