@@ -43,34 +43,84 @@ def long_take(path: Path, n: int) -> Path:
     return path
 
 
-def throughput(n: int, folder: Path) -> tuple[float, int]:
-    """Frames/s from the first frame leaving the source to the last cleaned frame received."""
+class FirstFrameClock:
+    """A source that notes (time.monotonic) when its first frame leaves it. ReplaySource reads and
+    parses its file when its first frame is asked for (about 1 s for 60,000 CSV rows here), so
+    that moment, not the gate, is where "from the first frame leaving the source" starts."""
+
+    def __init__(self, source: ReplaySource) -> None:
+        self.source, self.name, self.source_fps = source, source.name, source.source_fps
+        self.fast = source.fast
+        self.first: float | None = None
+
+    def frames(self, stop: threading.Event):
+        for frame in self.source.frames(stop):
+            if self.first is None:
+                self.first = time.monotonic()
+            yield frame
+
+
+# The subscriber as its own process, as plugins are: it counts the cleaned frames and prints
+# time.monotonic() (one clock for all processes) when the last one arrived.
+SUBSCRIBER = """
+import sys, time, zmq
+sub = zmq.Context().socket(zmq.SUB)
+sub.setsockopt(zmq.RCVHWM, 0)
+sub.setsockopt_string(zmq.SUBSCRIBE, "angles.clean")
+sub.connect(sys.argv[1])
+n, received = int(sys.argv[2]), 0
+print("ready", flush=True)
+while received < n and sub.poll(10_000):
+    sub.recv_multipart()
+    received += 1
+print(received, time.monotonic(), flush=True)
+"""
+
+
+def throughput(n: int, folder: Path, subscriber: str = "thread") -> dict[str, float]:
+    """Frames/s through the daemon (in this process) to a subscriber on ``"thread"`` here (as
+    this benchmark always measured) or in a child ``"process"``: ``rate`` from the first frame
+    leaving the source to the last cleaned frame received, ``with_parse`` from the gate opening
+    (the replay's file parse included, as this benchmark reported before 2026-12-13)."""
     config = defaults()
     config["network"].update(pub="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
                              sndhwm=200_000)
     gate = threading.Event()
     recording = long_take(folder / "long.csv", n)
-    daemon = Daemon(config, load_model("default"),
-                    lambda: ReplaySource(recording, fast=True, gate=gate))
+    clock = FirstFrameClock(ReplaySource(recording, fast=True, gate=gate))
+    daemon = Daemon(config, load_model("default"), lambda: clock)
     thread = threading.Thread(target=daemon.run, daemon=True)
     thread.start()
     daemon.ready.wait(10)
-    sub = zmq.Context.instance().socket(zmq.SUB)
-    sub.setsockopt(zmq.RCVHWM, 0)
-    sub.setsockopt_string(zmq.SUBSCRIBE, TOPIC_CLEAN)
-    sub.connect(daemon.pub_endpoint)
-    time.sleep(0.3)
-    received = 0
-    start = time.perf_counter()
-    gate.set()
-    while received < n and sub.poll(10_000):
-        sub.recv_multipart()
-        received += 1
-    elapsed = time.perf_counter() - start
+    if subscriber == "process":
+        child = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, daemon.pub_endpoint, str(n)],
+                                 stdout=subprocess.PIPE, text=True)
+        assert child.stdout.readline().strip() == "ready"
+        time.sleep(0.3)
+        start = time.monotonic()
+        gate.set()
+        count, end = child.stdout.readline().split()
+        received, end = int(count), float(end)
+        child.wait(10)
+    else:
+        sub = zmq.Context.instance().socket(zmq.SUB)
+        sub.setsockopt(zmq.RCVHWM, 0)
+        sub.setsockopt_string(zmq.SUBSCRIBE, TOPIC_CLEAN)
+        sub.connect(daemon.pub_endpoint)
+        time.sleep(0.3)
+        received = 0
+        start = time.monotonic()
+        gate.set()
+        while received < n and sub.poll(10_000):
+            sub.recv_multipart()
+            received += 1
+        end = time.monotonic()
+        sub.close(0)
     daemon.request_stop()
     thread.join(10)
-    sub.close(0)
-    return received / elapsed, received
+    first = clock.first if clock.first is not None else start
+    return {"rate": received / (end - first), "with_parse": received / (end - start),
+            "received": received}
 
 
 def latency_and_cpu(seconds: float, folder: Path) -> tuple[np.ndarray, float]:
@@ -140,10 +190,18 @@ def main() -> int:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        rate, received = throughput(args.frames, folder)
-        lat, cpu = latency_and_cpu(args.cpu_seconds, folder)
-        rows = [("replay --fast to a subscriber", f"{rate:,.0f} frames/s ({received} frames)",
-                 ">= 20,000"),
+        here = throughput(args.frames, folder, "thread")
+        apart = throughput(args.frames, folder, "process")
+        if args.cpu_seconds <= 0:  # throughput only
+            lat, cpu = np.full(1, np.nan), np.nan
+        else:
+            lat, cpu = latency_and_cpu(args.cpu_seconds, folder)
+        rows = [("replay --fast to a subscriber thread", f"{here['rate']:,.0f} frames/s "
+                 f"({here['received']} frames)", ">= 20,000"),
+                ("  the same, file parse included", f"{here['with_parse']:,.0f} frames/s", ""),
+                ("replay --fast to a subscriber process", f"{apart['rate']:,.0f} frames/s "
+                 f"({apart['received']} frames)", ">= 20,000"),
+                ("  the same, file parse included", f"{apart['with_parse']:,.0f} frames/s", ""),
                 ("publish -> receive latency, median", f"{np.median(lat):.3f} ms", ""),
                 ("publish -> receive latency, p99", f"{np.percentile(lat, 99):.3f} ms", "< 1 ms"),
                 ("daemon CPU replaying at 30 fps", f"{cpu * 100:.1f} % of one core", "< 5 %")]
@@ -151,10 +209,10 @@ def main() -> int:
             first, last = soak(args.soak_minutes, folder)
             rows.append((f"RSS growth, minute 1 -> {args.soak_minutes:g}",
                          f"{last - first:+.1f} MB ({first:.0f} -> {last:.0f} MB)", "< 5 MB"))
-    print(f"| {'measure':<36} | {'result':<30} | {'goal':<9} |")
-    print(f"|{'-' * 38}|{'-' * 32}|{'-' * 11}|")
+    print(f"| {'measure':<37} | {'result':<30} | {'goal':<9} |")
+    print(f"|{'-' * 39}|{'-' * 32}|{'-' * 11}|")
     for name, result, goal in rows:
-        print(f"| {name:<36} | {result:<30} | {goal:<9} |")
+        print(f"| {name:<37} | {result:<30} | {goal:<9} |")
     return 0
 
 

@@ -73,6 +73,7 @@ class Stats:
 
 
 _END = object()
+SOURCE_STATES = {"source.lost": "lost", "source.reconnected": "running"}  # event -> heartbeat state
 
 
 class _HandOver(queue.Queue):
@@ -98,7 +99,6 @@ def _drain(sock: socket.socket) -> None:
             pass
     except OSError:  # nothing left to read
         pass
-SOURCE_STATES = {"source.lost": "lost", "source.reconnected": "running"}  # event -> heartbeat state
 
 
 class Daemon:
