@@ -20,6 +20,7 @@ os.environ.setdefault("DEPTHAI_TELEMETRY", "0")
 
 import logging  # noqa: E402
 import math  # noqa: E402
+import queue  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable, Iterator  # noqa: E402
@@ -66,23 +67,18 @@ class FrameAngles(NamedTuple):
 MISSING = FrameAngles(NAN, NAN, 0.0, 0.0)
 
 
-def angles_from_pair(rgb_bgr: np.ndarray, depth_u16: np.ndarray, depth_scale_m: float,
-                     intrinsics: Intrinsics, tracker: Any, lifter: ArmLifter | None,
-                     threshold: float) -> FrameAngles:
-    """The pure per-frame step: pose on the colour image, lift with the registered depth, angles.
-
-    ``depth_u16`` is registered to ``rgb_bgr`` (same size), raw units times ``depth_scale_m`` are
-    metres and 0 means no measurement. Missing arms are NaN with confidence 0.
-    """
-    rgb_bgr = np.asarray(rgb_bgr)
-    depth_u16 = np.asarray(depth_u16)
+def _check_pair(rgb_bgr: np.ndarray, depth_u16: np.ndarray) -> None:
     if rgb_bgr.ndim != 3 or rgb_bgr.shape[2] != 3:
         raise ValueError(f"colour image must be HxWx3 BGR, got shape {rgb_bgr.shape}")
     if depth_u16.shape != rgb_bgr.shape[:2]:
         raise ValueError(f"depth {depth_u16.shape} is not registered to colour {rgb_bgr.shape[:2]}")
+
+
+def angles_from_pose(pose: Any, depth_u16: np.ndarray, depth_scale_m: float, intrinsics: Intrinsics,
+                     lifter: ArmLifter | None, threshold: float) -> FrameAngles:
+    """The second half of the per-frame step: lift a pose (or None) with the registered depth."""
     depth_m = depth_u16.astype(np.float32) * np.float32(depth_scale_m)
     depth_m[depth_u16 == 0] = np.nan
-    pose = tracker.track(rgb_bgr)
     out = arm_angles(pose, depth_m, intrinsics, threshold, lifter)
     (left, lconf), (right, rconf) = out["left"], out["right"]
 
@@ -92,6 +88,32 @@ def angles_from_pair(rgb_bgr: np.ndarray, depth_u16: np.ndarray, depth_scale_m: 
 
     (left, lconf), (right, rconf) = clean(left, lconf), clean(right, rconf)
     return FrameAngles(left, right, lconf, rconf)
+
+
+def angles_from_pair(rgb_bgr: np.ndarray, depth_u16: np.ndarray, depth_scale_m: float,
+                     intrinsics: Intrinsics, tracker: Any, lifter: ArmLifter | None,
+                     threshold: float) -> FrameAngles:
+    """The pure per-frame step: pose on the colour image, lift with the registered depth, angles.
+
+    ``depth_u16`` is registered to ``rgb_bgr`` (same size), raw units times ``depth_scale_m`` are
+    metres and 0 means no measurement. Missing arms are NaN with confidence 0.
+    """
+    rgb_bgr, depth_u16 = np.asarray(rgb_bgr), np.asarray(depth_u16)
+    _check_pair(rgb_bgr, depth_u16)
+    return angles_from_pose(tracker.track(rgb_bgr), depth_u16, depth_scale_m, intrinsics, lifter,
+                            threshold)
+
+
+@dataclass
+class Posed:
+    """A synced pair after pose, before lifting (what the pose stage hands the lift stage)."""
+
+    seq: int
+    capture_time: float
+    rgb: np.ndarray | None = None  # None: the pair could not be read
+    depth: np.ndarray | None = None
+    pose: Any = None
+    error: str = ""  # why the frame is unusable (it becomes a missing sample)
 
 
 class PairConsumer:
@@ -121,27 +143,99 @@ class PairConsumer:
         fallback = self._last_time + 1e-6 if math.isfinite(self._last_time) else time.monotonic()
         return self._last_seq + 1, fallback
 
-    def __call__(self, group: Any) -> RawFrame:
+    def prepare(self, group: Any) -> Posed:
+        """Stamp, images and pose of one group (the pose stage). Never raises."""
         try:
             seq, stamp = self._stamp(group)
         except Exception:  # noqa: BLE001 - must not raise into depthai
             seq, stamp = self._last_seq + 1, time.monotonic()
         self._last_seq, self._last_time = seq, stamp
-        self.images = None
+        posed = Posed(seq, stamp)
         try:
-            rgb = group[RGB].getCvFrame()
-            depth = group[DEPTH].getFrame()
-            self.images = (rgb, depth)
-            angles = angles_from_pair(rgb, depth, self.depth_scale_m, self.intrinsics, self.tracker,
-                                      self.lifter, self.threshold)
+            rgb, depth = np.asarray(group[RGB].getCvFrame()), np.asarray(group[DEPTH].getFrame())
+            posed.rgb, posed.depth = rgb, depth
+            _check_pair(rgb, depth)
+            posed.pose = self.tracker.track(rgb)
         except Exception as exc:  # noqa: BLE001 - a bad frame is a missing sample, never a crash
+            posed.error = f"{type(exc).__name__}: {exc}"
+        return posed
+
+    def finish(self, posed: Posed) -> RawFrame:
+        """Lift and angles of a prepared frame (the lift stage). Never raises."""
+        self.images = (posed.rgb, posed.depth) if posed.rgb is not None and posed.depth is not None \
+            else None
+        angles = MISSING
+        if not posed.error and posed.depth is not None:
+            try:
+                angles = angles_from_pose(posed.pose, posed.depth, self.depth_scale_m, self.intrinsics,
+                                          self.lifter, self.threshold)
+            except Exception as exc:  # noqa: BLE001 - as above
+                posed.error = f"{type(exc).__name__}: {exc}"
+        if posed.error:
             self.failures += 1
-            log.warning("camera frame %d unusable, recorded as missing: %s: %s", seq,
-                        type(exc).__name__, exc)
-            angles = MISSING
-        return RawFrame(seq, stamp, *angles)
+            log.warning("camera frame %d unusable, recorded as missing: %s", posed.seq, posed.error)
+        return RawFrame(posed.seq, posed.capture_time, *angles)
+
+    def __call__(self, group: Any) -> RawFrame:
+        return self.finish(self.prepare(group))
 
 
+class RunAhead:
+    """Run an iterator in its own thread, a few items ahead of the consumer.
+
+    For work that releases the GIL (image decoding, onnxruntime): it overlaps with what the consumer
+    does with the previous item. The iterator's exception, if any, is raised to the consumer after
+    the items before it; :meth:`close` stops the thread (within one item).
+    """
+
+    def __init__(self, items: Iterator[Any], depth: int = 2, name: str = "run-ahead") -> None:
+        self._items = items
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        end: Any = _DONE
+        try:
+            for item in self._items:
+                if not self._put(item):
+                    return
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer, raised there
+            end = exc
+        self._put(end)
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def __iter__(self) -> RunAhead:
+        return self
+
+    def __next__(self) -> Any:
+        item = self._queue.get()
+        if item is _DONE:
+            self._queue.put(item)  # stay at the end
+            raise StopIteration
+        if isinstance(item, BaseException):
+            self._queue.put(item)
+            raise item
+        return item
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        close = getattr(self._items, "close", None)
+        if close is not None and not self._thread.is_alive():
+            close()
+
+
+_DONE = object()
 
 
 def build_camera_pipeline(pipeline: dai.Pipeline, fps: float, width: int, height: int,
@@ -241,8 +335,9 @@ class GraphSource:
     def __init__(self, open_graph: Callable[[], Graph], name: str, fps: float, threshold: float = 0.5,
                  model_dir: str | None = None, tap: FrameTap | None = None, loop: bool = False,
                  reconnect: bool = True, backoff_s: tuple[float, ...] = RECONNECT_BACKOFF_S,
-                 gate: threading.Event | None = None) -> None:
+                 gate: threading.Event | None = None, pipelined: bool = True) -> None:
         self.open_graph, self.name, self.source_fps = open_graph, name, float(fps)
+        self.pipelined = pipelined  # pose in its own thread, overlapping the lift of the last frame
         self.gate = gate  # when given, opening waits for it (subscribers connect first)
         self.threshold, self.model_dir, self.tap, self.loop = float(threshold), model_dir, tap, loop
         self.reconnect, self.backoff_s = reconnect, backoff_s
@@ -269,19 +364,18 @@ class GraphSource:
         graph: Graph | None = self.open_graph()
         tracker = PoseTracker(model_dir=self.model_dir)
         clock = ContinuousClock(self.source_fps)
+        posed: Iterator[Posed] | None = None
         try:
             while graph is not None and not stop.is_set():
                 consumer = self.consumer = PairConsumer(graph.intrinsics, tracker,
                                                         threshold=self.threshold,
                                                         depth_scale_m=graph.depth_scale_m)
+                posed = _posed(graph, consumer, stop)
+                if self.pipelined:  # pose of the next pair runs while this one is lifted
+                    posed = RunAhead(posed, name="mocapfilter-pose")
                 try:
-                    while not stop.is_set():
-                        group = graph.next_group(QUEUE_POLL)
-                        if group is None:
-                            continue
-                        if group is END:
-                            break
-                        frame = consumer(group)
+                    for item in posed:
+                        frame = consumer.finish(item)
                         seq, stamp = clock.place(frame.seq, frame.capture_time, time.monotonic())
                         frame = replace(frame, seq=seq, capture_time=stamp)
                         if self.tap is not None:
@@ -291,6 +385,7 @@ class GraphSource:
                     if stop.is_set():
                         return
                 except CameraLost as exc:
+                    _close(posed)
                     graph.close()
                     graph = None
                     if not self.reconnect:
@@ -302,6 +397,7 @@ class GraphSource:
                         clock.reopened()
                         yield SourceEvent("source.reconnected", self.name)
                     continue
+                _close(posed)
                 graph.close()  # the recording ended
                 graph = None
                 if self.loop:
@@ -309,8 +405,27 @@ class GraphSource:
                     clock.reopened()
                     tracker.reset()
         finally:
+            if posed is not None:
+                _close(posed)
             if graph is not None:
                 graph.close()
+
+
+def _posed(graph: Graph, consumer: PairConsumer, stop: threading.Event) -> Iterator[Posed]:
+    """The pose stage: each synced pair of ``graph``, posed, until its end or ``stop``."""
+    while not stop.is_set():
+        group = graph.next_group(QUEUE_POLL)
+        if group is None:
+            continue
+        if group is END:
+            return
+        yield consumer.prepare(group)
+
+
+def _close(items: Iterator[Any]) -> None:
+    close = getattr(items, "close", None)
+    if close is not None:
+        close()
 
 
 def _open_pipeline() -> dai.Pipeline:

@@ -10,15 +10,13 @@ session replays up to the damage, then its :class:`~skeleton.errors.MocapFormatE
 
 from __future__ import annotations
 
-import queue
 import threading
 import time
-from collections.abc import Iterator
 from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
-from daemon.camera import DEPTH, END, RGB, GraphSource  # first: it turns depthai telemetry off
+from daemon.camera import DEPTH, END, RGB, GraphSource, RunAhead  # first: it turns depthai telemetry off
 from replay.session import SessionFrame, SessionReader
 
 # isort: split
@@ -37,60 +35,6 @@ def img_frame(image: Any, kind: Any, seq: int, capture_time: float) -> dai.ImgFr
     return frame
 
 
-class Prefetch:
-    """Read and decode the next frames in a thread while pose runs on the current one.
-
-    Image decoding (PNG colour of an imported session: ~18 ms) releases the GIL, so it overlaps
-    with the pose models. The reader's error, if any, comes out after the frames before it.
-    """
-
-    def __init__(self, frames: Iterator[SessionFrame], depth: int = PREFETCH) -> None:
-        self._frames = frames
-        self._queue: queue.Queue[SessionFrame | BaseException | None] = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="session-prefetch", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        item: SessionFrame | BaseException | None = None
-        try:
-            for frame in self._frames:
-                if not self._put(frame):
-                    return
-        except Exception as exc:  # noqa: BLE001 - handed to the consumer, raised there
-            item = exc
-        self._put(item)
-
-    def _put(self, item: SessionFrame | BaseException | None) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def __iter__(self) -> Prefetch:
-        return self
-
-    def __next__(self) -> SessionFrame:
-        item = self._queue.get()
-        if item is None:
-            self._queue.put(None)  # stay at the end
-            raise StopIteration
-        if isinstance(item, BaseException):
-            self._queue.put(item)
-            raise item
-        return item
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5)
-        close = getattr(self._frames, "close", None)
-        if close is not None and not self._thread.is_alive():
-            close()
-
-
 class SessionGraph:
     """A session played into a host ``Sync``: the :class:`~daemon.camera.Graph` of a recording.
 
@@ -102,7 +46,8 @@ class SessionGraph:
         info = self.reader.info
         self.name = f"session:{self.reader.path.name}"
         self.intrinsics, self.depth_scale_m, self.fast = info.intrinsics, info.depth_scale_m, fast
-        self._frames = Prefetch(self.reader.frames())
+        # decoding (PNG colour of an imported session: ~18 ms) overlaps with pose
+        self._frames = RunAhead(self.reader.frames(), depth=PREFETCH, name="session-decode")
         self._pending: SessionFrame | None = None
         self._clock: tuple[float, float] | None = None  # (wall, capture time) of the first frame
         self.pipeline = dai.Pipeline(createImplicitDevice=False)

@@ -426,3 +426,30 @@ def test_an_angle_only_source_cannot_record_a_session(tmp_path, context) -> None
         reply = request(context, daemon.control_endpoint,
                         {"cmd": "record_start", "path": str(tmp_path / "x.jsonl")})
         assert reply["ok"]
+
+
+def test_pose_ahead_in_its_thread_gives_exactly_the_sequential_frames(pairs, tmp_path) -> None:
+    path = small_session(pairs, tmp_path / "s.mcap", 10, blank_depth=range(3, 5))
+    runs = []
+    for pipelined in (False, True):
+        source = GraphSource(lambda: SessionGraph(path, fast=True), "s", 30.0, pipelined=pipelined)
+        runs.append([(f.seq, f.capture_time, f.left, f.right, f.left_confidence, f.right_confidence)
+                     for f in source.frames(threading.Event())])
+    np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
+
+
+def test_run_ahead_hands_over_the_items_then_the_error() -> None:
+    from daemon.camera import RunAhead
+
+    def items():
+        yield from range(5)
+        raise MocapFormatError("take.mcap", None, "cut off")
+
+    ahead = RunAhead(items(), depth=2)
+    got = []
+    with pytest.raises(MocapFormatError, match="take.mcap: cut off"):
+        got.extend(ahead)
+    assert got == [0, 1, 2, 3, 4]
+    with pytest.raises(MocapFormatError):  # it stays at the end
+        next(ahead)
+    ahead.close()
