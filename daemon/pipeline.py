@@ -141,7 +141,7 @@ class Pipeline:
     def __init__(self, model: CleaningModel, fps: float = 30.0, source_fps: float = 30.0) -> None:
         self.grid = GridResampler(fps, source_fps)
         self.cleaner = StreamingCleaner(model)
-        self.pending: deque[_GridFrame] = deque()  # grid frames waiting for their cleaned value
+        self.pending: deque[tuple] = deque()  # grid frames (_GridFrame layout) awaiting cleaning
         self.emitted = 0
 
     @property

@@ -9,11 +9,9 @@ cleans, publishes and flushes every frame already received before the sockets cl
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import logging
 import queue
-import socket
 import statistics
 import threading
 import time
@@ -43,7 +41,13 @@ _MORE_NOBLOCK = int(zmq.SNDMORE | zmq.NOBLOCK)
 _RAW_HEAD = protocol.TOPIC_RAW.encode("ascii")
 _CLEAN_HEAD = protocol.TOPIC_CLEAN.encode("ascii")
 DRAIN_S = 5.0  # at shutdown, how long to wait for a source thread that does not stop
-IDLE_WAIT_S = 0.1  # the longest the loop sleeps (frames, requests and heartbeats wake it sooner)
+# How long the loop waits for frames before it looks at the control socket. Frames wake it at
+# once; at 30 fps one comes every 33 ms, so a live stream never waits this out (idle CPU 0.28 %
+# of a core instead of 0.73 % at 0.02 s). Sleeping in one zmq poll on the control socket and a
+# wake-up socket written by the source thread was tried: idle 0.21 %, but the source thread then
+# runs while the loop publishes, and the publish -> receive p99 was no better (median of 9 runs
+# 1.5 ms against 0.9 ms here, on a shared machine), so the simple wait stays.
+IDLE_WAIT_S = 0.05
 
 
 class Source(Protocol):
@@ -76,31 +80,6 @@ _END = object()
 SOURCE_STATES = {"source.lost": "lost", "source.reconnected": "running"}  # event -> heartbeat state
 
 
-class _HandOver(queue.Queue):
-    """The source thread's queue; every item put also makes the run loop's wake-up socket
-    readable, so the loop can sleep in one poll on it and the control socket."""
-
-    _wake: socket.socket | None = None
-
-    def attach_wake(self, sock: socket.socket | None) -> None:
-        with self.mutex:
-            self._wake = sock
-
-    def _put(self, item: Any) -> None:  # called with self.mutex held
-        super()._put(item)
-        if self._wake is not None:
-            with contextlib.suppress(OSError):  # full: a wake-up is already pending
-                self._wake.send(b"\0")
-
-
-def _drain(sock: socket.socket) -> None:
-    try:
-        while sock.recv(4096):
-            pass
-    except OSError:  # nothing left to read
-        pass
-
-
 class Daemon:
     """One daemon instance: call :meth:`run` (blocks) and :meth:`request_stop` from anywhere."""
 
@@ -112,7 +91,7 @@ class Daemon:
         self._own_context = context is None
         self.stop_event = threading.Event()
         self.source_stop = threading.Event()
-        self.frames = _HandOver(maxsize=config["daemon"]["queue_frames"])
+        self.frames: queue.Queue = queue.Queue(maxsize=config["daemon"]["queue_frames"])
         self.stats = Stats()
         self.state = "starting"
         self.source_name = ""
@@ -209,37 +188,20 @@ class Daemon:
 
     def run(self) -> None:
         """Serve until :meth:`request_stop` (or the source's end, with exit_on_source_end)."""
-        # The loop sleeps in one poll on the control socket and the hand-over queue's wake-up
-        # socket (the source thread makes it readable with every item it queues), so it wakes
-        # for a frame, a request or the heartbeat, not on a timer.
-        wake_r, wake_w = socket.socketpair()
-        wake_r.setblocking(False)
-        wake_w.setblocking(False)
-        self.frames.attach_wake(wake_w)
         reader = threading.Thread(target=self._read_source, name="mocapfilter-source", daemon=True)
         reader.start()
         poller = zmq.Poller()
         poller.register(self.control, zmq.POLLIN)
-        poller.register(wake_r, zmq.POLLIN)
-        control = zmq.Poller()
-        control.register(self.control, zmq.POLLIN)
         next_beat = time.monotonic()
         source_open = True
         self.ready.set()
         try:
             while not self.stop_event.is_set():
-                wait = 0.0 if not self.frames.empty() else min(
-                    IDLE_WAIT_S, max(0.0, next_beat - time.monotonic()))
-                ready = dict(poller.poll(wait * 1000))
-                if ready.get(wake_r.fileno()):
-                    _drain(wake_r)
-                source_open = self._take_frames(timeout=0) and source_open
+                source_open = self._take_frames(timeout=IDLE_WAIT_S) and source_open
                 if not source_open and self.config["daemon"]["exit_on_source_end"]:
                     break
-                if ready.get(self.control):
+                while dict(poller.poll(0)).get(self.control):
                     self._serve_control()
-                    while dict(control.poll(0)).get(self.control):
-                        self._serve_control()
                 if time.monotonic() >= next_beat:
                     self._heartbeat()
                     next_beat = time.monotonic() + self.net["heartbeat_s"]
@@ -251,9 +213,6 @@ class Daemon:
             self._heartbeat()
         finally:
             reader.join(timeout=2.0)
-            self.frames.attach_wake(None)  # a source thread still running no longer writes to it
-            wake_r.close()
-            wake_w.close()
             self.close()
 
     def _take_frames(self, timeout: float) -> bool:

@@ -356,9 +356,11 @@ class _SlowSource:
             yield RawFrame(i, i / 30, 40.0, 50.0)
 
 
-def test_an_idle_loop_still_publishes_each_frame_and_answers_requests_at_once(model, context):
-    """The loop sleeps up to IDLE_WAIT_S in one poll; a queued frame and a control request each
-    wake it (they do not wait for the timeout)."""
+def test_an_idle_loop_still_publishes_each_frame_at_once_and_answers_requests(model, context):
+    """Between frames the loop waits up to IDLE_WAIT_S for the next one: a frame wakes it at
+    once, a control request is answered within that wait."""
+    from daemon.service import IDLE_WAIT_S
+
     source = _SlowSource()
     with Running(config_for(), model, lambda: source) as daemon:
         sub = Collector(context, daemon.pub_endpoint, topics=(TOPIC_RAW,))
@@ -371,5 +373,5 @@ def test_an_idle_loop_still_publishes_each_frame_and_answers_requests_at_once(mo
         assert sub.wait_for(lambda c: len(c.of(TOPIC_RAW)) == 12, timeout=10)
         sub.close()
     delays = [p["publish_time"] - source.sent[p["seq"]] for p in sub.of(TOPIC_RAW)]
-    assert np.median(delays) < 0.03, delays  # not IDLE_WAIT_S (0.1 s)
-    assert np.median(waits) < 0.03, waits
+    assert np.median(delays) < 0.03, delays  # not a poll timer
+    assert np.median(waits) < IDLE_WAIT_S + 0.03, waits
