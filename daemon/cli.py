@@ -167,7 +167,8 @@ def cmd_import_rgbd(args: argparse.Namespace, config: dict) -> int:
 
     fx, fy, cx, cy = args.intrinsics
     frames = import_rgbd(args.folder, args.output, Intrinsics(fx, fy, cx, cy),
-                         depth_units_per_m=args.depth_units_per_m, fps=args.fps)
+                         depth_units_per_m=args.depth_units_per_m, fps=args.fps,
+                         lossless_colour=args.lossless_colour)
     print(f"wrote {args.output}: {frames} frames", file=sys.stderr)
     return 0
 
@@ -335,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--depth-units-per-m", type=float, default=5000.0,
                      help="depth PNG value per metre (TUM and Bonn: 5000, the default)")
     imp.add_argument("--fps", type=float, help="nominal rate (default: from the timestamps)")
+    imp.add_argument("--lossless-colour", action="store_true",
+                     help="keep the colour files' own bytes (PNG) instead of JPEG q95: exact, but "
+                          "2.5x larger and ~4x slower to replay")
     imp.set_defaults(func=cmd_import_rgbd)
 
     keys = sub.add_parser("keys", help="create CurveZMQ key pairs for [network].curve",

@@ -3,8 +3,10 @@
 The folder holds ``rgb/*.png``, ``depth/*.png`` (uint16, registered to colour) and an
 ``associations.txt`` whose lines are ``rgb_time rgb_file depth_time depth_file`` (``#`` comments);
 without it, ``rgb.txt`` and ``depth.txt`` (``time file`` per line) are paired by nearest timestamp,
-as TUM's ``associate.py`` does. The colour PNG bytes are kept as they are (lossless), the depth is
-checked and stored raw. The capture time of a frame is its colour timestamp.
+as TUM's ``associate.py`` does. Colour is stored as JPEG q95 like a live recording (a 640x480
+colour PNG takes ~15 ms to decode, a quarter of the frame budget of a replay at 30 fps), or with
+``lossless_colour`` as the original PNG/JPEG bytes; depth is checked and stored raw (lossless). The
+capture time of a frame is its colour timestamp.
 """
 
 from __future__ import annotations
@@ -93,7 +95,7 @@ def _as_stored(data: bytes, rgb: np.ndarray) -> tuple[str, bytes]:
 
 def import_rgbd(folder: str | Path, output: str | Path, intrinsics: Intrinsics,
                 depth_units_per_m: float = TUM_DEPTH_UNITS_PER_M, fps: float | None = None,
-                progress=None) -> int:
+                lossless_colour: bool = False, progress=None) -> int:
     """Write the folder's pairs to the session ``output``; returns the number of frames.
 
     A bad pair (missing or unreadable file, wrong type or size) raises MocapFormatError naming the
@@ -126,7 +128,10 @@ def import_rgbd(folder: str | Path, output: str | Path, intrinsics: Intrinsics,
                 what = "unreadable" if depth is None else f"{depth.dtype} {depth.shape}"
                 raise bad(f"depth {pair.depth} must be uint16 {width}x{height}, registered to "
                           f"colour (got {what})")
-            writer.write(seq, pair.time, None, depth, encoded_rgb=_as_stored(data, rgb))
+            if lossless_colour:
+                writer.write(seq, pair.time, None, depth, encoded_rgb=_as_stored(data, rgb))
+            else:
+                writer.write(seq, pair.time, rgb, depth)
             if progress is not None:
                 progress(seq + 1, len(pairs))
         return writer.frames

@@ -51,6 +51,13 @@ def bonn_session(bonn, tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="module")
+def lossless_session(bonn, tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("s") / "bonn_png.mcap"
+    assert import_rgbd(bonn, path, INTRINSICS, lossless_colour=True) == 150
+    return path
+
+
 def small_session(pairs, path: Path, n: int, blank_depth=range(0)) -> Path:
     """The first ``n`` Bonn frames as a live recording would write them (JPEG colour, angles)."""
     info = SessionInfo(640, 480, 30.0, 1 / 5000, INTRINSICS, "test")
@@ -67,8 +74,18 @@ def small_session(pairs, path: Path, n: int, blank_depth=range(0)) -> Path:
 # ---------------------------------------------------------------- the format
 
 
-def test_import_keeps_colour_bytes_depth_and_times_exactly(bonn_session, pairs) -> None:
-    reader = SessionReader(bonn_session)
+def test_import_keeps_depth_and_times_exactly_and_colour_close(bonn_session, pairs) -> None:
+    frames = list(SessionReader(bonn_session).frames())
+    assert [f.seq for f in frames] == list(range(150))
+    for frame, pair in zip(frames[::37], pairs[::37], strict=True):
+        assert frame.capture_time == pytest.approx(pair.time, abs=1e-6)
+        assert np.array_equal(frame.depth, cv2.imread(str(pair.depth), cv2.IMREAD_UNCHANGED))
+        colour = cv2.imread(str(pair.rgb)).astype(int)
+        assert np.abs(frame.rgb.astype(int) - colour).mean() < 3.0  # JPEG q95
+
+
+def test_lossless_import_keeps_colour_bytes_depth_and_times_exactly(lossless_session, pairs) -> None:
+    reader = SessionReader(lossless_session)
     info = reader.info
     assert (info.width, info.height, info.intrinsics) == (640, 480, INTRINSICS)
     assert info.depth_scale_m == pytest.approx(1 / 5000) and info.fps == pytest.approx(29.8, abs=0.3)
