@@ -249,6 +249,9 @@ class PoseTracker:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = self.threads
         opts.inter_op_num_threads = 1
+        # no busy-waiting between operators: the decode and lift threads need the other core
+        # (33 vs 39-49 ms per frame with a decoding thread beside it, equal without)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         providers = ["CPUExecutionProvider"]
         self._det = ort.InferenceSession(str(directory / DETECTOR_FILE), opts, providers=providers)
         self._lmk = ort.InferenceSession(str(directory / LANDMARK_FILE), opts, providers=providers)
