@@ -16,6 +16,7 @@ import numpy as np
 import onnxruntime as ort
 
 from models.windows import (
+    GAP_LOOKAHEAD,
     PAPER_OFFSETS,
     bounded_row,
     masked_offsets,
@@ -33,6 +34,7 @@ _LIVE_ROWS = 64  # up to this many rows go to the single-threaded session
 _PAPER_OFFSETS = tuple(int(o) for o in PAPER_OFFSETS)
 # Above this many rows, windows for every frame (sliding views) and then a selection beat the
 # per-row gathers (measured: 2x at 2,048 rows of a 2,100-frame history, equal at 256).
+_CHUNK_FRAMES = 4096  # batch cleaning computes the gap stage this many frames at a time
 _ROWS_VIA_ALL = 512
 
 
@@ -153,13 +155,32 @@ class CleaningModel:
         lo, hi = FLEXION_RANGE
         return (lo if a < lo else hi if a > hi else a), (lo if b < lo else hi if b > hi else b)
 
+    def gap_outputs(self, raw: np.ndarray) -> np.ndarray:
+        """Gap-stage outputs ``(n, 2)`` of every frame of ``raw``, a chunk of frames at a time.
+
+        A frame's input depends only on the frames from ``reach`` before it to GAP_LOOKAHEAD after
+        it, so each chunk is computed from its own slice of ``raw`` with that much margin: the same
+        values as all at once (tested), with windows that stay in the cache instead of a 300-MB
+        array for a 200,000-frame take.
+        """
+        n = len(raw)
+        if n <= _CHUNK_FRAMES:
+            return self.run_gap(self.gap_inputs(raw))
+        back, ahead = self.reach, GAP_LOOKAHEAD
+        parts = []
+        for a in range(0, n, _CHUNK_FRAMES):
+            b = min(a + _CHUNK_FRAMES, n)
+            lo, hi = max(0, a - back), min(n, b + ahead)
+            g = self.run_gap(self.gap_inputs(raw[lo:hi]))
+            parts.append(g[a - lo:b - lo])
+        return np.concatenate(parts)
+
     def clean(self, raw: np.ndarray) -> np.ndarray:
         """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing)."""
         raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
         if len(raw) == 0:
             return np.zeros((0, 2))
-        g = self.run_gap(self.gap_inputs(raw))
-        return self.run_noise(noise_windows(g))
+        return self.run_noise(noise_windows(self.gap_outputs(raw)))
 
 
 def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR) -> CleaningModel:

@@ -84,22 +84,20 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
     both = (prev >= 0) & (nxt < len(ext))
     w = np.where(both, (idx - prev) / np.where(both, np.maximum(nxt - prev, 1), 1), 0.0)
     interp = xp + w * (xq - xp)
-    frames = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
-    v = frames + pad  # output frames, in extended indices
     span = int(offsets[-1] - offsets[0]) + 1
-
-
-    def windows(a: np.ndarray) -> np.ndarray:  # a[v + offsets] for every output frame, as views
-        view = sliding_window_view(a, span)[pad + offsets[0]:pad + offsets[0] + n]
-        return view[:, ::step]
-
-    cutoff = np.minimum(v + lookahead, pad + n - 1)[:, None]
-    has_p = windows(prev) >= (v - back)[:, None]
-    has_q = windows(nxt) <= cutoff
-    out = np.where(has_p & has_q, windows(interp),
-                   np.where(has_p, windows(xp), np.where(has_q, windows(xq), NEUTRAL_ANGLE)))
-    known = windows(valid) & (windows(idx) >= (v - back)[:, None])
-    return np.where(known, windows(ext), out), known
+    start = pad + int(offsets[0])
+    # Every sample of a window lies at or after v - back (back >= -offsets[0]), so a window holds
+    # its valid samples as they are; only the missing ones depend on the output frame v.
+    values = sliding_window_view(ext, span)[start:start + n, ::step].copy()
+    known = sliding_window_view(valid, span)[start:start + n, ::step].copy()
+    row, col = np.nonzero(~known)
+    v = row + pad  # output frames of the missing entries, in extended indices
+    at = v + offsets[col]  # the missing samples
+    has_p = prev[at] >= v - back
+    has_q = nxt[at] <= np.minimum(v + lookahead, pad + n - 1)
+    values[row, col] = np.where(has_p & has_q, interp[at],
+                                np.where(has_p, xp[at], np.where(has_q, xq[at], NEUTRAL_ANGLE)))
+    return values, known
 
 
 def _bounded_rows(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,

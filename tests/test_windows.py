@@ -80,3 +80,28 @@ def test_one_row_from_a_bounded_history_equals_the_batch_row(raw, data):
     lo, hi = max(0, v - reach(PAPER_OFFSETS)), min(len(raw), v + 17)
     one = paper_gap_inputs(raw[lo:hi], rows=np.array([v - lo]))
     np.testing.assert_array_equal(one[:, 0], paper_gap_inputs(raw)[:, v])
+
+
+def test_batch_cleaning_in_chunks_equals_all_at_once() -> None:
+    """Chunked gap stage (each chunk from its own slice with reach/lookahead margin) gives the values
+    of one pass over the whole take, gaps across chunk borders included: the windows are identical
+    (so an error in the margins would show in whole degrees); onnxruntime's matrix blocking depends
+    on the batch size, which moves a few outputs by an ulp."""
+    import models.inference as inference
+
+    rng = np.random.default_rng(5)
+    n = 3 * inference._CHUNK_FRAMES + 77
+    raw = 40 + 30 * np.sin(np.arange(n)[:, None] / 9.0 + [0.0, 2.0]) + rng.normal(0, 1, (n, 2))
+    raw[rng.random((n, 2)) < 0.2] = np.nan
+    b = inference._CHUNK_FRAMES
+    raw[b - 30:b + 50, 0] = np.nan  # a long gap across the first border
+    raw[2 * b - 5:2 * b + 3] = np.nan  # both arms, across the second
+    for name in ("default", "paper"):  # the shipped models
+        model = inference.load_model(name)
+        chunked = model.clean(raw)
+        saved, inference._CHUNK_FRAMES = inference._CHUNK_FRAMES, 10**9
+        try:
+            whole = model.clean(raw)
+        finally:
+            inference._CHUNK_FRAMES = saved
+        np.testing.assert_allclose(chunked, whole, rtol=0, atol=1e-12)
