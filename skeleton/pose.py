@@ -192,24 +192,32 @@ def crop(image: np.ndarray, roi: Roi, out_size: int, border: int) -> tuple[np.nd
 def refine_with_heatmap(xy_crop: np.ndarray, heatmap: np.ndarray, crop_size: int = LMK_SIZE,
                         kernel: int = 7, min_confidence: float = 0.5) -> np.ndarray:
     """MediaPipe RefineLandmarksFromHeatmap: confidence-weighted mean position in a kernel-sized window
-    of the (sigmoid) heatmap, used only where the heatmap is confident; sharpens the regressed points."""
+    of the (sigmoid) heatmap, used only where the heatmap is confident; sharpens the regressed points.
+
+    All landmarks at once: each window is gathered as kernel x kernel cells, those outside the
+    heatmap weigh 0 (as the clipped windows of MediaPipe's loop leave them out)."""
     hm_h, hm_w, count = heatmap.shape
     out = np.array(xy_crop, dtype=np.float64)
+    k = min(count, len(out))
+    if k == 0:
+        return out
     offset = kernel // 2
-    for i in range(min(count, len(out))):
-        cx = int(out[i, 0] / crop_size * hm_w)
-        cy = int(out[i, 1] / crop_size * hm_h)
-        x0, x1 = max(cx - offset, 0), min(cx + offset + 1, hm_w)
-        y0, y1 = max(cy - offset, 0), min(cy + offset + 1, hm_h)
-        if x0 >= x1 or y0 >= y1:
-            continue
-        conf = sigmoid(heatmap[y0:y1, x0:x1, i])
-        total = conf.sum()
-        if conf.max() < min_confidence or total <= 0:
-            continue
-        ys, xs = np.mgrid[y0:y1, x0:x1]
-        out[i, 0] = (conf * xs).sum() / total / hm_w * crop_size
-        out[i, 1] = (conf * ys).sum() / total / hm_h * crop_size
+    cx = (out[:k, 0] / crop_size * hm_w).astype(np.int64)  # int() truncates towards 0, as astype
+    cy = (out[:k, 1] / crop_size * hm_h).astype(np.int64)
+    steps = np.arange(-offset, offset + 1)
+    xs = cx[:, None, None] + steps[None, None, :]  # (k, 1, kernel)
+    ys = cy[:, None, None] + steps[None, :, None]  # (k, kernel, 1)
+    inside = (xs >= 0) & (xs < hm_w) & (ys >= 0) & (ys < hm_h)  # (k, kernel, kernel)
+    logits = heatmap[np.clip(ys, 0, hm_h - 1), np.clip(xs, 0, hm_w - 1), np.arange(k)[:, None, None]]
+    conf = np.where(inside, sigmoid(logits), 0.0)
+    total = conf.sum(axis=(1, 2))
+    peak = np.where(inside, conf, -np.inf).max(axis=(1, 2))
+    use = (peak >= min_confidence) & (total > 0)
+    safe = np.where(use, total, 1.0)
+    rx = (conf * xs).sum(axis=(1, 2)) / safe / hm_w * crop_size
+    ry = (conf * ys).sum(axis=(1, 2)) / safe / hm_h * crop_size
+    out[:k, 0] = np.where(use, rx, out[:k, 0])
+    out[:k, 1] = np.where(use, ry, out[:k, 1])
     return out
 
 
