@@ -77,13 +77,6 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
     if rows is not None:
         return _bounded_rows(ext, valid, prev, nxt, np.asarray(rows, dtype=np.int64) + pad,
                              offsets, lookahead, back, pad + n - 1)
-    # Per sample (independent of the output frame): the interpolated value and the two holds.
-    safe = np.where(valid, ext, 0.0)
-    xp, xq = safe[np.clip(prev, 0, None)], safe[np.clip(nxt, None, len(ext) - 1)]
-    idx = np.arange(len(ext))
-    both = (prev >= 0) & (nxt < len(ext))
-    w = np.where(both, (idx - prev) / np.where(both, np.maximum(nxt - prev, 1), 1), 0.0)
-    interp = xp + w * (xq - xp)
     span = int(offsets[-1] - offsets[0]) + 1
     start = pad + int(offsets[0])
     # Every sample of a window lies at or after v - back (back >= -offsets[0]), so a window holds
@@ -92,30 +85,35 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
     known = sliding_window_view(valid, span)[start:start + n, ::step].copy()
     row, col = np.nonzero(~known)
     v = row + pad  # output frames of the missing entries, in extended indices
-    at = v + offsets[col]  # the missing samples
-    has_p = prev[at] >= v - back
-    has_q = nxt[at] <= np.minimum(v + lookahead, pad + n - 1)
-    values[row, col] = np.where(has_p & has_q, interp[at],
-                                np.where(has_p, xp[at], np.where(has_q, xq[at], NEUTRAL_ANGLE)))
+    values[row, col] = _missing_values(ext, valid, prev, nxt, v, v + offsets[col], lookahead, back,
+                                       pad + n - 1)
     return values, known
 
 
-def _bounded_rows(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,
-                  v: np.ndarray, offsets: np.ndarray, lookahead: int, back: int, last: int
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_bounded` for a few output frames ``v`` (extended indices): the same arithmetic,
-    evaluated only at their samples (the live path, one row per frame)."""
-    s = v[:, None] + offsets
+def _missing_values(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,
+                    v: np.ndarray, s: np.ndarray, lookahead: int, back: int, last: int) -> np.ndarray:
+    """What the windows of output frames ``v`` read at their missing samples ``s`` (extended
+    indices, broadcast together): interpolated when the last valid sample is in reach (at or after
+    v - back) and the next in view (at or before v + lookahead, within the stream), else the one of
+    them there is, else NEUTRAL_ANGLE."""
     p, q = prev[s], nxt[s]
-    lower = (v - back)[:, None]
-    has_p, has_q = p >= lower, q <= np.minimum(v + lookahead, last)[:, None]
+    has_p, has_q = p >= v - back, q <= np.minimum(v + lookahead, last)
     safe = np.where(valid, ext, 0.0)
     xp, xq = safe[np.clip(p, 0, None)], safe[np.clip(q, None, len(ext) - 1)]
     both = (p >= 0) & (q < len(ext))
     w = np.where(both, (s - p) / np.where(both, np.maximum(q - p, 1), 1), 0.0)
     interp = xp + w * (xq - xp)
-    out = np.where(has_p & has_q, interp, np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
-    known = valid[s] & (s >= lower)
+    return np.where(has_p & has_q, interp, np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
+
+
+def _bounded_rows(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,
+                  v: np.ndarray, offsets: np.ndarray, lookahead: int, back: int, last: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_bounded` for a few output frames ``v`` (extended indices): the same rule, evaluated
+    only at their samples."""
+    s = v[:, None] + offsets
+    out = _missing_values(ext, valid, prev, nxt, v[:, None], s, lookahead, back, last)
+    known = valid[s] & (s >= (v - back)[:, None])
     return np.where(known, ext[s], out), known
 
 
