@@ -2,10 +2,12 @@
 
 The device graph (:func:`build_camera_pipeline`) produces colour frames and stereo depth aligned to
 the colour camera (CAM_A), paired by a ``Sync`` node; on the host, :class:`PairConsumer` turns each
-synced ``MessageGroup`` into a :class:`~daemon.protocol.RawFrame` with the pure per-frame step
-:func:`angles_from_pair` (pose -> lift -> angles). A bad frame becomes a missing sample (NaN,
+synced ``MessageGroup`` into a :class:`~daemon.protocol.RawFrame` in two stages, pose
+(:meth:`PairConsumer.prepare`) and lift + angles (:meth:`PairConsumer.finish`); together they are
+the pure per-frame step :func:`angles_from_pair`. A bad frame becomes a missing sample (NaN,
 confidence 0); nothing is ever raised into depthai, whose host threads abort the process on an
-exception. :class:`CameraSource` is the daemon's ``Source``.
+exception. :class:`GraphSource` is the daemon's ``Source`` for any :class:`Graph` (the OAK:
+:class:`CameraSource`; a recorded session: replay/session_source.py).
 
 depthai's telemetry is off unless the user turned it on (``DEPTHAI_TELEMETRY``), and the device
 search is short (``DEPTHAI_SEARCH_TIMEOUT``, default :data:`DEVICE_TIMEOUT_MS`), so a missing camera
@@ -129,7 +131,6 @@ class PairConsumer:
         self.lifter = lifter if lifter is not None else ArmLifter(intrinsics)
         self.depth_scale_m = depth_scale_m
         self.failures = 0
-        self.images: tuple[np.ndarray, np.ndarray] | None = None  # the last pair's (BGR, depth)
         self._last_seq = -1
         self._last_time = NAN
 
@@ -162,8 +163,6 @@ class PairConsumer:
 
     def finish(self, posed: Posed) -> RawFrame:
         """Lift and angles of a prepared frame (the lift stage). Never raises."""
-        self.images = (posed.rgb, posed.depth) if posed.rgb is not None and posed.depth is not None \
-            else None
         angles = MISSING
         if not posed.error and posed.depth is not None:
             try:
@@ -341,17 +340,16 @@ class GraphSource:
         self.gate = gate  # when given, opening waits for it (subscribers connect first)
         self.threshold, self.model_dir, self.tap, self.loop = float(threshold), model_dir, tap, loop
         self.reconnect, self.backoff_s = reconnect, backoff_s
-        self.consumer: PairConsumer | None = None
 
     def _reopen(self, stop: threading.Event) -> Graph | None:
         """Try again and again (waiting per ``backoff_s``) until the graph opens or ``stop``."""
-        for attempt in range(1 << 30):
-            if stop.wait(self.backoff_s[min(attempt, len(self.backoff_s) - 1)]):
-                return None
+        attempt = 0
+        while not stop.wait(self.backoff_s[min(attempt, len(self.backoff_s) - 1)]):
             try:
                 return self.open_graph()
             except CameraError as exc:
-                log.info("%s: reopen attempt %d failed: %s", self.name, attempt + 1, exc)
+                attempt += 1
+                log.info("%s: reopen attempt %d failed: %s", self.name, attempt, exc)
         return None
 
     def frames(self, stop: threading.Event) -> Iterator[RawFrame | SourceEvent]:
@@ -367,9 +365,8 @@ class GraphSource:
         posed: Iterator[Posed] | None = None
         try:
             while graph is not None and not stop.is_set():
-                consumer = self.consumer = PairConsumer(graph.intrinsics, tracker,
-                                                        threshold=self.threshold,
-                                                        depth_scale_m=graph.depth_scale_m)
+                consumer = PairConsumer(graph.intrinsics, tracker, threshold=self.threshold,
+                                        depth_scale_m=graph.depth_scale_m)
                 posed = _posed(graph, consumer, stop)
                 if self.pipelined:  # pose of the next pair runs while this one is lifted
                     posed = RunAhead(posed, name="mocapfilter-pose")
@@ -379,8 +376,7 @@ class GraphSource:
                         seq, stamp = clock.place(frame.seq, frame.capture_time, time.monotonic())
                         frame = replace(frame, seq=seq, capture_time=stamp)
                         if self.tap is not None:
-                            rgb, depth = consumer.images or (None, None)
-                            self.tap(frame, rgb, depth, graph)
+                            self.tap(frame, item.rgb, item.depth, graph)
                         yield frame
                     if stop.is_set():
                         return
