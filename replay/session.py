@@ -36,6 +36,7 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf import descriptor_pb2
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -239,56 +240,50 @@ class SessionReader:
         if not self.path.is_file():
             raise FileNotFoundError(f"no session {self.path}")
         self._file: BinaryIO | None = None
-        self._records: Iterator[Any] | None = None
         self._topics: dict[int, str] = {}
         self.info = self._read_info()
 
-    def _open(self) -> Iterator[Any]:
+    def _records(self) -> Iterator[Any]:
+        """The file's records from the start, channels noted in ``_topics``; damage (truncation, bad
+        CRC, garbage) as a MocapFormatError. Closes the file when done or closed."""
         self.close()
         self._file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         self._topics = {}
-        try:
-            return iter(StreamReader(self._file, skip_magic=False).records)
-        except McapError as exc:
-            raise MocapFormatError(self.path, None, f"not an MCAP session ({exc})") from None
-
-    def _next(self, records: Iterator[Any]) -> Any:
-        """The next record; damage (truncation, bad CRC, garbage) as a MocapFormatError."""
-        try:
-            return next(records)
-        except StopIteration:
-            raise
-        except InvalidMagic:
-            raise MocapFormatError(self.path, None, "not an MCAP session (no MCAP magic at the start)"
-                                   ) from None
-        except EndOfFile:
-            raise MocapFormatError(self.path, None, "cut off mid-frame (the recording was killed or "
-                                                    "crashed?)") from None
-        except (McapError, ValueError, EOFError) as exc:
-            raise MocapFormatError(self.path, None, f"damaged ({type(exc).__name__}: {exc})") from None
-
-    def _read_info(self) -> SessionInfo:
-        records = self._open()
-        meta: dict[str, str] | None = None
+        records = iter(StreamReader(self._file, skip_magic=False).records)
         try:
             while True:
                 try:
-                    rec = self._next(records)
+                    rec = next(records)
                 except StopIteration:
-                    break
-                kind = type(rec).__name__
-                if kind == "Metadata" and rec.name == METADATA:
-                    meta = dict(rec.metadata)
-                elif kind == "Channel":
+                    return
+                except InvalidMagic:
+                    raise MocapFormatError(self.path, None, "not an MCAP session (no MCAP magic at "
+                                                            "the start)") from None
+                except EndOfFile:
+                    raise MocapFormatError(self.path, None, "cut off mid-frame (the recording was "
+                                                            "killed or crashed?)") from None
+                except (McapError, ValueError, EOFError) as exc:
+                    raise MocapFormatError(self.path, None, f"damaged ({type(exc).__name__}: {exc})"
+                                           ) from None
+                if isinstance(rec, Channel):
                     self._topics[rec.id] = rec.topic
-                elif kind == "Message" and self._topics.get(rec.channel_id) == TOPIC_CALIBRATION:
-                    if meta is None:
-                        break
-                    return self._info(meta, CameraCalibration.FromString(rec.data))
-                elif kind == "Message":
-                    break
+                yield rec
         finally:
             self.close()
+
+    def _read_info(self) -> SessionInfo:
+        records = self._records()
+        meta: dict[str, str] | None = None
+        try:
+            for rec in records:
+                if isinstance(rec, Metadata) and rec.name == METADATA:
+                    meta = dict(rec.metadata)
+                elif isinstance(rec, Message):
+                    if meta is not None and self._topics.get(rec.channel_id) == TOPIC_CALIBRATION:
+                        return self._info(meta, CameraCalibration.FromString(rec.data))
+                    break
+        finally:
+            records.close()
         what = "no calibration message" if meta is not None else f"no {METADATA} metadata"
         raise MocapFormatError(self.path, None, f"not a mocapfilter session ({what} before the first "
                                                 "frame)")
@@ -306,14 +301,14 @@ class SessionReader:
 
     def frames(self) -> Iterator[SessionFrame]:
         """Every whole frame, in order; raises MocapFormatError after the last good one if damaged."""
-        records = self._open()
+        records = self._records()
         count, last_seq = 0, None
         angles: dict[int, RawFrame] = {}
         color: tuple[int, bytes] | None = None
         try:
             while True:
                 try:
-                    rec = self._next(records)
+                    rec = next(records)
                 except StopIteration:
                     return
                 except MocapFormatError as exc:
@@ -322,11 +317,7 @@ class SessionReader:
                                                             "frames before it are intact")
                     err.partial = count
                     raise err from None
-                kind = type(rec).__name__
-                if kind == "Channel":
-                    self._topics[rec.id] = rec.topic
-                    continue
-                if kind != "Message":
+                if not isinstance(rec, Message):
                     continue
                 topic = self._topics.get(rec.channel_id)
                 if topic == TOPIC_ANGLES:
@@ -342,7 +333,7 @@ class SessionReader:
                                        angles.pop(seq, None))
                     color, last_seq, count = None, seq, count + 1
         finally:
-            self.close()
+            records.close()
 
     def close(self) -> None:
         if self._file is not None:
