@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -112,12 +115,8 @@ def cmd_replay(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_record(args: argparse.Namespace, config: dict) -> int:
-    import signal
-    import threading
-    import time
-
     from daemon.camera import CameraError, CameraSource
-    from replay.recorder import SessionRecorder
+    from replay.recorder import SessionRecorder, record
 
     cam = config["camera"]
     output = args.output or time.strftime("session-%Y%m%d-%H%M%S.mcap")
@@ -129,36 +128,15 @@ def cmd_record(args: argparse.Namespace, config: dict) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        record(source, recorder, stop, args.seconds)
+        record(source, recorder, stop, args.seconds, report=lambda line: print(line, file=sys.stderr))
     except CameraError as exc:
         print(f"mocapfilter record: {exc}", file=sys.stderr)
         return 1
     finally:
         recorder.close()
-    print(f"wrote {output}: {recorder.frames} frames", file=sys.stderr)
+    unreadable = f" ({recorder.skipped} unreadable frames not recorded)" if recorder.skipped else ""
+    print(f"wrote {output}: {recorder.frames} frames{unreadable}", file=sys.stderr)
     return 0
-
-
-def record(source, recorder, stop, seconds: float | None, report_every_s: float = 1.0) -> None:
-    """Pull frames from ``source`` (its tap is ``recorder``) until ``stop`` or ``seconds``."""
-    import time
-
-    from daemon.protocol import SourceEvent
-
-    start = last_report = time.monotonic()
-    found = 0
-    for item in source.frames(stop):
-        now = time.monotonic()
-        if isinstance(item, SourceEvent):
-            print(f"{item.name}: {item.detail}", file=sys.stderr)
-        elif item.left_confidence > 0 or item.right_confidence > 0:
-            found += 1
-        if now - last_report >= report_every_s:
-            last_report = now
-            print(f"{recorder.frames} frames, {recorder.frames / (now - start):.1f} fps, arms found in "
-                  f"{found / max(recorder.frames, 1):.0%}", file=sys.stderr)
-        if seconds is not None and now - start >= seconds:
-            stop.set()
 
 
 def cmd_import_rgbd(args: argparse.Namespace, config: dict) -> int:

@@ -9,12 +9,14 @@ when the image size and the intrinsics are known.
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from daemon.protocol import RawFrame
+from daemon.protocol import RawFrame, SourceEvent
 from replay.session import JPEG_QUALITY, SessionInfo, SessionWriter
 
 
@@ -53,3 +55,24 @@ class SessionRecorder:
             self._closed = True
             if self.writer is not None:
                 self.writer.close()
+
+
+def record(source: Any, recorder: SessionRecorder, stop: threading.Event, seconds: float | None = None,
+           report: Callable[[str], None] | None = None, report_every_s: float = 1.0) -> None:
+    """Pull frames from ``source`` (whose tap is ``recorder``) until ``stop``, ``seconds`` or its
+    end, reporting progress and source events as lines to ``report``."""
+    start = last_report = time.monotonic()
+    found = 0
+    for item in source.frames(stop):
+        now = time.monotonic()
+        if isinstance(item, SourceEvent):
+            if report is not None:
+                report(f"{item.name}: {item.detail}")
+        elif item.left_confidence > 0 or item.right_confidence > 0:
+            found += 1
+        if report is not None and now - last_report >= report_every_s:
+            last_report = now
+            report(f"{recorder.frames} frames, {recorder.frames / (now - start):.1f} fps, arms found in "
+                   f"{found / max(recorder.frames, 1):.0%}")
+        if seconds is not None and now - start >= seconds:
+            stop.set()

@@ -26,6 +26,11 @@ SYNC_WAIT = timedelta(seconds=5)  # a host Sync answers in microseconds; this on
 PREFETCH = 4  # frames decoded ahead
 
 
+def session_name(path: str | Path) -> str:
+    """How a session source names itself in events and logs."""
+    return f"session:{Path(path).name}"
+
+
 def img_frame(image: Any, kind: Any, seq: int, capture_time: float) -> dai.ImgFrame:
     """A depthai frame as the device would send it: image, sequence number and timestamp."""
     frame = dai.ImgFrame()
@@ -44,9 +49,9 @@ class SessionGraph:
     def __init__(self, path: str | Path, fast: bool = False) -> None:
         self.reader = SessionReader(path)
         info = self.reader.info
-        self.name = f"session:{self.reader.path.name}"
+        self.name = session_name(path)
         self.intrinsics, self.depth_scale_m, self.fast = info.intrinsics, info.depth_scale_m, fast
-        # decoding (PNG colour of an imported session: ~18 ms) overlaps with pose
+        # decoding (3 ms for JPEG colour, ~15 ms for the PNG of a lossless import) overlaps with pose
         self._frames = RunAhead(self.reader.frames(), depth=PREFETCH, name="session-decode")
         self._pending: SessionFrame | None = None
         self._clock: tuple[float, float] | None = None  # (wall, capture time) of the first frame
@@ -97,5 +102,5 @@ def session_source(path: str | Path, fast: bool = False, loop: bool = False, thr
                    model_dir: str | None = None, gate: threading.Event | None = None) -> GraphSource:
     """The daemon's source for a recorded session (opens it now, so a bad file fails at once)."""
     fps = SessionReader(path).info.fps
-    return GraphSource(lambda: SessionGraph(path, fast), f"session:{Path(path).name}", fps,
+    return GraphSource(lambda: SessionGraph(path, fast), session_name(path), fps,
                        threshold=threshold, model_dir=model_dir, loop=loop, reconnect=False, gate=gate)

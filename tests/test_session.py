@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from daemon.camera import CameraError, CameraLost, GraphSource
-from daemon.cli import main, record
+from daemon.cli import main
 from daemon.protocol import RawFrame, SourceEvent
-from replay.recorder import SessionRecorder
+from replay.recorder import SessionRecorder, record
 from replay.rgbd_import import associations, import_rgbd
 from replay.session import SessionInfo, SessionReader, SessionWriter
 from replay.session_source import SessionGraph, session_source
