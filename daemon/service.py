@@ -18,7 +18,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import zmq
 
@@ -30,6 +30,9 @@ from daemon.security import make_server, start_authenticator
 from models.inference import CleaningModel
 from models.windows import GAP_LOOKAHEAD, LATENCY, PAPER_STRIDE
 from replay.capture import CaptureWriter
+
+if TYPE_CHECKING:  # imported when a session is recorded (mcap, protobuf)
+    from replay.recorder import SessionRecorder
 
 log = logging.getLogger(__name__)
 VERSION = "0.1.0"
@@ -96,7 +99,7 @@ class Daemon:
         self.state = "starting"
         self.source_name = ""
         self.recorder: CaptureWriter | None = None  # raw angles (JSONL), written in this thread
-        self.session_recorder: Any = None  # colour + depth (replay.recorder), the source's tap
+        self.session_recorder: SessionRecorder | None = None  # colour + depth: the source's tap
         self.source: Source | None = None
         self.pipeline: Pipeline | None = None
         self.last: tuple[int, float] = (-1, 0.0)  # (seq, capture_time) of the newest frame
@@ -361,18 +364,15 @@ class Daemon:
         return {"path": path}
 
     def _record_stop(self, request: dict[str, Any]) -> dict[str, Any]:
-        if self.recorder is not None:
-            path, frames = str(self.recorder.path), self.recorder.frames
-            self.recorder.close()
-            self.recorder = None
-        elif self.session_recorder is not None:
-            if self.source is not None and getattr(self.source, "tap", None) is self.session_recorder:
-                self.source.tap = None  # type: ignore[attr-defined]
-            path, frames = str(self.session_recorder.path), self.session_recorder.frames
-            self.session_recorder.close()
-            self.session_recorder = None
-        else:
+        active: CaptureWriter | SessionRecorder | None = self.recorder or self.session_recorder
+        if active is None:
             raise RequestError("not recording")
+        session = self.session_recorder  # one recording at a time: this is it, if not None
+        if session is not None and getattr(self.source, "tap", None) is session:
+            self.source.tap = None  # type: ignore[union-attr]  # the source thread stops writing
+        path, frames = str(active.path), active.frames
+        active.close()
+        self.recorder = self.session_recorder = None
         self.event("recording.stopped", path)
         return {"path": path, "frames": frames}
 
@@ -393,12 +393,10 @@ class Daemon:
         self.stop_event.set()
 
     def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
-        if self.session_recorder is not None:
-            self.session_recorder.close()
-            self.session_recorder = None
+        for active in (self.recorder, self.session_recorder):
+            if active is not None:
+                active.close()
+        self.recorder = self.session_recorder = None
         self.pub.close()
         self.control.close()
         if self.auth is not None:
