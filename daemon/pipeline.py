@@ -154,20 +154,11 @@ class Pipeline:
 
     def feed_many(self, frames: list[tuple[RawFrame, float]]) -> list[CleanFrame]:
         """Add several source frames at once (fast replay): one network call for all of them."""
-        return [CleanFrame(*row) for row in self.feed_rows(frames)]
+        return self._records(*self.feed_block(frames))
 
     def flush(self) -> list[CleanFrame]:
         """End of stream: every frame still inside the cleaner's lookahead."""
-        return [CleanFrame(*row) for row in self.flush_rows()]
-
-    def feed_rows(self, frames: list[tuple[RawFrame, float]]) -> list[tuple]:
-        """:meth:`feed_many` with each frame as a plain tuple of the :class:`CleanFrame` fields,
-        in their order."""
-        return self._rows(*self.feed_block(frames))
-
-    def flush_rows(self) -> list[tuple]:
-        """:meth:`flush` as plain tuples (see :meth:`feed_rows`)."""
-        return self._rows(*self.flush_block())
+        return self._records(*self.flush_block())
 
     def feed_block(self, frames: list[tuple[RawFrame, float]]
                    ) -> tuple[int, list[list[float]], list[tuple]]:
@@ -202,8 +193,8 @@ class Pipeline:
         return [pop() for _ in range(count)]
 
     @staticmethod
-    def _rows(first: int, cleaned: list[list[float]], grid: list[tuple]) -> list[tuple]:
+    def _records(first: int, cleaned: list[list[float]], grid: list[tuple]) -> list[CleanFrame]:
         isnan = math.isnan
-        return [(index, g[0], c[0], c[1], g[1], g[2], isnan(g[1]), isnan(g[2]), g[3])
+        return [CleanFrame(index, g[0], c[0], c[1], g[1], g[2], isnan(g[1]), isnan(g[2]), g[3])
                 for index, c, g in zip(range(first, first + len(cleaned)), cleaned, grid,
                                        strict=True)]

@@ -309,8 +309,8 @@ def test_raw_frame_is_still_a_frozen_dataclass():
         frame.seq = 5
 
 
-def test_pipeline_rows_are_the_clean_frames_fields(model):
-    """feed_rows / flush_rows (what the daemon publishes from) carry exactly feed_many's frames."""
+def test_pipeline_blocks_are_the_clean_frames_fields(model):
+    """feed_block / flush_block (what the daemon publishes from) carry exactly feed_many's frames."""
     import dataclasses
 
     from daemon.pipeline import Pipeline
@@ -321,14 +321,20 @@ def test_pipeline_rows_are_the_clean_frames_fields(model):
                        40.0) for s in range(300) if rng.uniform() > 0.05]
     a, b = Pipeline(model), Pipeline(model)
     rows, objects = [], []
+
+    def add(block):
+        first, cleaned, grid = block
+        rows.extend((first + i, g[0], c[0], c[1], g[1], g[2], np.isnan(g[1]), np.isnan(g[2]), g[3])
+                    for i, (c, g) in enumerate(zip(cleaned, grid, strict=True)))
+
     for start, size in ((0, 1), (1, 40), (41, 1), (42, 1), (43, 100), (143, 1)):
         chunk = [(f, 1.0) for f in frames[start:start + size]]
-        rows += a.feed_rows(chunk)
+        add(a.feed_block(chunk))
         objects += b.feed_many(chunk)
     for f in frames[144:]:
-        rows += a.feed_rows([(f, 2.0)])
+        add(a.feed_block([(f, 2.0)]))
         objects += b.feed(f, 2.0)
-    rows += a.flush_rows()
+    add(a.flush_block())
     objects += b.flush()
     assert [r[0] for r in rows] == list(range(len(rows)))
     assert len(rows) == frames[-1].seq - frames[0].seq + 1
