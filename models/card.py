@@ -18,11 +18,22 @@ DESCRIPTIONS = {
              "within the 16-frame lookahead, otherwise the last value is held.",
     "default": "mocapfilter's default model. Gap stage: a dense window of both elbows (history and "
                "16 frames ahead) as the live stream allows it, plus the missing-sample mask, -> an "
-               "MLP that predicts both elbows as a correction of the interpolated centre value. "
-               "Noise stage: 9 adjacent gap outputs of both elbows -> a small MLP correction. "
-               "Trained with Adam and a Huber loss on every motion in the training data (walking, "
-               "running, balancing, everyday actions) under a mix of jitter, the paper's gaps, long "
-               "one-arm occlusions and a whole arm missing, with left/right mirrored copies.",
+               "MLP that predicts both elbows as a correction of the interpolated centre value "
+               "(at most 2 deg where the centre sample was seen). Two classical estimates, fitted "
+               "in closed form, take the network's place where they are known to do better: an arm "
+               "seen at every tap of the window is a least-squares fixed-lag linear smoother of its "
+               "own window (fitted on jitter-only draws of every take), and an arm with no sample "
+               "in reach while the other is seen (out of view) is a ridge regression on the other "
+               "arm's window (fitted on the walking takes); a missing centre sample whose gap ends "
+               "within the window keeps its linear interpolation. Noise stage: 9 adjacent gap "
+               "outputs of both elbows -> a small MLP correction. Last, a missing sample whose gap "
+               "ends within the 20-frame latency (and began at most 64 frames before) is output as "
+               "the straight line between the gap's ends (ONNX metadata `mocapfilter.bridge`). "
+               "Trained with Adam and a Huber loss on every "
+               "motion in the training data (walking, running, balancing, everyday actions) under a "
+               "mix of jitter, the paper's gaps, long one-arm occlusions and a whole arm missing, "
+               "with left/right mirrored copies (the gap loss counts the rows the fitted estimates "
+               "cover, which train nothing).",
 }
 
 

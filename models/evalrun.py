@@ -56,6 +56,7 @@ def run_eval(data: str, work: Path, out: Path, seeds: tuple[int, ...], subjects:
         for name in available_models():
             first_table = text.split("\n\n")[0].splitlines()
             rows = first_table[:2] + [line for line in first_table[2:] if f"| {name} |" in line]
-            write_card(MODELS_DIR / name, f"Leave-one-subject-out on CMU (`{command}`):\n\n"
+            write_card(MODELS_DIR / name, f"Leave-one-subject-out on CMU (`{command}`; the full "
+                       "comparison with the classic filters is in docs/accuracy.md):\n\n"
                        + "\n".join(rows))
     return "\n".join(sections)

@@ -30,6 +30,7 @@ from models.metrics import range_of_motion, score, smoothness_ratio
 from models.package import save_model
 from models.progress import Progress
 from models.train import TrainConfig, config_dict, train_default, train_paper
+from models.trainrun import bridge_frames
 
 ROWS = (  # (label, protocol, which takes)
     ("1 jitter", "jitter", "walking"),
@@ -75,7 +76,8 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path,
         folder = work / f"fold-{held}" / name
         record = folder / "training.json"
         wanted = config_dict(cfg)
-        if record.is_file() and json.loads(record.read_text()).get("config") == wanted:
+        if record.is_file() and _knobs(json.loads(record.read_text()).get("config"), name) == \
+                _knobs(wanted, name):
             out[name] = load_model(folder)
             continue
         trainable = [t for t in train if t.walking] if name == "paper" else train
@@ -84,9 +86,18 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path,
         gap, noise, log = trainer(train, cfg, progress=progress)
         save_model(folder, name, kind, gap, noise, cfg.default_past if kind == "masked" else 0,
                    {"config": wanted, "held_out": held, "log": log,
-                    "subjects": sorted({t.subject for t in train})})
+                    "subjects": sorted({t.subject for t in train})}, bridge_frames(cfg, kind))
         out[name] = load_model(folder)
     return out
+
+
+def _knobs(config: dict | None, name: str) -> dict | None:
+    """The part of a training config that shapes model ``name``: a cached paper model stays valid
+    when only the default model's settings change, and the other way round."""
+    if config is None:
+        return None
+    other = "default_" if name == "paper" else "paper_"
+    return {k: v for k, v in config.items() if not k.startswith(other)}
 
 
 def tuned_baselines(train: list[Take], protocol: str, which: str) -> dict[str, dict]:

@@ -15,6 +15,7 @@ from onnx import TensorProto, helper, numpy_helper
 from torch import nn
 
 from models.nets import CENTER, REL_SCALE, SCALE, MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
+from models.windows import NEUTRAL_ANGLE
 
 OPSET = 17
 # The exported graphs compute in float64: float32 has a spacing of 1.5e-5 deg above 128 deg, so
@@ -45,11 +46,15 @@ class _Graph:
         self.nodes.append(helper.make_node(op_type, inputs, [out], **attrs))
         return out
 
-    def gather(self, x: str, index: int | list[int]) -> str:
-        """``x[:, index]`` (axis 1); a one-element list keeps the axis."""
+    def index(self, index: int | list[int]) -> str:
+        """An int64 constant (Gather indices, reduction axes)."""
         name = self.name("index")
         self.inits.append(numpy_helper.from_array(np.array(index, dtype=np.int64), name))
-        return self.op("Gather", [x, name], axis=1)
+        return name
+
+    def gather(self, x: str, index: int | list[int], axis: int = 1) -> str:
+        """``x[:, index]`` (``axis`` 1); a one-element list keeps the axis."""
+        return self.op("Gather", [x, self.index(index)], axis=axis)
 
     def normalise(self, x: str) -> str:
         return self.op("Div", [self.op("Sub", [x, self.const(CENTER)]), self.const(SCALE)])
@@ -78,29 +83,7 @@ def to_onnx(net: nn.Module, metadata: dict[str, str]) -> onnx.ModelProto:
         outputs = 1
     elif isinstance(net, MaskedGapNet):
         x_info = helper.make_tensor_value_info("x", ONNX_DTYPE, ["batch", net.taps, 4])
-        values, missing = g.name("values"), g.name("missing")
-        split = g.name("split")
-        g.inits.append(numpy_helper.from_array(np.array([2, 2], dtype=np.int64), split))
-        g.nodes.append(helper.make_node("Split", ["x", split], [values, missing], axis=2))
-        if net.relative:
-            ref = g.gather(values, [net.past])  # (B, 1, 2)
-            rel = g.op("Div", [g.op("Sub", [values, ref]), g.const(REL_SCALE)])
-            parts = [g.op("Flatten", [rel], axis=1), g.op("Flatten", [missing], axis=1)]
-            if net.level:
-                level = g.op("Flatten", [g.normalise(ref)], axis=1)
-                if net.level_gate:
-                    gone = g.op("Flatten", [g.gather(missing, [net.past])], axis=1)  # (B, 2)
-                    swapped = g.gather(gone, [1, 0])
-                    level = g.op("Mul", [level, g.op("Max", [gone, swapped])])
-                parts.append(level)
-            hidden = g.mlp(g.op("Concat", parts, axis=1), net.body)
-            y = g.op("Add", [g.op("Flatten", [ref], axis=1),
-                             g.op("Mul", [hidden, g.const(SCALE)])])
-        else:
-            features = g.op("Concat", [g.op("Flatten", [g.normalise(values)], axis=1),
-                                       g.op("Flatten", [missing], axis=1)], axis=1)
-            hidden = g.mlp(features, net.body)
-            y = g.op("Add", [g.gather(values, net.past), g.op("Mul", [hidden, g.const(SCALE)])])
+        y = _masked_gap(g, net)
         outputs = 2
     elif isinstance(net, ResidualNoiseNet):
         x_info = helper.make_tensor_value_info("x", ONNX_DTYPE, ["batch", 9, 2])
@@ -123,6 +106,89 @@ def to_onnx(net: nn.Module, metadata: dict[str, str]) -> onnx.ModelProto:
     helper.set_model_props(model, metadata)
     onnx.checker.check_model(model)
     return model
+
+
+def _masked_gap(g: _Graph, net: MaskedGapNet) -> str:
+    """:class:`MaskedGapNet` as graph nodes, arranged for speed, the same function.
+
+    The flattened window ``x`` (tap t, channel c at column 4t + c: left value, right value, left
+    missing, right missing) enters two Gemms: the MLP's first layer with the relative transform
+    folded into its weights (``W (v - ref) / s = (W / s) v - ref * sum(W / s)``), and one small
+    Gemm that reads off the centre values and masks, counts the missing taps and computes the
+    fitted estimates. The straightforward graph (Split, Sub, Div, Concat over ``(B, T, 2)``
+    tensors, reductions over the window) cost batch cleaning 10-40 % of its speed and a live row
+    30 us (measured: ``bench/bench_models.py``).
+    """
+    taps, past = net.taps, net.past
+    xf = g.op("Flatten", ["x"], axis=1)  # (B, 4T)
+    aux_w = np.zeros((4 * taps, 12))
+    aux_b = np.zeros(12)
+    for a in (0, 1):
+        aux_w[4 * past + a, a] = 1.0  # centre value
+        aux_w[4 * past + 2 + a, 2 + a] = 1.0  # centre missing
+        aux_w[2 + a::4, 8 + a] = 1.0  # missing taps in the window
+        aux_w[4 * (past + 1) + 2 + a::4, 10 + a] = 1.0  # ... after the centre
+    sw = net.smoother_w.detach().cpu().double().numpy()
+    rw = net.regression_w.detach().cpu().double().numpy()
+    aux_w[0::4, 4], aux_w[1::4, 5] = sw, sw  # smoother: each arm from its own taps
+    aux_w[1::4, 6], aux_w[0::4, 7] = rw, rw  # regression: each arm from the other arm's taps
+    aux_b[4:6], aux_b[6:8] = float(net.smoother_b), float(net.regression_b)
+    aux = g.op("Gemm", [xf, g.const(aux_w, "aux_w"), g.const(aux_b, "aux_b")])
+    names = [g.name(n) for n in ("centre", "gone", "smooth", "regress", "n_all", "n_after")]
+    g.nodes.append(helper.make_node("Split", [aux, g.index([2] * 6)], names, axis=1))
+    centre, gone = names[0], names[1]
+
+    first = net.body[0]
+    w1 = first.weight.detach().cpu().double().numpy()  # (H, 4T [+ 2])
+    b1 = first.bias.detach().cpu().double().numpy().copy()
+    wx = np.zeros((4 * taps, w1.shape[0]))
+    value_cols = w1[:, :2 * taps].T  # (2T, H): tap t, arm a at row 2t + a
+    scale = REL_SCALE if net.relative else SCALE
+    for a in (0, 1):
+        wx[a::4] = value_cols[a::2] / scale
+        wx[2 + a::4] = w1[:, 2 * taps + a:4 * taps:2].T
+    if net.relative:  # - ref * sum over the taps of W / s, per arm: linear in x, so folded in
+        per_arm = np.stack([value_cols[a::2].sum(0) for a in (0, 1)]) / REL_SCALE  # (2, H)
+        for a in (0, 1):
+            wx[4 * past + a] -= per_arm[a]
+    else:
+        b1 = b1 - value_cols.sum(0) * CENTER / SCALE
+    pre = g.op("Gemm", [xf, g.const(wx, "w"), g.const(b1, "b")])
+    if net.relative and net.level:
+        level = g.normalise(centre)
+        if net.level_gate:
+            level = g.op("Mul", [level, g.op("Max", [gone, g.gather(gone, [1, 0])])])
+        pre = g.op("Add", [pre, g.op("MatMul", [level, g.const(w1[:, 4 * taps:].T, "w")])])
+    delta = g.op("Mul", [g.mlp(pre, net.body[1:]), g.const(SCALE)])
+    return _masked_output(g, net, *names, delta)
+
+
+def _masked_output(g: _Graph, net: MaskedGapNet, centre: str, gone: str, smooth: str, regress: str,
+                   n_all: str, n_after: str, delta: str) -> str:
+    """:meth:`MaskedGapNet.forward` after the MLP: the bound on seen samples, the linear bridges
+    and the two fitted estimates, from the ``(B, 2)`` columns :func:`_masked_gap` reads off; as
+    boolean masks and Where, the fewest nodes (each costs a live row about a microsecond). The
+    three cases exclude each other: an arm known at every tap has no gap, a bridged gap has a
+    known tap, an arm out of view has none."""
+    missing = g.op("Greater", [gone, g.const(0.5)])
+    if net.seen_bound > 0:  # a seen centre: b * tanh(d / b)
+        b = g.const(net.seen_bound)
+        squashed = g.op("Mul", [g.op("Tanh", [g.op("Div", [delta, b])]), b])
+        delta = g.op("Where", [missing, delta, squashed])
+    y = g.op("Add", [centre, delta])
+    if net.linear_bridges:  # a missing centre with a known tap after it: interpolated as it is
+        after = net.taps - net.past - 1
+        bridged = g.op("And", [missing, g.op("Less", [n_after, g.const(after - 0.5)])])
+        y = g.op("Where", [bridged, centre, y])
+    if net.smoother:  # an arm known at every tap
+        y = g.op("Where", [g.op("Less", [n_all, g.const(0.5)]), smooth, y])
+    if net.regression:  # no known tap and nothing held (NEUTRAL), the other arm not so
+        neutral = g.op("Less", [g.op("Abs", [g.op("Sub", [centre, g.const(NEUTRAL_ANGLE)])]),
+                                g.const(1e-6)])
+        none = g.op("And", [g.op("Greater", [n_all, g.const(net.taps - 0.5)]), neutral])
+        out = g.op("And", [none, g.op("Not", [g.gather(none, [1, 0])])])
+        y = g.op("Where", [out, regress, y])
+    return y
 
 
 def save_onnx(net: nn.Module, path: str | Path, metadata: dict[str, str]) -> Path:

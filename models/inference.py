@@ -17,8 +17,11 @@ import onnxruntime as ort
 
 from models.windows import (
     GAP_LOOKAHEAD,
+    LATENCY,
     PAPER_OFFSETS,
     bounded_row,
+    bridge_value,
+    bridges,
     masked_offsets,
     masked_windows,
     noise_windows,
@@ -89,6 +92,32 @@ class CleaningModel:
     gap: Stage
     noise: Stage
     folder: Path
+    bridge: int = 0  # > 0: a missing sample whose gap ends within this many frames is output as
+    # its linear interpolation (windows.bridges), whatever the networks say
+
+    def bridged(self, raw: np.ndarray, cleaned: np.ndarray, frames: np.ndarray | None = None
+                ) -> np.ndarray:
+        """``cleaned`` (for ``frames`` of ``raw``, default all) with the bridged samples replaced."""
+        if not self.bridge:
+            return cleaned
+        b = bridges(raw, self.bridge)
+        if frames is not None:
+            b = b[frames]
+        return np.where(np.isnan(b), cleaned, np.clip(b, *FLEXION_RANGE))
+
+    def bridge_row(self, left: list[float], right: list[float], u: int, cleaned: tuple[float, float]
+                   ) -> tuple[float, float]:
+        """:meth:`bridged` for the one frame ``u`` of the raw history lists (the live path)."""
+        if not self.bridge:
+            return cleaned
+        lo, hi = FLEXION_RANGE
+        out = list(cleaned)
+        for k, col in enumerate((left, right)):
+            if col[u] != col[u]:  # only a missing sample can be bridged
+                b = bridge_value(col, u, self.bridge)
+                if b == b:
+                    out[k] = lo if b < lo else hi if b > hi else b
+        return out[0], out[1]
 
     def gap_inputs(self, raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""
@@ -180,7 +209,7 @@ class CleaningModel:
         raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
         if len(raw) == 0:
             return np.zeros((0, 2))
-        return self.run_noise(noise_windows(self.gap_outputs(raw)))
+        return self.bridged(raw, self.run_noise(noise_windows(self.gap_outputs(raw))))
 
 
 def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR) -> CleaningModel:
@@ -199,5 +228,13 @@ def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR
     except (KeyError, ValueError):
         raise ModelError(f"{folder / 'gap.onnx'}: missing mocapfilter metadata "
                          f"(got {json.dumps(meta)})") from None
+    try:
+        bridge = int(meta.get("mocapfilter.bridge", "0"))
+    except ValueError:
+        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge is not a frame count "
+                         f"(got {meta['mocapfilter.bridge']!r})") from None
+    if not 0 <= bridge <= LATENCY:
+        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge {bridge} is outside 0..{LATENCY}"
+                         " (the cleaner's latency)")
     return CleaningModel(meta.get("mocapfilter.name", folder.name), kind, past, gap,
-                         Stage.load(folder / "noise.onnx"), folder)
+                         Stage.load(folder / "noise.onnx"), folder, bridge)

@@ -7,14 +7,18 @@ are self-contained and the runtime needs no side table of constants.
   interpolated input; noise 9 -> 10 tanh -> 1 on 9 adjacent gap outputs. One elbow at a time.
 - default: a gap stage that sees a dense window of both elbows (32 frames back, 16 ahead) as the live
   stream allows it (gaps interpolated only where their end is already in view) together with the
-  missing-sample mask, and predicts both elbows as a correction of the centre value; then a small
-  noise stage on 9 adjacent gap outputs of both elbows, again a correction of the centre.
+  missing-sample mask, and predicts both elbows as a correction of the centre value (or, for an
+  arm seen all window, a fitted linear smoother; for an arm out of view, a regression on the
+  other arm); then a small noise stage on 9 adjacent gap outputs of both elbows, again a
+  correction of the centre.
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
+
+from models.windows import NEUTRAL_ANGLE
 
 CENTER = 40.0  # deg: input/output normalisation, (x - CENTER) / SCALE
 SCALE = 40.0
@@ -57,37 +61,86 @@ REL_SCALE = 20.0  # deg: scale of window samples taken relative to the centre va
 
 class MaskedGapNet(nn.Module):
     """Window ``(B, T, 4)``: both elbows bounded-interpolated (deg) and their missing masks ->
-    both elbows ``(B, 2)`` as the interpolated centre value plus a learned correction.
+    both elbows ``(B, 2)`` as a base estimate plus a learned correction.
 
     ``relative``: the window's values enter relative to each elbow's (interpolated) centre value,
     so the shape of the motion, not the absolute angle, drives the correction (generalises to
     angle ranges not in the training data); ``level`` adds both centre values, normalised, as two
     extra inputs (what a missing arm's angle can be guessed from); ``level_gate``: those two are
     zero unless a centre sample is missing, so a fully seen stream is cleaned by its shape alone.
+    ``seen_bound`` (deg, 0 = none): where the centre sample itself was seen, the correction is
+    squashed to at most that (``bound * tanh(d / bound)``): a seen sample is smoothed, not moved.
+
+    Two classical estimates replace the network where one is known to do better (weights fitted
+    in closed form at training time, :func:`models.train.fit_smoother` and ``fit_regression``):
+    ``smoother``: an arm known at every tap of the window is a fixed-lag linear smoother of its
+    own window (the least-squares optimum for jitter; the network only loses against it there);
+    ``regression``: an arm with no sample in reach at all (out of view for longer than the window
+    and the hold reach) while the other arm is in view is a linear regression on the other arm's
+    window (the paper's Fig. 7 case, where the network alone guesses badly). ``linear_bridges``:
+    a missing centre sample whose gap ends within the window keeps its linear interpolation.
     """
 
     def __init__(self, taps: int, past: int, hidden: int = 64, layers: int = 2,
-                 relative: bool = True, level: bool = True, level_gate: bool = True) -> None:
+                 relative: bool = True, level: bool = True, level_gate: bool = True,
+                 seen_bound: float = 0.0, smoother: bool = False, regression: bool = False,
+                 linear_bridges: bool = False) -> None:
         super().__init__()
+        self.linear_bridges = linear_bridges
         self.taps, self.past = taps, past
         self.relative, self.level, self.level_gate = relative, level, level_gate
+        self.seen_bound, self.smoother, self.regression = float(seen_bound), smoother, regression
         inputs = taps * 4 + (2 if relative and level else 0)
         self.body = mlp([inputs, *([hidden] * layers), 2])
+        for name in ("smoother", "regression"):  # weights over the taps, and an offset (deg)
+            self.register_buffer(f"{name}_w", torch.zeros(taps))
+            self.register_buffer(f"{name}_b", torch.zeros(()))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         values, missing = x[:, :, :2], x[:, :, 2:]
-        ref = values[:, self.past:self.past + 1, :]
-        if not self.relative:
+        centre = values[:, self.past, :]
+        if self.relative:
+            ref = values[:, self.past:self.past + 1, :]
+            parts = [((values - ref) / REL_SCALE).flatten(1), missing.flatten(1)]
+            if self.level:
+                level = ((ref - CENTER) / SCALE).flatten(1)
+                if self.level_gate:  # shown only where a centre sample is missing (either elbow)
+                    gone = missing[:, self.past, :]
+                    level = level * torch.maximum(gone, gone.flip(1))
+                parts.append(level)
+            features = torch.cat(parts, dim=1)
+        else:
             features = torch.cat([((values - CENTER) / SCALE).flatten(1), missing.flatten(1)], dim=1)
-            return values[:, self.past, :] + self.body(features) * SCALE
-        parts = [((values - ref) / REL_SCALE).flatten(1), missing.flatten(1)]
-        if self.level:
-            level = ((ref - CENTER) / SCALE).flatten(1)
-            if self.level_gate:  # shown only where a centre sample is missing (either elbow)
-                gone = missing[:, self.past, :]
-                level = level * torch.maximum(gone, gone.flip(1))
-            parts.append(level)
-        return ref.flatten(1) + self.body(torch.cat(parts, dim=1)) * SCALE
+        delta = self.body(features) * SCALE
+        if self.seen_bound > 0:
+            gone = missing[:, self.past, :]
+            b = self.seen_bound
+            delta = gone * delta + (1.0 - gone) * b * torch.tanh(delta / b)
+        if self.linear_bridges:  # a missing centre with a known tap after it: interpolated
+            bridged = missing[:, self.past, :] * (1.0 - missing[:, self.past + 1:, :].amin(dim=1))
+            delta = delta * (1.0 - bridged)
+        base = centre
+        if self.smoother:
+            known = 1.0 - missing.amax(dim=1)  # (B, 2): 1 where an arm is known at every tap
+            est = values.transpose(1, 2) @ self.smoother_w + self.smoother_b
+            base = base + known * (est - base)
+            delta = delta * (1.0 - known)
+        if self.regression:
+            gone = out_of_view(missing, centre)
+            est = values.flip(2).transpose(1, 2) @ self.regression_w + self.regression_b
+            base = base + gone * (est - base)
+            delta = delta * (1.0 - gone)
+        return base + delta
+
+
+def out_of_view(missing: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+    """``(B, 2)``: 1 where an arm has no sample in reach at all while the other arm has.
+
+    No known tap means no valid sample in the window; a window without one reads a value held
+    from before it, or NEUTRAL_ANGLE when there is none in reach either (windows._bounded).
+    """
+    none = missing.amin(dim=1) * ((centre - NEUTRAL_ANGLE).abs() < 1e-6)
+    return none * (1.0 - none.flip(1))
 
 
 class ResidualNoiseNet(nn.Module):

@@ -17,14 +17,17 @@ def sha256(path: Path) -> str:
 
 
 def save_model(folder: str | Path, name: str, kind: str, gap: nn.Module, noise: nn.Module,
-               past: int, training: dict) -> Path:
+               past: int, training: dict, bridge: int = 0) -> Path:
     """Write ``gap.onnx``, ``noise.onnx`` and ``training.json`` into ``folder``; returns it.
 
     ``training`` holds the config, the data (subjects, takes, frames) and the loss history; it is
-    what the model card is written from (:func:`write_card`).
+    what the model card is written from (:func:`write_card`). ``bridge``: see
+    :attr:`models.inference.CleaningModel.bridge` (stored as ONNX metadata; 0 = none).
     """
     folder = Path(folder)
     meta = {"mocapfilter.name": name, "mocapfilter.kind": kind, "mocapfilter.past": str(past)}
+    if bridge:
+        meta["mocapfilter.bridge"] = str(bridge)
     save_onnx(gap, folder / "gap.onnx", meta | {"mocapfilter.stage": "gap"})
     save_onnx(noise, folder / "noise.onnx", meta | {"mocapfilter.stage": "noise"})
     record = dict(training)

@@ -7,12 +7,15 @@ right elbow is cleaned with mirrored inputs.
 
 ``default``: every motion in the training data, a broad mix of corruptions (the paper's jitter and
 gaps, long one-arm occlusions, a whole arm missing), the raw stream with its missing-sample mask as
-input, both elbows at once, left/right mirrored copies; Adam on minibatches.
+input, both elbows at once, left/right mirrored copies; Adam on minibatches. Before that, two
+classical estimates the gap stage uses in place of the network are fitted in closed form (ridge
+regression): a fixed-lag smoother for fully seen windows and, from the walks, a regression of an
+out-of-view arm on the other arm.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -65,6 +68,12 @@ class TrainConfig:
     default_walk_weight: float = 1.0  # extra factor on the draws of walking takes
     default_speed_min: float = 0.6  # each draw replays its take at a log-uniform speed factor
     default_speed_max: float = 1.8  # in [min, max] (motion-speed augmentation)
+    default_seen_bound: float = 2.0  # deg: largest gap-stage correction of a seen sample (0 = any)
+    default_smoother: bool = True  # an arm seen all window: a fitted fixed-lag linear smoother
+    default_regression: bool = True  # an arm out of view: a fitted regression on the other arm
+    default_regression_walking: bool = True  # ... fitted on the walking takes only (Fig. 7's case)
+    default_linear_bridges: bool = True  # a gap whose end is in the window stays interpolated
+    default_bridge: int = 20  # frames: a gap ending within this many is output interpolated (<= 20)
     batch: int = 1024
     lr: float = 2e-3
     max_frames_per_take: int = 0  # 0 = all; tests use a small cap
@@ -180,12 +189,15 @@ def _assign(params: list[torch.Tensor], shapes: list[torch.Size], w: torch.Tenso
 
 # ---------------------------------------------------------------- default model
 
+JITTER_RANGE = (0.5, 2.0)  # training jitter: DEFAULT_JITTER_SIGMA times a uniform draw from this
+
+
 def random_corruption(take_fps: float, rng: np.random.Generator) -> Corruption:
     """One draw from the default model's training mix of jitter and the paper's gaps."""
     scale = take_fps / PAPER_FPS
     gap_max = int(round(rng.uniform(0, 100) * scale))
     placement = rng.choice(np.array([None, "top", "middle", "bottom"], dtype=object))
-    return Corruption(jitter_sigma=DEFAULT_JITTER_SIGMA * rng.uniform(0.5, 2.0),
+    return Corruption(jitter_sigma=DEFAULT_JITTER_SIGMA * rng.uniform(*JITTER_RANGE),
                       gap_start_prob=source_start_prob(rng.uniform(0.0, 0.10), take_fps),
                       gap_mean=gap_max / 3.0, gap_max=gap_max, placement=placement)
 
@@ -222,6 +234,13 @@ def draws_per_subject(takes: list[Take], base: int) -> dict[str, int]:
             for s, f in frames.items()}
 
 
+def _speed(fps: float, cfg: TrainConfig, rng: np.random.Generator) -> float:
+    """The take's rate times a log-uniform speed factor (motion-speed augmentation)."""
+    if cfg.default_speed_max > cfg.default_speed_min:
+        fps *= float(np.exp(rng.uniform(np.log(cfg.default_speed_min), np.log(cfg.default_speed_max))))
+    return fps
+
+
 def default_training_set(takes: list[Take], cfg: TrainConfig
                          ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
     """Windows ``(N, past+1+16, 4)`` of corrupted input, clean targets ``(N, 2)``, and the
@@ -236,10 +255,7 @@ def default_training_set(takes: list[Take], cfg: TrainConfig
         if take.walking:
             n_draws = int(round(n_draws * cfg.default_walk_weight))
         for _ in range(n_draws):
-            fps = take.fps
-            if cfg.default_speed_max > cfg.default_speed_min:
-                fps *= float(np.exp(rng.uniform(np.log(cfg.default_speed_min),
-                                                np.log(cfg.default_speed_max))))
+            fps = _speed(take.fps, cfg, rng)
             c = corrupt(clean_src, fps, random_corruption(fps, rng), rng)
             raw = occlude(c.raw, rng, cfg.default_arm_missing, cfg.default_occlusion)
             for flip in (False, True):  # left/right mirror: the model must treat both alike
@@ -284,7 +300,14 @@ def train_default(takes: list[Take], cfg: TrainConfig, progress: bool = True
     x, y, spans = default_training_set(takes, cfg)
     taps = cfg.default_past + 1 + GAP_LOOKAHEAD
     gap = MaskedGapNet(taps, cfg.default_past, cfg.default_hidden, cfg.default_layers,
-                       cfg.default_relative, cfg.default_level, cfg.default_level_gate)
+                       cfg.default_relative, cfg.default_level, cfg.default_level_gate,
+                       cfg.default_seen_bound, cfg.default_smoother, cfg.default_regression,
+                       cfg.default_linear_bridges)
+    with torch.no_grad():
+        if cfg.default_smoother:
+            _set_linear(gap.smoother_w, gap.smoother_b, *fit_smoother(takes, cfg))
+        if cfg.default_regression:
+            _set_linear(gap.regression_w, gap.regression_b, *fit_regression(takes, cfg))
     gap_losses = _minibatch_train(gap, x, y, cfg.default_epochs, cfg, "default gap", progress)
     with torch.no_grad():
         g = np.concatenate([gap(torch.from_numpy(x[s:s + 65536])).numpy()
@@ -295,6 +318,60 @@ def train_default(takes: list[Take], cfg: TrainConfig, progress: bool = True
                                     progress)
     log = {"gap_loss": gap_losses, "noise_loss": noise_losses, "windows": int(len(x))}
     return gap, noise, log
+
+
+def _set_linear(w: torch.Tensor, b: torch.Tensor, weights: np.ndarray, offset: float) -> None:
+    w.copy_(torch.from_numpy(weights.astype(np.float32)))
+    b.fill_(offset)
+
+
+def _jittered_draws(takes: list[Take], cfg: TrainConfig, draws: int, stream: int
+                    ) -> Iterator[CorruptTake]:
+    """``draws`` jitter-only corruptions of every take (training speeds and jitter range), from
+    their own random stream so that fitting does not shift the networks' training data."""
+    rng = np.random.default_rng([cfg.seed, stream])
+    for take in takes:
+        for _ in range(draws):
+            fps = _speed(take.fps, cfg, rng)
+            sigma = DEFAULT_JITTER_SIGMA * rng.uniform(*JITTER_RANGE)
+            yield corrupt(_capped(take, cfg), fps, Corruption(jitter_sigma=sigma), rng)
+
+
+def ridge(x: np.ndarray, y: np.ndarray, penalty: float) -> tuple[np.ndarray, float]:
+    """Least squares ``y ~ x @ w + b`` with an L2 penalty of ``penalty`` per row on ``w``."""
+    mx, my = x.mean(axis=0), float(y.mean())
+    xc = x - mx
+    w = np.linalg.solve(xc.T @ xc + penalty * len(x) * np.eye(x.shape[1]), xc.T @ (y - my))
+    return w, my - float(mx @ w)
+
+
+def fit_smoother(takes: list[Take], cfg: TrainConfig, draws: int = 2) -> tuple[np.ndarray, float]:
+    """The fixed-lag linear smoother of :class:`MaskedGapNet`: an elbow's clean value from its own
+    jittered window where every tap is known, fitted on jitter-only draws of every take, both
+    arms pooled. Measured: it beats every network trained here on jitter (docs/model_experiments.md)."""
+    past, xs, ys = cfg.default_past, [], []
+    for c in _jittered_draws(takes, cfg, draws, stream=1):
+        win = masked_windows(c.raw, past)
+        for arm in (0, 1):
+            full = win[:, :, 2 + arm].max(axis=1) == 0
+            xs.append(win[full, :, arm])
+            ys.append(c.clean[full, arm])
+    return ridge(np.concatenate(xs), np.concatenate(ys), 1e-3)
+
+
+def fit_regression(takes: list[Take], cfg: TrainConfig, draws: int = 4) -> tuple[np.ndarray, float]:
+    """The out-of-view estimate of :class:`MaskedGapNet`: an elbow from the other elbow's window,
+    fitted on jittered takes with that elbow missing all take, both arms pooled (mirror
+    symmetry); on walking takes only when ``default_regression_walking`` (and there are any)."""
+    chosen = [t for t in takes if t.walking] if cfg.default_regression_walking else []
+    xs, ys = [], []
+    for c in _jittered_draws(chosen or takes, cfg, draws, stream=2):
+        for arm in (0, 1):
+            raw = c.raw.copy()
+            raw[:, arm] = np.nan
+            xs.append(masked_windows(raw, cfg.default_past)[:, :, 1 - arm])
+            ys.append(c.clean[:, arm])
+    return ridge(np.concatenate(xs), np.concatenate(ys), 1.0)
 
 
 def config_dict(cfg: TrainConfig) -> dict:

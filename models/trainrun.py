@@ -22,6 +22,11 @@ def train_config(seed: int = 0, quick: bool = False) -> TrainConfig:
     return TrainConfig(seed=seed, **(QUICK if quick else {}))
 
 
+def bridge_frames(cfg: TrainConfig, kind: str) -> int:
+    """The bridge a model of ``kind`` ships with: the default model's setting; the paper's none."""
+    return cfg.default_bridge if kind == "masked" else 0
+
+
 def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 0,
                    quick: bool = False, command: str = "", progress: bool = True) -> Path:
     """Train model ``name`` ("paper" or "default") on every take under ``data``; write ``folder``."""
@@ -50,6 +55,6 @@ def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 
         "seconds": time.monotonic() - start,
         "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
     }
-    folder = save_model(folder, name, kind, gap, noise, past, record)
+    folder = save_model(folder, name, kind, gap, noise, past, record, bridge_frames(cfg, kind))
     write_card(folder)
     return folder

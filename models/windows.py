@@ -216,3 +216,50 @@ def paper_gap_inputs(raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndar
     left = bounded_interpolation_windows(raw[:, 0], PAPER_OFFSETS, rows=rows)
     right = bounded_interpolation_windows(raw[:, 1], PAPER_OFFSETS, rows=rows)
     return np.stack([np.concatenate([left, right], 1), np.concatenate([right, left], 1)])
+
+
+BRIDGE_BACK = 64  # frames: how far before a bridged sample its gap may have begun (2.1 s at 30 fps)
+
+
+def bridges(raw: np.ndarray, lookahead: int = LATENCY) -> np.ndarray:
+    """``(n, k)`` raw -> ``(n, k)``: the linear interpolation of every missing sample whose gap a
+    live cleaner sees both ends of (the last valid sample at most BRIDGE_BACK before it, the next
+    at most ``lookahead`` after it, within the stream); NaN everywhere else.
+
+    With a latency of ``lookahead`` frames these samples need no guess: measured on everyday
+    motion (docs/model_experiments.md), linear interpolation fills them better than the networks.
+    """
+    x = np.asarray(raw, dtype=np.float64)
+    x2 = x.reshape(len(x), -1)
+    out = np.full(x2.shape, np.nan)
+    idx = np.arange(len(x2))
+    for k in range(x2.shape[1]):
+        valid = np.isfinite(x2[:, k])
+        prev, nxt = _prev_next_valid(valid)
+        gap = ~valid & (prev >= 0) & (nxt < len(x2))
+        gap &= (idx - prev <= BRIDGE_BACK) & (nxt - idx <= lookahead)
+        p, q = prev[gap], nxt[gap]
+        xp = x2[p, k]
+        out[gap, k] = xp + (idx[gap] - p) / (q - p) * (x2[q, k] - xp)
+    return out.reshape(x.shape)
+
+
+def bridge_value(col: list[float], v: int, lookahead: int = LATENCY) -> float:
+    """:func:`bridges` for the one sample ``v`` of a plain list (the live path; the same float
+    operations, so the same value bit for bit); NaN where it is not bridged."""
+    n = len(col)
+    if not 0 <= v < n or col[v] == col[v]:
+        return math.nan
+    p = v - 1
+    while p >= 0 and p >= v - BRIDGE_BACK and col[p] != col[p]:
+        p -= 1
+    if p < 0 or p < v - BRIDGE_BACK:
+        return math.nan
+    q = v + 1
+    last = min(n - 1, v + lookahead)
+    while q <= last and col[q] != col[q]:
+        q += 1
+    if q > last:
+        return math.nan
+    xp = col[p]
+    return xp + (v - p) / (q - p) * (col[q] - xp)

@@ -9,12 +9,13 @@ from hypothesis import strategies as st
 
 from models.streaming import StreamingCleaner
 from models.windows import LATENCY
-from tests.modelkit import random_models, shipped_models
+from tests.modelkit import bridged_model, random_models, shipped_models
 
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     found = random_models(tmp_path_factory.mktemp("models"))
+    found["bridged"] = bridged_model(tmp_path_factory.mktemp("bridged"))
     found.update({f"shipped-{k}": v for k, v in shipped_models().items()})
     return found
 
@@ -49,6 +50,26 @@ def test_streaming_equals_batch_on_random_inputs_with_random_gaps(models, n, gap
         if n:
             got = np.array([value for _, value in out])
             np.testing.assert_allclose(got, model.clean(raw), atol=1e-5, rtol=0, err_msg=name)
+
+
+def test_bridged_samples_are_the_linear_interpolation_live_and_in_batch(models):
+    """A gap whose end arrives within the latency comes out as the straight line between its ends
+    (the bridge), from both paths; a longer one does not."""
+    model = models["bridged"]
+    assert model.bridge == LATENCY and models["default"].bridge == 0
+    line = np.column_stack([np.linspace(10, 80, 300), np.linspace(90, 30, 300)])
+    raw = line.copy()
+    raw[50:60, 0] = np.nan  # ends 10 frames on: bridged
+    raw[100:140, 1] = np.nan  # ends 40 frames on: its first 20 samples are not bridged
+    raw[150:230, 0] = np.nan  # its end is in view from frame 210, but it began over 64 frames
+    raw[150:160, 1] = np.nan  # before frame 214: 210..213 are bridged, 214..229 not
+    want_left = np.interp(np.arange(50, 60), [49, 60], raw[[49, 60], 0])
+    for got in (model.clean(raw), np.array([v for _, v in stream(model, raw)])):
+        np.testing.assert_allclose(got[50:60, 0], want_left, atol=1e-9)
+        np.testing.assert_allclose(got[120:140, 1], line[120:140, 1], atol=1e-9)
+        assert not np.allclose(got[100:120, 1], line[100:120, 1], atol=1e-6)
+        np.testing.assert_allclose(got[210:214, 0], line[210:214, 0], atol=1e-9)
+        assert not np.allclose(got[214:230, 0], line[214:230, 0], atol=1e-6)
 
 
 def test_a_frame_is_final_exactly_latency_frames_after_it_arrives(models):

@@ -12,11 +12,12 @@ from models.export import to_onnx  # noqa: E402
 from models.inference import load_model  # noqa: E402
 from models.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet  # noqa: E402
 from models.scg import scg  # noqa: E402
-from models.train import TrainConfig, train_default, train_paper  # noqa: E402
+from models.train import TrainConfig, fit_regression, fit_smoother, ridge, train_default, train_paper  # noqa: E402
 from models.trainrun import QUICK, train_and_save  # noqa: E402
+from models.windows import NEUTRAL_ANGLE, masked_windows  # noqa: E402
 
 TINY = TrainConfig(**(QUICK | {"paper_gap_epochs": 40, "paper_noise_iterations": 40,
-                               "default_epochs": 3}))
+                               "default_epochs": 8, "batch": 128}))
 
 
 @pytest.fixture(scope="module")
@@ -35,12 +36,14 @@ def test_paper_training_loss_falls(walks):
 
 def test_default_training_loss_falls(walks):
     _, _, log = train_default(walks, TINY, progress=False)
-    assert log["gap_loss"][-1] < log["gap_loss"][0]
+    assert log["gap_loss"][-1] < 0.8 * log["gap_loss"][0]
 
 
 @pytest.mark.parametrize("net, shape", [
     (PaperGapNet(), (64, 18)), (PaperNoiseNet(), (64, 9)),
-    (MaskedGapNet(49, 32), (64, 49, 4)), (ResidualNoiseNet(), (64, 9, 2))])
+    (MaskedGapNet(49, 32), (64, 49, 4)), (MaskedGapNet(49, 32, relative=False), (64, 49, 4)),
+    (MaskedGapNet(49, 32, level=False), (64, 49, 4)),
+    (MaskedGapNet(49, 32, level_gate=False), (64, 49, 4)), (ResidualNoiseNet(), (64, 9, 2))])
 def test_onnx_export_matches_torch(net, shape):
     import onnxruntime as ort
 
@@ -52,6 +55,96 @@ def test_onnx_export_matches_torch(net, shape):
     got = session.run(None, {"x": x.numpy()})[0]
     want = net.double()(x).detach().numpy()
     assert np.abs(got - want).max() <= 1e-5
+
+
+def _with_bases() -> MaskedGapNet:
+    """A gap stage with the seen bound and both fitted estimates (random weights)."""
+    torch.manual_seed(2)
+    net = MaskedGapNet(49, 32, 16, seen_bound=2.0, smoother=True, regression=True,
+                       linear_bridges=True)
+    with torch.no_grad():
+        net.smoother_w.copy_(torch.rand(49) / 49)
+        net.smoother_b.fill_(1.5)
+        net.regression_w.copy_(torch.randn(49) * 0.02)
+        net.regression_b.fill_(30.0)
+    return net.double()
+
+
+def _gated_batch() -> torch.Tensor:
+    """Rows with an arm seen at every tap, an arm out of view (NEUTRAL, nothing known), both out
+    of view, an arm unseen but holding an old value, and ordinary gaps, mixed in one batch."""
+    gen = torch.Generator().manual_seed(3)
+    x = torch.rand((60, 49, 4), dtype=torch.float64, generator=gen) * 150
+    x[:, :, 2:] = (x[:, :, 2:] > 75).double()
+    x[0:10, :, 2] = 0.0  # left seen all window
+    x[10:20, :, 0], x[10:20, :, 2] = NEUTRAL_ANGLE, 1.0  # left out of view
+    x[20:25, :, :2], x[20:25, :, 2:] = NEUTRAL_ANGLE, 1.0  # both out of view
+    x[25:30, :, 1], x[25:30, :, 3] = 47.0, 1.0  # right unseen, an old value held
+    return x
+
+
+def test_onnx_export_of_the_seen_bound_and_fitted_estimates_matches_torch():
+    """In one batch with every kind of row (a first export used Transpose + MatMul, which
+    onnxruntime's optimiser turned into wrong values for exactly such batches)."""
+    import onnxruntime as ort
+
+    net, x = _with_bases(), _gated_batch()
+    session = ort.InferenceSession(to_onnx(net, {}).SerializeToString())
+    got = session.run(None, {"x": x.numpy()})[0]
+    want = net(x).detach().numpy()
+    assert np.abs(got - want).max() <= 1e-9
+    single = np.concatenate([session.run(None, {"x": x[i:i + 1].numpy()})[0] for i in range(len(x))])
+    assert np.abs(single - got).max() <= 1e-9
+
+
+def test_fitted_estimates_replace_the_network_where_they_apply():
+    net, x = _with_bases(), _gated_batch()
+    y = net(x).detach().numpy()
+    xs = x.numpy()
+    smooth = xs[0:10, :, 0] @ net.smoother_w.numpy() + float(net.smoother_b)
+    assert np.allclose(y[0:10, 0], smooth, atol=1e-9)
+    regress = xs[10:20, :, 1] @ net.regression_w.numpy() + float(net.regression_b)
+    assert np.allclose(y[10:20, 0], regress, atol=1e-9)
+    # both out of view, or only an old value held: no regression, the network's output
+    plain = MaskedGapNet(49, 32, 16, seen_bound=2.0, linear_bridges=True).double()
+    plain.load_state_dict(net.state_dict())
+    want = plain(x).detach().numpy()
+    assert np.allclose(y[20:30], want[20:30], atol=1e-9)
+    seen = xs[30:, 32, 2:] == 0  # a seen centre moves at most 2 deg (unless a base applies)
+    assert np.all(np.abs(y[30:] - xs[30:, 32, :2])[seen] <= 2.0 + 1e-9)
+    bridged = (xs[30:, 32, 2:] == 1) & (xs[30:, 33:, 2:].min(axis=1) == 0)  # interpolated as it is
+    assert bridged.any() and np.allclose(y[30:][bridged], xs[30:, 32, :2][bridged], atol=1e-9)
+
+
+def test_ridge_recovers_a_linear_relation():
+    gen = np.random.default_rng(0)
+    x = gen.normal(size=(5000, 6)) * 10
+    w = np.array([0.5, -0.2, 0.0, 0.1, 0.3, 0.3])
+    got_w, got_b = ridge(x, x @ w + 7.0, 0.0)
+    assert np.allclose(got_w, w) and abs(got_b - 7.0) < 1e-9
+
+
+def test_fitted_smoother_and_regression_beat_the_naive_estimates(walks):
+    """On held-out walking (07_04 after fitting on 07_01-03): the smoother beats the raw jittered
+    value, the regression beats holding NEUTRAL_ANGLE for an arm never seen."""
+    from models.corruption import protocol_arm_missing, protocol_jitter
+
+    cfg = TrainConfig(**(TINY.__dict__ | {"max_frames_per_take": 0}))
+    w, b = fit_smoother(walks[:3], cfg)
+    assert abs(w.sum() - 1.0) < 0.05  # a smoother keeps the level
+    c = protocol_jitter(walks[3].elbows, walks[3].fps, np.random.default_rng(0))
+    win = masked_windows(c.raw, cfg.default_past)
+    full = win[:, :, 2].max(axis=1) == 0
+    smoothed = win[full, :, 0] @ w + b
+    raw_err = np.sqrt(np.mean((c.raw[full, 0] - c.clean[full, 0]) ** 2))
+    assert np.sqrt(np.mean((smoothed - c.clean[full, 0]) ** 2)) < 0.85 * raw_err
+    w, b = fit_regression(walks[:3], cfg)
+    c = protocol_arm_missing(walks[3].elbows, walks[3].fps, np.random.default_rng(1))
+    arm = int(np.isnan(c.raw[:, 1]).all())
+    win = masked_windows(c.raw, cfg.default_past)
+    guess = win[:, :, 1 - arm] @ w + b
+    assert np.sqrt(np.mean((guess - c.clean[:, arm]) ** 2)) < \
+        0.7 * np.sqrt(np.mean((NEUTRAL_ANGLE - c.clean[:, arm]) ** 2))
 
 
 def test_same_seed_gives_the_same_model_files(walks, tmp_path):
