@@ -1,6 +1,9 @@
 """Benchmark: cleaning speed with onnxruntime, batch and streaming; prints a table.
 
-    .venv/bin/python bench/bench_models.py [--frames 200000] [--stream-frames 3000]
+    .venv/bin/python bench/bench_models.py [--frames 200000] [--stream-frames 3000] [--model M ...]
+
+``--model`` takes shipped names or model folders (default: every shipped model), in that order, so
+an old and a new model folder can be timed alternately in one run.
 
 Goals (models issue): batch cleaning of both elbows >= 200,000 frames/s on the 2-core machine;
 streaming cost per new frame (both networks, both elbows) median < 0.2 ms.
@@ -56,18 +59,20 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=200_000)
     parser.add_argument("--stream-frames", type=int, default=3000)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--model", nargs="+", help="shipped names or model folders")
     args = parser.parse_args()
     raw = take(args.frames)
     print(f"batch: {args.frames} frames x 2 elbows, best of {args.repeat}; "
           f"streaming: {args.stream_frames} frames pushed one at a time")
-    print(f"| {'model':<8} | {'batch frames/s':>14} | {'stream median ms':>16} | "
+    width = max(8, *(len(str(m)) for m in args.model or []))
+    print(f"| {'model':<{width}} | {'batch frames/s':>14} | {'stream median ms':>16} | "
           f"{'stream p99 ms':>13} |")
-    print(f"|{'-' * 10}|{'-' * 16}|{'-' * 18}|{'-' * 15}|")
-    for name in available_models():
+    print(f"|{'-' * (width + 2)}|{'-' * 16}|{'-' * 18}|{'-' * 15}|")
+    for name in args.model or available_models():
         model = load_model(name)
         rate = batch_rate(model, raw, args.repeat)
         costs = stream_costs(model, take(args.stream_frames, 1))
-        print(f"| {name:<8} | {rate:14,.0f} | {statistics.median(costs):16.3f} | "
+        print(f"| {name:<{width}} | {rate:14,.0f} | {statistics.median(costs):16.3f} | "
               f"{np.percentile(costs, 99):13.3f} |")
     return 0
 
