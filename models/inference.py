@@ -20,8 +20,7 @@ from models.windows import (
     LATENCY,
     PAPER_OFFSETS,
     bounded_row,
-    bridge_value,
-    bridges,
+    bridge_gaps,
     masked_offsets,
     masked_windows,
     noise_windows,
@@ -92,32 +91,12 @@ class CleaningModel:
     gap: Stage
     noise: Stage
     folder: Path
-    bridge: int = 0  # > 0: a missing sample whose gap ends within this many frames is output as
-    # its linear interpolation (windows.bridges), whatever the networks say
+    bridge: int = 0  # > 0: a missing sample whose gap ends within this many frames is output on
+    # a straight line to the gap's end (windows.bridge_gaps), whatever the networks say
 
-    def bridged(self, raw: np.ndarray, cleaned: np.ndarray, frames: np.ndarray | None = None
-                ) -> np.ndarray:
-        """``cleaned`` (for ``frames`` of ``raw``, default all) with the bridged samples replaced."""
-        if not self.bridge:
-            return cleaned
-        b = bridges(raw, self.bridge)
-        if frames is not None:
-            b = b[frames]
-        return np.where(np.isnan(b), cleaned, np.clip(b, *FLEXION_RANGE))
-
-    def bridge_row(self, left: list[float], right: list[float], u: int, cleaned: tuple[float, float]
-                   ) -> tuple[float, float]:
-        """:meth:`bridged` for the one frame ``u`` of the raw history lists (the live path)."""
-        if not self.bridge:
-            return cleaned
-        lo, hi = FLEXION_RANGE
-        out = list(cleaned)
-        for k, col in enumerate((left, right)):
-            if col[u] != col[u]:  # only a missing sample can be bridged
-                b = bridge_value(col, u, self.bridge)
-                if b == b:
-                    out[k] = lo if b < lo else hi if b > hi else b
-        return out[0], out[1]
+    def bridged(self, raw: np.ndarray, cleaned: np.ndarray) -> np.ndarray:
+        """``cleaned`` (every frame of ``raw``) with the bridged gaps drawn in (windows.bridge_gaps)."""
+        return bridge_gaps(raw, cleaned, self.bridge, FLEXION_RANGE) if self.bridge else cleaned
 
     def gap_inputs(self, raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.inference import CleaningModel
-from models.windows import BRIDGE_BACK, GAP_LOOKAHEAD, LATENCY, NOISE_HALF
+from models.inference import FLEXION_RANGE, CleaningModel
+from models.windows import GAP_LOOKAHEAD, LATENCY, NOISE_HALF, LiveBridge
 
 _NOISE_OFFSETS = np.arange(-NOISE_HALF, NOISE_HALF + 1)
 _NOISE_SPAN = 2 * NOISE_HALF + 1
@@ -40,6 +40,7 @@ class StreamingCleaner:
         self.received = 0  # frames pushed so far
         self.gap_done = 0  # frames whose gap output exists
         self.emitted = 0  # frames whose cleaned value was returned
+        self._bridge = LiveBridge(model.bridge, FLEXION_RANGE) if model.bridge else None
 
     @property
     def raw(self) -> np.ndarray:
@@ -74,9 +75,10 @@ class StreamingCleaner:
             if u == self.emitted and lo >= 0:
                 cl, cr = self.model.noise_row(self.gap_left[lo:lo + _NOISE_SPAN],
                                               self.gap_right[lo:lo + _NOISE_SPAN])
-                if self.model.bridge:
-                    cl, cr = self.model.bridge_row(self.raw_left, self.raw_right,
-                                                   u - self.raw_start, (cl, cr))
+                if self._bridge is not None:
+                    v = u - self.raw_start
+                    cl = self._bridge.apply(self.raw_left, v, u, cl, 0)
+                    cr = self._bridge.apply(self.raw_right, v, u, cr, 1)
                 self.emitted = u + 1
                 out = [(u, np.array((cl, cr)))]
             else:  # the first frames: their windows reach before frame 0
@@ -138,17 +140,17 @@ class StreamingCleaner:
             return first, np.zeros((0, 2))
         frames = np.arange(first, end)
         index = np.clip(frames[:, None] + _NOISE_OFFSETS, 0, self.gap_done - 1) - self.gap_start
-        cleaned = self.model.bridged(self.raw, self.model.run_noise(self.gap[index]),
-                                     frames - self.raw_start)
+        cleaned = self.model.run_noise(self.gap[index])
+        if self._bridge is not None:
+            v = first - self.raw_start
+            self._bridge.apply_block(self.raw_left, v, first, cleaned[:, 0], 0)
+            self._bridge.apply_block(self.raw_right, v, first, cleaned[:, 1], 1)
         self.emitted = end
         return first, cleaned
 
     def _trim(self) -> None:
         """Keep only the history the next frames can touch (memory stays flat all day)."""
-        keep_from = self.gap_done - self._reach
-        if self.model.bridge:  # the next frame to emit may be bridged from up to BRIDGE_BACK back
-            keep_from = min(keep_from, self.emitted - BRIDGE_BACK)
-        keep_raw = max(0, keep_from) - self.raw_start
+        keep_raw = max(0, self.gap_done - self._reach) - self.raw_start
         if keep_raw > 0:
             del self.raw_left[:keep_raw]
             del self.raw_right[:keep_raw]

@@ -218,48 +218,104 @@ def paper_gap_inputs(raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndar
     return np.stack([np.concatenate([left, right], 1), np.concatenate([right, left], 1)])
 
 
-BRIDGE_BACK = 64  # frames: how far before a bridged sample its gap may have begun (2.1 s at 30 fps)
+BRIDGE_FADE = 6  # frames over which a bridge fades in from the output before it (0.2 s)
+BRIDGE_BACK = 48  # frames before a bridge's start its gap's last valid sample may lie
 
 
-def bridges(raw: np.ndarray, lookahead: int = LATENCY) -> np.ndarray:
-    """``(n, k)`` raw -> ``(n, k)``: the linear interpolation of every missing sample whose gap a
-    live cleaner sees both ends of (the last valid sample at most BRIDGE_BACK before it, the next
-    at most ``lookahead`` after it, within the stream); NaN everywhere else.
+def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, lookahead: int = LATENCY,
+                limits: tuple[float, float] = (0.0, 180.0)) -> np.ndarray:
+    """``cleaned`` ``(n, k)`` with every missing sample whose gap ends at most ``lookahead`` frames
+    later (within the stream) drawn on the straight line between the gap's ends, clipped to
+    ``limits``.
 
-    With a latency of ``lookahead`` frames these samples need no guess: measured on everyday
-    motion (docs/model_experiments.md), linear interpolation fills them better than the networks.
+    With a latency of ``lookahead`` frames such a gap's end is known when the sample is output;
+    measured on everyday motion (docs/model_experiments.md) the line fills it better than the
+    networks. Where a long gap's first part was the networks' guess, the line fades in over
+    BRIDGE_FADE frames from the output just before the run of bridged samples, so the output does
+    not jump; where the gap began more than BRIDGE_BACK frames before the run (or before the
+    stream), the line starts at that output instead. A run at frame 0 has no output before it and
+    is left as it is. :class:`LiveBridge` gives the same values, one frame at a time.
     """
-    x = np.asarray(raw, dtype=np.float64)
-    x2 = x.reshape(len(x), -1)
-    out = np.full(x2.shape, np.nan)
-    idx = np.arange(len(x2))
-    for k in range(x2.shape[1]):
-        valid = np.isfinite(x2[:, k])
+    x = np.asarray(raw, dtype=np.float64).reshape(len(cleaned), -1)
+    out = np.array(cleaned, dtype=np.float64).reshape(len(cleaned), -1)
+    n = len(x)
+    idx = np.arange(n)
+    for k in range(x.shape[1]):
+        valid = np.isfinite(x[:, k])
         prev, nxt = _prev_next_valid(valid)
-        gap = ~valid & (prev >= 0) & (nxt < len(x2))
-        gap &= (idx - prev <= BRIDGE_BACK) & (nxt - idx <= lookahead)
-        p, q = prev[gap], nxt[gap]
-        xp = x2[p, k]
-        out[gap, k] = xp + (idx[gap] - p) / (q - p) * (x2[q, k] - xp)
-    return out.reshape(x.shape)
+        run = ~valid & (nxt < n) & (nxt - idx <= lookahead)  # contiguous = the same gap
+        starts = run & ~np.concatenate([[False], run[:-1]])
+        a = np.maximum.accumulate(np.where(starts, idx, -1)) - 1  # just before the run
+        run &= a >= 0
+        u, a, q, p = idx[run], a[run], nxt[run], prev[run]
+        anchor, xq = out[a, k], x[q, k]
+        has_p = (p >= 0) & (a - p <= BRIDGE_BACK)
+        xp = x[np.where(has_p, p, q), k]
+        line_u = xp + (u - p) / (q - p) * (xq - xp)
+        line_a = xp + (a - p) / (q - p) * (xq - xp)
+        faded = line_u + (anchor - line_a) * np.maximum(0.0, 1.0 - (u - a) / BRIDGE_FADE)
+        from_anchor = anchor + (u - a) / (q - a) * (xq - anchor)
+        out[run, k] = np.clip(np.where(has_p, faded, from_anchor), *limits)
+    return out.reshape(np.shape(cleaned))
 
 
-def bridge_value(col: list[float], v: int, lookahead: int = LATENCY) -> float:
-    """:func:`bridges` for the one sample ``v`` of a plain list (the live path; the same float
-    operations, so the same value bit for bit); NaN where it is not bridged."""
-    n = len(col)
-    if not 0 <= v < n or col[v] == col[v]:
-        return math.nan
-    p = v - 1
-    while p >= 0 and p >= v - BRIDGE_BACK and col[p] != col[p]:
-        p -= 1
-    if p < 0 or p < v - BRIDGE_BACK:
-        return math.nan
-    q = v + 1
-    last = min(n - 1, v + lookahead)
-    while q <= last and col[q] != col[q]:
-        q += 1
-    if q > last:
-        return math.nan
-    xp = col[p]
-    return xp + (v - p) / (q - p) * (col[q] - xp)
+class LiveBridge:
+    """:func:`bridge_gaps` one output frame at a time (the streaming cleaner), with the same float
+    operations, so the same values bit for bit. Per arm it keeps the current run's start: the
+    frame before it, the output there, and the gap's last valid sample."""
+
+    def __init__(self, lookahead: int = LATENCY, limits: tuple[float, float] = (0.0, 180.0)) -> None:
+        self.lookahead, self.limits = lookahead, limits
+        self.runs: list[tuple[int, float, int, float] | None] = [None, None]
+        self.last = [math.nan, math.nan]  # the last output of each arm
+
+    def apply(self, col: list[float], v: int, frame: int, value: float, arm: int) -> float:
+        """The output of ``frame`` for ``arm``, given its cleaned ``value``; ``frame`` is at index
+        ``v`` of the raw history ``col``, which holds the ``lookahead`` frames after it (or ends
+        with the stream) and the BRIDGE_BACK + 1 before it (or starts with the stream)."""
+        q, last = v + 1, min(len(col) - 1, v + self.lookahead)
+        if col[v] == col[v]:
+            q = last + 1
+        while q <= last and col[q] != col[q]:
+            q += 1
+        if q > last:
+            self.runs[arm] = None
+        else:
+            if self.runs[arm] is None:
+                j = v - 1
+                while j >= 0 and j >= v - 1 - BRIDGE_BACK and col[j] != col[j]:
+                    j -= 1
+                found = j >= 0 and j >= v - 1 - BRIDGE_BACK
+                self.runs[arm] = (frame - 1, self.last[arm], frame - v + j if found else -1,
+                                  col[j] if found else math.nan)
+            a, anchor, p, xp = self.runs[arm]  # type: ignore[misc]
+            if a >= 0:
+                qf, xq = frame + q - v, col[q]
+                if p >= 0:
+                    line_u = xp + (frame - p) / (qf - p) * (xq - xp)
+                    line_a = xp + (a - p) / (qf - p) * (xq - xp)
+                    line = line_u + (anchor - line_a) * max(0.0, 1.0 - (frame - a) / BRIDGE_FADE)
+                else:
+                    line = anchor + (frame - a) / (qf - a) * (xq - anchor)
+                lo, hi = self.limits
+                value = lo if line < lo else hi if line > hi else line
+        self.last[arm] = value
+        return value
+
+    def apply_block(self, col: list[float], v: int, frame: int, values: np.ndarray, arm: int) -> None:
+        """:meth:`apply` for ``len(values)`` consecutive frames from ``frame`` (at index ``v`` of
+        ``col``), in place; only the missing samples go through Python (a seen one just ends the
+        run and becomes the last output)."""
+        m = len(values)
+        if m == 0:
+            return
+        missing = np.isnan(np.asarray(col[v:v + m], dtype=np.float64))
+        for r in np.flatnonzero(missing).tolist():
+            if r > 0:
+                if not missing[r - 1]:
+                    self.runs[arm] = None
+                self.last[arm] = float(values[r - 1])
+            values[r] = self.apply(col, v + r, frame + r, float(values[r]), arm)
+        if not missing[-1]:
+            self.runs[arm] = None
+        self.last[arm] = float(values[-1])

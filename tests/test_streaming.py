@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from models.streaming import StreamingCleaner
-from models.windows import LATENCY
+from models.windows import LATENCY, bridge_gaps
 from tests.modelkit import bridged_model, random_models, shipped_models
 
 
@@ -52,24 +52,32 @@ def test_streaming_equals_batch_on_random_inputs_with_random_gaps(models, n, gap
             np.testing.assert_allclose(got, model.clean(raw), atol=1e-5, rtol=0, err_msg=name)
 
 
-def test_bridged_samples_are_the_linear_interpolation_live_and_in_batch(models):
-    """A gap whose end arrives within the latency comes out as the straight line between its ends
-    (the bridge), from both paths; a longer one does not."""
+def test_bridged_gaps_are_straight_lines_to_their_end_live_and_in_batch(models):
+    """A missing sample whose gap ends within the latency comes out on the line between the gap's
+    ends (faded in from the output before its run), from both paths; a sample further from the end
+    keeps the networks' value; a run at the very start has no output before it: left alone."""
     model = models["bridged"]
     assert model.bridge == LATENCY and models["default"].bridge == 0
     line = np.column_stack([np.linspace(10, 80, 300), np.linspace(90, 30, 300)])
     raw = line.copy()
-    raw[50:60, 0] = np.nan  # ends 10 frames on: bridged
-    raw[100:140, 1] = np.nan  # ends 40 frames on: its first 20 samples are not bridged
-    raw[150:230, 0] = np.nan  # its end is in view from frame 210, but it began over 64 frames
-    raw[150:160, 1] = np.nan  # before frame 214: 210..213 are bridged, 214..229 not
-    want_left = np.interp(np.arange(50, 60), [49, 60], raw[[49, 60], 0])
+    raw[0:8, 0] = np.nan  # at the start
+    raw[50:60, 0] = np.nan  # ends 10 frames on: all bridged
+    raw[100:140, 1] = np.nan  # ends 40 frames on: 120..139 bridged
+    base = bridged_model_without_bridge(model).clean(raw)
     for got in (model.clean(raw), np.array([v for _, v in stream(model, raw)])):
-        np.testing.assert_allclose(got[50:60, 0], want_left, atol=1e-9)
-        np.testing.assert_allclose(got[120:140, 1], line[120:140, 1], atol=1e-9)
-        assert not np.allclose(got[100:120, 1], line[100:120, 1], atol=1e-6)
-        np.testing.assert_allclose(got[210:214, 0], line[210:214, 0], atol=1e-9)
-        assert not np.allclose(got[214:230, 0], line[214:230, 0], atol=1e-6)
+        np.testing.assert_allclose(got, bridge_gaps(raw, base), atol=1e-9)
+        np.testing.assert_allclose(got[:8, 0], base[:8, 0], atol=1e-9)
+        np.testing.assert_allclose(got[55:60, 0], line[55:60, 0], atol=1e-9)  # faded in
+        np.testing.assert_allclose(got[125:140, 1], line[125:140, 1], atol=1e-9)
+        np.testing.assert_allclose(got[100:120, 1], base[100:120, 1], atol=1e-9)
+        np.testing.assert_allclose(got[61:100], base[61:100], atol=1e-9)
+
+
+def bridged_model_without_bridge(model):
+    """The same networks with the bridge off."""
+    from dataclasses import replace
+
+    return replace(model, bridge=0)
 
 
 def test_a_frame_is_final_exactly_latency_frames_after_it_arrives(models):
