@@ -96,7 +96,7 @@ class CleaningModel:
 
     def bridged(self, raw: np.ndarray, cleaned: np.ndarray) -> np.ndarray:
         """``cleaned`` (every frame of ``raw``) with the bridged gaps drawn in (windows.bridge_gaps)."""
-        return bridge_gaps(raw, cleaned, self.bridge, FLEXION_RANGE) if self.bridge else cleaned
+        return bridge_gaps(raw, cleaned, FLEXION_RANGE, self.bridge) if self.bridge else cleaned
 
     def gap_inputs(self, raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""

@@ -40,7 +40,7 @@ class StreamingCleaner:
         self.received = 0  # frames pushed so far
         self.gap_done = 0  # frames whose gap output exists
         self.emitted = 0  # frames whose cleaned value was returned
-        self._bridge = LiveBridge(model.bridge, FLEXION_RANGE) if model.bridge else None
+        self._bridge = LiveBridge(FLEXION_RANGE, model.bridge) if model.bridge else None
 
     @property
     def raw(self) -> np.ndarray:

@@ -222,8 +222,8 @@ BRIDGE_FADE = 6  # frames over which a bridge fades in from the output before it
 BRIDGE_BACK = 48  # frames before a bridge's start its gap's last valid sample may lie
 
 
-def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, lookahead: int = LATENCY,
-                limits: tuple[float, float] = (0.0, 180.0)) -> np.ndarray:
+def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, limits: tuple[float, float],
+                lookahead: int = LATENCY) -> np.ndarray:
     """``cleaned`` ``(n, k)`` with every missing sample whose gap ends at most ``lookahead`` frames
     later (within the stream) drawn on the straight line between the gap's ends, clipped to
     ``limits``.
@@ -264,7 +264,7 @@ class LiveBridge:
     operations, so the same values bit for bit. Per arm it keeps the current run's start: the
     frame before it, the output there, and the gap's last valid sample."""
 
-    def __init__(self, lookahead: int = LATENCY, limits: tuple[float, float] = (0.0, 180.0)) -> None:
+    def __init__(self, limits: tuple[float, float], lookahead: int = LATENCY) -> None:
         self.lookahead, self.limits = lookahead, limits
         self.runs: list[tuple[int, float, int, float] | None] = [None, None]
         self.last = [math.nan, math.nan]  # the last output of each arm
@@ -273,9 +273,11 @@ class LiveBridge:
         """The output of ``frame`` for ``arm``, given its cleaned ``value``; ``frame`` is at index
         ``v`` of the raw history ``col``, which holds the ``lookahead`` frames after it (or ends
         with the stream) and the BRIDGE_BACK + 1 before it (or starts with the stream)."""
+        if col[v] == col[v]:  # seen: no run
+            self.runs[arm] = None
+            self.last[arm] = value
+            return value
         q, last = v + 1, min(len(col) - 1, v + self.lookahead)
-        if col[v] == col[v]:
-            q = last + 1
         while q <= last and col[q] != col[q]:
             q += 1
         if q > last:

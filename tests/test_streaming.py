@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from models.inference import FLEXION_RANGE
 from models.streaming import StreamingCleaner
 from models.windows import LATENCY, bridge_gaps
 from tests.modelkit import bridged_model, random_models, shipped_models
@@ -65,7 +66,7 @@ def test_bridged_gaps_are_straight_lines_to_their_end_live_and_in_batch(models):
     raw[100:140, 1] = np.nan  # ends 40 frames on: 120..139 bridged
     base = bridged_model_without_bridge(model).clean(raw)
     for got in (model.clean(raw), np.array([v for _, v in stream(model, raw)])):
-        np.testing.assert_allclose(got, bridge_gaps(raw, base), atol=1e-9)
+        np.testing.assert_allclose(got, bridge_gaps(raw, base, FLEXION_RANGE), atol=1e-9)
         np.testing.assert_allclose(got[:8, 0], base[:8, 0], atol=1e-9)
         np.testing.assert_allclose(got[55:60, 0], line[55:60, 0], atol=1e-9)  # faded in
         np.testing.assert_allclose(got[125:140, 1], line[125:140, 1], atol=1e-9)

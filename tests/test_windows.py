@@ -7,6 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from models.inference import FLEXION_RANGE
 from models.windows import (
     NEUTRAL_ANGLE,
     PAPER_OFFSETS,
@@ -116,12 +117,12 @@ def test_live_bridge_gives_the_batch_bridge_bit_for_bit(n, gap_chance, seed):
     raw = rng.uniform(-10, 190, (n, 2))
     raw[rng.uniform(size=raw.shape) < gap_chance] = np.nan
     cleaned = rng.uniform(0, 180, (n, 2))
-    want = bridge_gaps(raw, cleaned)
-    live = LiveBridge()
+    want = bridge_gaps(raw, cleaned, FLEXION_RANGE)
+    live = LiveBridge(FLEXION_RANGE)
     cols = [list(raw[:, 0]), list(raw[:, 1])]
     got = np.array([[live.apply(cols[k], u, u, cleaned[u, k], k) for k in (0, 1)] for u in range(n)])
     assert np.array_equal(got, want)
-    blocks, start, live = cleaned.copy(), 0, LiveBridge()  # in blocks of random sizes
+    blocks, start, live = cleaned.copy(), 0, LiveBridge(FLEXION_RANGE)  # in blocks of random sizes
     while start < n:
         size = int(rng.integers(1, 40))
         for k in (0, 1):
@@ -137,12 +138,14 @@ def test_bridge_draws_the_line_between_the_gap_ends_faded_in_from_the_previous_o
     raw = np.array([[1.0], [np.nan], [np.nan], [np.nan], [9.0]])
     cleaned = np.array([[2.0], [50.0], [50.0], [50.0], [9.0]])
     # the line 1 -> 9, plus the output's offset at frame 0 (2 - 1), fading out over 6 frames
-    np.testing.assert_allclose(bridge_gaps(raw, cleaned)[:, 0], [2.0, 3 + 5 / 6, 5 + 4 / 6, 7.5, 9.0])
+    np.testing.assert_allclose(bridge_gaps(raw, cleaned, FLEXION_RANGE)[:, 0],
+                               [2.0, 3 + 5 / 6, 5 + 4 / 6, 7.5, 9.0])
     far = np.concatenate([[[1.0]], np.full((30, 1), np.nan), [[9.0]]])
-    out = bridge_gaps(far, np.full((32, 1), 40.0))[:, 0]
+    out = bridge_gaps(far, np.full((32, 1), 40.0), FLEXION_RANGE)[:, 0]
     assert np.all(out[1:11] == 40.0)  # only the last 20 are bridged
     np.testing.assert_allclose(out[16:31], 1 + np.arange(16, 31) / 31 * 8)  # on the line once faded in
     assert abs(out[11] - 40.0) < abs(out[12] - 40.0) < abs(out[16] - 40.0)  # no jump at the start
     very_far = np.concatenate([[[1.0]], np.full((80, 1), np.nan), [[9.0]]])
-    out = bridge_gaps(very_far, np.full((82, 1), 40.0))[:, 0]  # began 60 frames before the run:
+    # it began 60 frames before the run: the line starts at the output before the run
+    out = bridge_gaps(very_far, np.full((82, 1), 40.0), FLEXION_RANGE)[:, 0]
     np.testing.assert_allclose(out[61:81], 40 + (np.arange(61, 81) - 60) / 21 * (9 - 40))  # from 40
