@@ -98,14 +98,13 @@ class MaskedGapNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         values, missing = x[:, :, :2], x[:, :, 2:]
-        centre = values[:, self.past, :]
+        centre, gone = values[:, self.past, :], missing[:, self.past, :]  # gone: centre missing
         if self.relative:
             ref = values[:, self.past:self.past + 1, :]
             parts = [((values - ref) / REL_SCALE).flatten(1), missing.flatten(1)]
             if self.level:
                 level = ((ref - CENTER) / SCALE).flatten(1)
                 if self.level_gate:  # shown only where a centre sample is missing (either elbow)
-                    gone = missing[:, self.past, :]
                     level = level * torch.maximum(gone, gone.flip(1))
                 parts.append(level)
             features = torch.cat(parts, dim=1)
@@ -113,12 +112,10 @@ class MaskedGapNet(nn.Module):
             features = torch.cat([((values - CENTER) / SCALE).flatten(1), missing.flatten(1)], dim=1)
         delta = self.body(features) * SCALE
         if self.seen_bound > 0:
-            gone = missing[:, self.past, :]
             b = self.seen_bound
             delta = gone * delta + (1.0 - gone) * b * torch.tanh(delta / b)
         if self.linear_bridges:  # a missing centre with a known tap after it: interpolated
-            bridged = missing[:, self.past, :] * (1.0 - missing[:, self.past + 1:, :].amin(dim=1))
-            delta = delta * (1.0 - bridged)
+            delta = delta * (1.0 - gone * (1.0 - missing[:, self.past + 1:, :].amin(dim=1)))
         base = centre
         if self.smoother:
             known = 1.0 - missing.amax(dim=1)  # (B, 2): 1 where an arm is known at every tap
@@ -126,10 +123,10 @@ class MaskedGapNet(nn.Module):
             base = base + known * (est - base)
             delta = delta * (1.0 - known)
         if self.regression:
-            gone = out_of_view(missing, centre)
+            out = out_of_view(missing, centre)
             est = values.flip(2).transpose(1, 2) @ self.regression_w + self.regression_b
-            base = base + gone * (est - base)
-            delta = delta * (1.0 - gone)
+            base = base + out * (est - base)
+            delta = delta * (1.0 - out)
         return base + delta
 
 
