@@ -26,10 +26,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models import baselines  # noqa: E402
-from models.corruption import PROTOCOLS  # noqa: E402
 from models.data import load_takes  # noqa: E402
-from models.evaluate import ROWS, _seed, _selected  # noqa: E402
-from models.windows import GAP_LOOKAHEAD, LATENCY, _bounded  # noqa: E402
+from models.evaluate import ROWS, _selected, benchmark_input  # noqa: E402
+from models.windows import GAP_LOOKAHEAD, LATENCY, _bounded, _prev_next_valid  # noqa: E402
 
 KINDS = ("seen", "gap end in view", "gap end beyond")
 FOLD_KINDS = ("seen", "gap end <= 16 ahead", "gap end 17-20 ahead", "gap end beyond 20")
@@ -45,24 +44,59 @@ def live_linear(raw: np.ndarray) -> np.ndarray:
 
 def sample_kinds(missing: np.ndarray, lookahead: int = LATENCY) -> np.ndarray:
     """0 seen, 1 in a gap whose next valid sample is at most ``lookahead`` frames ahead, 2 beyond."""
-    n = len(missing)
+    idx = np.arange(len(missing))
     kinds = np.zeros(missing.shape, dtype=int)
-    idx = np.arange(n)
     for k in range(missing.shape[1]):
-        nxt = np.minimum.accumulate(np.where(~missing[:, k], idx, 10 ** 9)[::-1])[::-1]
-        kinds[:, k] = np.where(~missing[:, k], 0, np.where(nxt - idx <= lookahead, 1, 2))
+        nxt = _prev_next_valid(~missing[:, k])[1]  # len(missing): no valid sample after
+        in_view = (nxt < len(missing)) & (nxt - idx <= lookahead)
+        kinds[:, k] = np.where(~missing[:, k], 0, np.where(in_view, 1, 2))
     return kinds
+
+
+class KindScores:
+    """Squared errors and sample counts per method and kind of sample (the last kind: all)."""
+
+    def __init__(self, methods: list[str], kinds: int) -> None:
+        self.kinds = kinds
+        self.sse = {m: np.zeros(kinds + 1) for m in methods}
+        self.count = np.zeros(kinds + 1)
+
+    def add(self, kinds: np.ndarray, outputs: dict[str, np.ndarray], clean: np.ndarray) -> None:
+        for j in range(self.kinds):
+            self.count[j] += np.sum(kinds == j)
+        self.count[-1] += kinds.size
+        for m, out in outputs.items():
+            err = (out - clean) ** 2
+            for j in range(self.kinds):
+                self.sse[m][j] += err[kinds == j].sum()
+            self.sse[m][-1] += err.sum()
+
+    def rmse(self, method: str, kind: int) -> float:
+        return float(np.sqrt(self.sse[method][kind] / max(self.count[kind], 1)))
+
+    def rows(self, label: str, total: bool) -> list[str]:
+        """Markdown rows: RMSE (share of the samples) per kind, and over all when ``total``."""
+        lines = []
+        for m in self.sse:
+            cells = [f"{self.rmse(m, j):.2f} ({self.count[j] / self.count[-1]:.2f})"
+                     if self.count[j] else "-" for j in range(self.kinds)]
+            end = f" | {self.rmse(m, self.kinds):.2f} |" if total else " |"
+            lines.append(f"| {label} | {m} | " + " | ".join(cells) + end)
+        return lines
+
+
+def header(kinds: tuple[str, ...], total: bool) -> str:
+    names = [f"{k} RMSE (share)" for k in kinds] + (["all"] if total else [])
+    return "| row | method | " + " | ".join(names) + " |\n|---|---|" + "---:|" * len(names)
 
 
 def fold_table(takes: list, work: Path, seeds: list[int]) -> None:
     """Per kind of sample: the held-out default models of ``work`` against live linear filling."""
     from models.inference import load_model
 
-    print("\n| row | method | " + " | ".join(f"{k} RMSE (share)" for k in FOLD_KINDS) + " |")
-    print("|---|---|" + "---:|" * len(FOLD_KINDS))
+    print("\n" + header(FOLD_KINDS, total=False))
     for label, protocol, which in ROWS[1:]:
-        sse = {m: np.zeros(4) for m in ("default (held out)", "linear (live, 20 ahead)")}
-        count = np.zeros(4)
+        scores = KindScores(["default (held out)", "linear (live, 20 ahead)"], len(FOLD_KINDS))
         for held in sorted({t.subject for t in takes}):
             test = [t for t in _selected(takes, which) if t.subject == held]
             if not test:
@@ -70,22 +104,13 @@ def fold_table(takes: list, work: Path, seeds: list[int]) -> None:
             model = load_model(work / f"fold-{held}" / "default")
             for seed in seeds:
                 for take in test:
-                    c = PROTOCOLS[protocol](take.elbows, take.fps,
-                                           np.random.default_rng(_seed(protocol, seed, take.name)))
+                    c = benchmark_input(protocol, seed, take)
                     kinds = sample_kinds(c.missing)
                     kinds = np.where(kinds == 2, 3, kinds)
                     kinds[(kinds == 1) & (sample_kinds(c.missing, GAP_LOOKAHEAD) == 2)] = 2
-                    for j in range(4):
-                        count[j] += np.sum(kinds == j)
-                    for m, out in zip(sse, (model.clean(c.raw), live_linear(c.raw)), strict=True):
-                        err = (out - c.clean) ** 2
-                        for j in range(4):
-                            sse[m][j] += err[kinds == j].sum()
-        for m, total in sse.items():
-            rmse = np.sqrt(total / np.maximum(count, 1))
-            cells = [f"{rmse[j]:.2f} ({count[j] / count.sum():.2f})" if count[j] else "-"
-                     for j in range(4)]
-            print(f"| {label} | {m} | " + " | ".join(cells) + " |")
+                    scores.add(kinds, {"default (held out)": model.clean(c.raw),
+                                       "linear (live, 20 ahead)": live_linear(c.raw)}, c.clean)
+        print("\n".join(scores.rows(label, total=False)))
 
 
 def main() -> int:
@@ -98,35 +123,21 @@ def main() -> int:
     methods = {"linear (offline)": lambda r: baselines.BASELINES["linear"](r, 30.0),
                "linear + SG (offline)": lambda r: baselines.BASELINES["linear_savgol"](r, 30.0),
                "linear (live, 20 ahead)": live_linear}
-    print("| row | method | " + " | ".join(f"{k} RMSE (share)" for k in KINDS) + " | all |")
-    print("|---|---|" + "---:|" * (len(KINDS) + 1))
+    print(header(KINDS, total=True))
     for label, protocol, which in ROWS:
-        sse = {m: np.zeros(4) for m in methods}
-        count = np.zeros(4)
+        scores = KindScores(list(methods), len(KINDS))
         for seed in args.seeds:
             for take in _selected(takes, which):
-                c = PROTOCOLS[protocol](take.elbows, take.fps,
-                                       np.random.default_rng(_seed(protocol, seed, take.name)))
-                kinds = sample_kinds(c.missing)
-                for j in range(3):
-                    count[j] += np.sum(kinds == j)
-                count[3] += kinds.size
-                for m, fn in methods.items():
-                    err = (fn(c.raw) - c.clean) ** 2
-                    for j in range(3):
-                        sse[m][j] += err[kinds == j].sum()
-                    sse[m][3] += err.sum()
-        for m in methods:
-            rmse = np.sqrt(sse[m] / np.maximum(count, 1))
-            cells = [f"{rmse[j]:.2f} ({count[j] / count[3]:.2f})" if count[j] else "-" for j in range(3)]
-            print(f"| {label} | {m} | " + " | ".join(cells) + f" | {rmse[3]:.2f} |")
+                c = benchmark_input(protocol, seed, take)
+                scores.add(sample_kinds(c.missing), {m: fn(c.raw) for m, fn in methods.items()},
+                           c.clean)
+        print("\n".join(scores.rows(label, total=True)))
+        count, live = scores.count, scores.sse["linear (live, 20 ahead)"]
         if count[2] and count[1]:
-            target = (sse["linear + SG (offline)"][3] - sse["linear (live, 20 ahead)"][2]
-                      - sse["linear (live, 20 ahead)"][0]) / count[1]
-            held = np.sqrt(sse["linear (live, 20 ahead)"][1] / count[1])
+            target = (scores.sse["linear + SG (offline)"][3] - live[2] - live[0]) / count[1]
             need = f"{np.sqrt(target):.2f}" if target > 0 else "impossible (< 0)"
             print(f"| {label} | to tie linear + SG holding beyond the lookahead, in-view gaps need |"
-                  f" {need} (live linear: {held:.2f}) | | | |")
+                  f" {need} (live linear: {scores.rmse('linear (live, 20 ahead)', 1):.2f}) | | | |")
     if args.folds:
         fold_table(takes, args.folds, args.seeds)
     return 0

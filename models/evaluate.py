@@ -64,6 +64,13 @@ def _seed(*parts: object) -> int:
     return zlib.crc32("/".join(map(str, parts)).encode())
 
 
+def benchmark_input(protocol: str, seed: int, take: Take) -> CorruptTake:
+    """The corrupted take the benchmark scores every method on (the same for a protocol, seed
+    and take in every run)."""
+    return PROTOCOLS[protocol](take.elbows, take.fps, np.random.default_rng(_seed(protocol, seed,
+                                                                                  take.name)))
+
+
 def _selected(takes: list[Take], which: str) -> list[Take]:
     return [t for t in takes if t.walking == (which == "walking")]
 
@@ -144,8 +151,7 @@ def evaluate(data_dir: str | Path, work: str | Path, seeds: tuple[int, ...] = (0
             params = tuned_baselines(train, protocol, which)
             for seed in seeds:
                 for take in chosen:
-                    rng = np.random.default_rng(_seed(protocol, seed, take.name))
-                    c = PROTOCOLS[protocol](take.elbows, take.fps, rng)
+                    c = benchmark_input(protocol, seed, take)
                     outputs = {m: run_method(m, c.raw, params, models) for m in METHODS}
                     for m, out in outputs.items():
                         if out is not None:
