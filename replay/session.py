@@ -249,25 +249,19 @@ class SessionReader:
         self.close()
         self._file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         self._topics = {}
-        records = iter(StreamReader(self._file, skip_magic=False).records)
         try:
-            while True:
-                try:
-                    rec = next(records)
-                except StopIteration:
-                    return
-                except InvalidMagic:
-                    raise MocapFormatError(self.path, None, "not an MCAP session (no MCAP magic at "
-                                                            "the start)") from None
-                except EndOfFile:
-                    raise MocapFormatError(self.path, None, "cut off mid-frame (the recording was "
-                                                            "killed or crashed?)") from None
-                except (McapError, ValueError, EOFError) as exc:
-                    raise MocapFormatError(self.path, None, f"damaged ({type(exc).__name__}: {exc})"
-                                           ) from None
+            for rec in StreamReader(self._file, skip_magic=False).records:
                 if isinstance(rec, Channel):
                     self._topics[rec.id] = rec.topic
-                yield rec
+                yield rec  # a consumer's exceptions do not come back in here
+        except InvalidMagic:
+            raise MocapFormatError(self.path, None, "not an MCAP session (no MCAP magic at the "
+                                                    "start)") from None
+        except EndOfFile:
+            raise MocapFormatError(self.path, None, "cut off mid-frame (the recording was killed "
+                                                    "or crashed?)") from None
+        except (McapError, ValueError, EOFError) as exc:
+            raise MocapFormatError(self.path, None, f"damaged ({type(exc).__name__}: {exc})") from None
         finally:
             self.close()
 
