@@ -30,7 +30,7 @@ from models.metrics import range_of_motion, score, smoothness_ratio
 from models.package import save_model
 from models.progress import Progress
 from models.train import TrainConfig, config_dict, train_default, train_paper
-from models.trainrun import bridge_frames
+from models.trainrun import bridge_of
 
 ROWS = (  # (label, protocol, which takes)
     ("1 jitter", "jitter", "walking"),
@@ -93,7 +93,7 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path,
         gap, noise, log = trainer(train, cfg, progress=progress)
         save_model(folder, name, kind, gap, noise, cfg.default_past if kind == "masked" else 0,
                    {"config": wanted, "held_out": held, "log": log,
-                    "subjects": sorted({t.subject for t in train})}, bridge_frames(cfg, kind))
+                    "subjects": sorted({t.subject for t in train})}, *bridge_of(cfg, kind, log))
         out[name] = load_model(folder)
     return out
 

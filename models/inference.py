@@ -16,6 +16,7 @@ import numpy as np
 import onnxruntime as ort
 
 from models.windows import (
+    BRIDGE_BINS,
     GAP_LOOKAHEAD,
     LATENCY,
     PAPER_OFFSETS,
@@ -93,10 +94,13 @@ class CleaningModel:
     folder: Path
     bridge: int = 0  # > 0: a missing sample whose gap ends within this many frames is output on
     # a straight line to the gap's end (windows.bridge_gaps), whatever the networks say
+    curve: tuple[float, ...] = ()  # the bridges' damping per gap-length bin: curves, not lines
 
     def bridged(self, raw: np.ndarray, cleaned: np.ndarray) -> np.ndarray:
         """``cleaned`` (every frame of ``raw``) with the bridged gaps drawn in (windows.bridge_gaps)."""
-        return bridge_gaps(raw, cleaned, FLEXION_RANGE, self.bridge) if self.bridge else cleaned
+        if not self.bridge:
+            return cleaned
+        return bridge_gaps(raw, cleaned, FLEXION_RANGE, self.bridge, self.curve)
 
     def gap_inputs(self, raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""
@@ -216,4 +220,19 @@ def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR
         raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge {bridge} is outside 0..{LATENCY}"
                          " (the cleaner's latency)")
     return CleaningModel(meta.get("mocapfilter.name", folder.name), kind, past, gap,
-                         Stage.load(folder / "noise.onnx"), folder, bridge)
+                         Stage.load(folder / "noise.onnx"), folder, bridge, _curve(folder, meta))
+
+
+def _curve(folder: Path, meta: dict[str, str]) -> tuple[float, ...]:
+    """The bridges' damping factors from the ONNX metadata (none: straight bridges)."""
+    text = meta.get("mocapfilter.bridge_curve", "")
+    if not text:
+        return ()
+    try:
+        curve = tuple(float(d) for d in text.split(","))
+    except ValueError:
+        curve = ()
+    if len(curve) != len(BRIDGE_BINS) + 1 or not all(0.0 <= d <= 1.0 for d in curve):
+        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge_curve must be "
+                         f"{len(BRIDGE_BINS) + 1} comma-separated factors in 0..1 (got {text!r})")
+    return curve

@@ -17,17 +17,19 @@ def sha256(path: Path) -> str:
 
 
 def save_model(folder: str | Path, name: str, kind: str, gap: nn.Module, noise: nn.Module,
-               past: int, training: dict, bridge: int = 0) -> Path:
+               past: int, training: dict, bridge: int = 0, curve: tuple[float, ...] = ()) -> Path:
     """Write ``gap.onnx``, ``noise.onnx`` and ``training.json`` into ``folder``; returns it.
 
     ``training`` holds the config, the data (subjects, takes, frames) and the loss history; it is
-    what the model card is written from (:func:`write_card`). ``bridge``: see
-    :attr:`models.inference.CleaningModel.bridge` (stored as ONNX metadata; 0 = none).
+    what the model card is written from (:func:`write_card`). ``bridge`` and ``curve``: see
+    :class:`models.inference.CleaningModel` (stored as ONNX metadata; 0 and () = none).
     """
     folder = Path(folder)
     meta = {"mocapfilter.name": name, "mocapfilter.kind": kind, "mocapfilter.past": str(past)}
     if bridge:
         meta["mocapfilter.bridge"] = str(bridge)
+    if curve:
+        meta["mocapfilter.bridge_curve"] = ",".join(f"{d:g}" for d in curve)
     save_onnx(gap, folder / "gap.onnx", meta | {"mocapfilter.stage": "gap"})
     save_onnx(noise, folder / "noise.onnx", meta | {"mocapfilter.stage": "noise"})
     record = dict(training)

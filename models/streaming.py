@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from models.inference import FLEXION_RANGE, CleaningModel
-from models.windows import GAP_LOOKAHEAD, LATENCY, NOISE_HALF, LiveBridge
+from models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, LATENCY, NOISE_HALF, LiveBridge
 
 _NOISE_OFFSETS = np.arange(-NOISE_HALF, NOISE_HALF + 1)
 _NOISE_SPAN = 2 * NOISE_HALF + 1
@@ -30,7 +30,8 @@ class StreamingCleaner:
 
     def __init__(self, model: CleaningModel) -> None:
         self.model = model
-        self._reach = model.reach
+        # raw history kept before the newest gap-stage frame: its window's, and the bridges'
+        self._reach = max(model.reach, NOISE_HALF + BRIDGE_HISTORY if model.bridge else 0)
         self.raw_left: list[float] = []  # recent raw frames; raw_left[0] is frame raw_start
         self.raw_right: list[float] = []
         self.raw_start = 0
@@ -40,7 +41,7 @@ class StreamingCleaner:
         self.received = 0  # frames pushed so far
         self.gap_done = 0  # frames whose gap output exists
         self.emitted = 0  # frames whose cleaned value was returned
-        self._bridge = LiveBridge(FLEXION_RANGE, model.bridge) if model.bridge else None
+        self._bridge = LiveBridge(FLEXION_RANGE, model.bridge, model.curve) if model.bridge else None
 
     @property
     def raw(self) -> np.ndarray:

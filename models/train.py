@@ -36,11 +36,13 @@ from models.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseN
 from models.progress import Progress
 from models.scg import scg
 from models.windows import (
+    BRIDGE_BINS,
     GAP_LOOKAHEAD,
     LATENCY,
     NOISE_HALF,
     PAPER_STRIDE,
     PAPER_TAPS,
+    bridge_curve_terms,
     masked_windows,
     noise_windows,
 )
@@ -74,6 +76,7 @@ class TrainConfig:
     default_regression_walking: bool = True  # ... fitted on the walking takes only (Fig. 7's case)
     default_linear_bridges: bool = True  # a gap whose end is in the window stays interpolated
     default_bridge: int = 20  # frames: a gap ending within this many is output interpolated (<= 20)
+    default_bridge_curve: bool = True  # ... on a fitted curve through the gap's end slopes, not a line
     batch: int = 1024
     lr: float = 2e-3
     max_frames_per_take: int = 0  # 0 = all; tests use a small cap
@@ -317,6 +320,8 @@ def train_default(takes: list[Take], cfg: TrainConfig, progress: bool = True
     noise_losses = _minibatch_train(noise, nx, y, cfg.default_noise_epochs, cfg, "default noise",
                                     progress)
     log = {"gap_loss": gap_losses, "noise_loss": noise_losses, "windows": int(len(x))}
+    if cfg.default_bridge and cfg.default_bridge_curve:
+        log["bridge_curve"] = list(fit_bridge_curve(takes, cfg))
     return gap, noise, log
 
 
@@ -372,6 +377,27 @@ def fit_regression(takes: list[Take], cfg: TrainConfig, draws: int = 4) -> tuple
             xs.append(masked_windows(raw, cfg.default_past)[:, :, 1 - arm])
             ys.append(c.clean[:, arm])
     return ridge(np.concatenate(xs), np.concatenate(ys), 1.0)
+
+
+def fit_bridge_curve(takes: list[Take], cfg: TrainConfig, draws: int = 12) -> tuple[float, ...]:
+    """The damping factors of the curved bridges (:func:`models.windows.bridge_gaps`), one per
+    gap-length bin: the least-squares factor on the curve's offset from the line, on corruptions
+    drawn as for the default model's training (its gaps, occlusions and speeds), both arms pooled;
+    clipped to [0, 1] (from the line to the measured end slopes) and rounded to 3 decimals, the
+    precision they are stored with."""
+    rng = np.random.default_rng([cfg.seed, 3])
+    num, den = np.zeros(len(BRIDGE_BINS) + 1), np.zeros(len(BRIDGE_BINS) + 1)
+    per_subject = draws_per_subject(takes, draws)
+    for take in takes:
+        for _ in range(per_subject[take.subject]):
+            fps = _speed(take.fps, cfg, rng)
+            c = corrupt(_capped(take, cfg), fps, random_corruption(fps, rng), rng)
+            raw = occlude(c.raw, rng, cfg.default_arm_missing, cfg.default_occlusion)
+            for arm in (0, 1):
+                u, line, offset, bins = bridge_curve_terms(raw[:, arm], cfg.default_bridge)
+                np.add.at(num, bins, offset * (c.clean[u, arm] - line))
+                np.add.at(den, bins, offset * offset)
+    return tuple(round(float(d), 3) for d in np.clip(num / np.maximum(den, 1e-9), 0.0, 1.0))
 
 
 def config_dict(cfg: TrainConfig) -> dict:

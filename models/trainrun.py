@@ -22,9 +22,12 @@ def train_config(seed: int = 0, quick: bool = False) -> TrainConfig:
     return TrainConfig(seed=seed, **(QUICK if quick else {}))
 
 
-def bridge_frames(cfg: TrainConfig, kind: str) -> int:
-    """The bridge a model of ``kind`` ships with: the default model's setting; the paper's none."""
-    return cfg.default_bridge if kind == "masked" else 0
+def bridge_of(cfg: TrainConfig, kind: str, log: dict) -> tuple[int, tuple[float, ...]]:
+    """The bridges a model of ``kind`` ships with (frames, curve; see ``save_model``): the default
+    model's setting and the curve fitted in its training (``log``); the paper's none."""
+    if kind != "masked":
+        return 0, ()
+    return cfg.default_bridge, tuple(log.get("bridge_curve", ()))
 
 
 def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 0,
@@ -55,6 +58,6 @@ def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 
         "seconds": time.monotonic() - start,
         "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
     }
-    folder = save_model(folder, name, kind, gap, noise, past, record, bridge_frames(cfg, kind))
+    folder = save_model(folder, name, kind, gap, noise, past, record, *bridge_of(cfg, kind, log))
     write_card(folder)
     return folder

@@ -10,6 +10,7 @@ makes batch cleaning and streaming give the same numbers on every frame, first a
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -220,59 +221,136 @@ def paper_gap_inputs(raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndar
 
 BRIDGE_FADE = 6  # frames over which a bridge fades in from the output before it (0.2 s)
 BRIDGE_BACK = 48  # frames before a bridge's start its gap's last valid sample may lie
+BRIDGE_SLOPE = 2  # frames beyond each end of a gap over which a curved bridge reads its end slopes
+BRIDGE_BINS = (6, 15, 25)  # missing frames: upper edges of the gap-length bins of
+# a curved bridge's damping factors (one more bin for longer gaps)
+BRIDGE_HISTORY = BRIDGE_BACK + 1 + BRIDGE_SLOPE  # raw frames before an output frame a bridge reads
+
+
+def bridge_bin(missing_frames: np.ndarray | int) -> np.ndarray | int:
+    """Index of the gap-length bin (BRIDGE_BINS) of a gap of ``missing_frames`` frames."""
+    return np.searchsorted(BRIDGE_BINS, missing_frames, side="left")
+
+
+def _hermite(s: np.ndarray | float, dm0: np.ndarray | float, dm1: np.ndarray | float
+             ) -> np.ndarray | float:
+    """The cubic Hermite curve's offset from the chord at ``s`` in [0, 1], per unit gap length, for
+    end slopes that exceed the chord's by ``dm0`` and ``dm1`` (one formula for both paths)."""
+    return s * (1.0 - s) * (1.0 - s) * dm0 + s * s * (s - 1.0) * dm1
+
+
+def _runs(valid: np.ndarray, lookahead: int) -> tuple[np.ndarray, ...]:
+    """The bridged samples of one column: their indices u, the frame a before their run, the gap's
+    last valid sample p (-1: none) and next valid sample q."""
+    n = len(valid)
+    idx = np.arange(n)
+    prev, nxt = _prev_next_valid(valid)
+    run = ~valid & (nxt < n) & (nxt - idx <= lookahead)  # contiguous = the same gap
+    starts = run & ~np.concatenate([[False], run[:-1]])
+    a = np.maximum.accumulate(np.where(starts, idx, -1)) - 1  # just before the run
+    run &= a >= 0
+    return idx[run], a[run], prev[run], nxt[run]
+
+
+def _end_slopes(x: np.ndarray, valid: np.ndarray, u: np.ndarray, p: np.ndarray, q: np.ndarray,
+                lookahead: int) -> tuple[np.ndarray, np.ndarray]:
+    """The slopes (deg/frame, NaN: none) into a gap at p and out of it at q: from the valid sample
+    farthest from the end within BRIDGE_SLOPE frames outside it, after q only one that output
+    frame u can know (at most ``lookahead`` frames ahead)."""
+    n = len(x)
+    m0, m1 = np.full(len(u), np.nan), np.full(len(u), np.nan)
+    horizon = np.minimum(u + lookahead, n - 1)
+    for j in range(1, BRIDGE_SLOPE + 1):  # a farther sample overrides a nearer one
+        t = p - j
+        ok = (p >= 0) & (t >= 0) & valid[np.clip(t, 0, n - 1)]
+        m0 = np.where(ok, (x[p] - x[np.clip(t, 0, n - 1)]) / j, m0)
+        t = q + j
+        ok = (t <= horizon) & valid[np.clip(t, 0, n - 1)]
+        m1 = np.where(ok, (x[np.clip(t, 0, n - 1)] - x[q]) / j, m1)
+    return m0, m1
+
+
+def bridge_curve_terms(raw: np.ndarray, lookahead: int = LATENCY
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For fitting a curved bridge's damping factors on one column ``raw`` ``(n,)``: the bridged
+    samples (those whose gap's last valid sample is known), their straight line, the curve's
+    offset from it at damping 1, and their gap-length bin; the bridge adds damping x offset."""
+    x = np.asarray(raw, dtype=np.float64)
+    valid = np.isfinite(x)
+    u, a, p, q = _runs(valid, lookahead)
+    keep = (p >= 0) & (a - p <= BRIDGE_BACK)
+    u, p, q = u[keep], p[keep], q[keep]
+    xp, xq = x[p], x[q]
+    s = (u - p) / (q - p)
+    dm0, dm1 = _slope_excess(x, valid, u, p, q, lookahead)
+    return u, xp + s * (xq - xp), (q - p) * _hermite(s, dm0, dm1), np.asarray(bridge_bin(q - p - 1))
+
+
+def _slope_excess(x: np.ndarray, valid: np.ndarray, u: np.ndarray, p: np.ndarray, q: np.ndarray,
+                  lookahead: int) -> tuple[np.ndarray, np.ndarray]:
+    """How much the end slopes (:func:`_end_slopes`) exceed the chord's; 0 where there is none."""
+    m0, m1 = _end_slopes(x, valid, u, p, q, lookahead)
+    chord = (x[q] - x[p]) / (q - p)
+    return np.where(np.isnan(m0), 0.0, m0 - chord), np.where(np.isnan(m1), 0.0, m1 - chord)
 
 
 def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, limits: tuple[float, float],
-                lookahead: int = LATENCY) -> np.ndarray:
+                lookahead: int = LATENCY, curve: tuple[float, ...] = ()) -> np.ndarray:
     """``cleaned`` ``(n, k)`` with every missing sample whose gap ends at most ``lookahead`` frames
     later (within the stream) drawn on the straight line between the gap's ends, clipped to
-    ``limits``.
+    ``limits``; with ``curve`` (a damping factor per gap-length bin, BRIDGE_BINS) on a cubic
+    Hermite curve instead, whose end slopes are the measured ones damped toward the line's.
 
     With a latency of ``lookahead`` frames such a gap's end is known when the sample is output;
     measured on everyday motion (docs/model_experiments.md) the line fills it better than the
-    networks. Where a long gap's first part was the networks' guess, the line fades in over
-    BRIDGE_FADE frames from the output just before the run of bridged samples, so the output does
-    not jump; where the gap began more than BRIDGE_BACK frames before the run (or before the
-    stream), the line starts at that output instead. A run at frame 0 has no output before it and
-    is left as it is. :class:`LiveBridge` gives the same values, one frame at a time.
+    networks, and the curve, which keeps the motion's speed into and out of the gap, better than
+    the line. The slope out of the gap is read from what the output frame can know, so it may
+    change while the gap's end is in view. Where a long gap's first part was the networks' guess,
+    the bridge fades in over BRIDGE_FADE frames from the output just before the run of bridged
+    samples, so the output does not jump; where the gap began more than BRIDGE_BACK frames before
+    the run (or before the stream), a line starts at that output instead. A run at frame 0 has no
+    output before it and is left as it is. :class:`LiveBridge` gives the same values, one frame at
+    a time.
     """
     x = np.asarray(raw, dtype=np.float64).reshape(len(cleaned), -1)
     out = np.array(cleaned, dtype=np.float64).reshape(len(cleaned), -1)
-    n = len(x)
-    idx = np.arange(n)
+    damping = np.asarray(curve, dtype=np.float64)
     for k in range(x.shape[1]):
         valid = np.isfinite(x[:, k])
-        prev, nxt = _prev_next_valid(valid)
-        run = ~valid & (nxt < n) & (nxt - idx <= lookahead)  # contiguous = the same gap
-        starts = run & ~np.concatenate([[False], run[:-1]])
-        a = np.maximum.accumulate(np.where(starts, idx, -1)) - 1  # just before the run
-        run &= a >= 0
-        u, a, q, p = idx[run], a[run], nxt[run], prev[run]
+        u, a, p, q = _runs(valid, lookahead)
         anchor, xq = out[a, k], x[q, k]
         has_p = (p >= 0) & (a - p <= BRIDGE_BACK)
         xp = x[np.where(has_p, p, q), k]
         line_u = xp + (u - p) / (q - p) * (xq - xp)
         line_a = xp + (a - p) / (q - p) * (xq - xp)
+        if len(damping):
+            w = np.flatnonzero(has_p)
+            uw, pw, qw = u[w], p[w], q[w]
+            dm0, dm1 = _slope_excess(x[:, k], valid, uw, pw, qw, lookahead)
+            scale = damping[bridge_bin(qw - pw - 1)] * (qw - pw)
+            line_u[w] += scale * _hermite((uw - pw) / (qw - pw), dm0, dm1)
+            line_a[w] += scale * _hermite((a[w] - pw) / (qw - pw), dm0, dm1)
         faded = line_u + (anchor - line_a) * np.maximum(0.0, 1.0 - (u - a) / BRIDGE_FADE)
         from_anchor = anchor + (u - a) / (q - a) * (xq - anchor)
-        out[run, k] = np.clip(np.where(has_p, faded, from_anchor), *limits)
+        out[u, k] = np.clip(np.where(has_p, faded, from_anchor), *limits)
     return out.reshape(np.shape(cleaned))
 
 
 class LiveBridge:
     """:func:`bridge_gaps` one output frame at a time (the streaming cleaner), with the same float
     operations, so the same values bit for bit. Per arm it keeps the current run's start: the
-    frame before it, the output there, and the gap's last valid sample."""
+    frame before it, the output there, the gap's last valid sample and the slope into it."""
 
-    def __init__(self, limits: tuple[float, float], lookahead: int = LATENCY) -> None:
-        self.lookahead, self.limits = lookahead, limits
-        self.runs: list[tuple[int, float, int, float] | None] = [None, None]
+    def __init__(self, limits: tuple[float, float], lookahead: int = LATENCY,
+                 curve: tuple[float, ...] = ()) -> None:
+        self.lookahead, self.limits, self.curve = lookahead, limits, tuple(float(d) for d in curve)
+        self.runs: list[tuple[int, float, int, float, float] | None] = [None, None]
         self.last = [math.nan, math.nan]  # the last output of each arm
 
     def apply(self, col: list[float], v: int, frame: int, value: float, arm: int) -> float:
         """The output of ``frame`` for ``arm``, given its cleaned ``value``; ``frame`` is at index
         ``v`` of the raw history ``col``, which holds the ``lookahead`` frames after it (or ends
-        with the stream) and the BRIDGE_BACK + 1 before it (or starts with the stream)."""
+        with the stream) and the BRIDGE_HISTORY before it (or starts with the stream)."""
         if col[v] == col[v]:  # seen: no run
             self.runs[arm] = None
             self.last[arm] = value
@@ -284,18 +362,25 @@ class LiveBridge:
             self.runs[arm] = None
         else:
             if self.runs[arm] is None:
-                j = v - 1
-                while j >= 0 and j >= v - 1 - BRIDGE_BACK and col[j] != col[j]:
-                    j -= 1
-                found = j >= 0 and j >= v - 1 - BRIDGE_BACK
-                self.runs[arm] = (frame - 1, self.last[arm], frame - v + j if found else -1,
-                                  col[j] if found else math.nan)
-            a, anchor, p, xp = self.runs[arm]  # type: ignore[misc]
+                self.runs[arm] = self._start(col, v, frame, arm)
+            a, anchor, p, xp, m0 = self.runs[arm]  # type: ignore[misc]
             if a >= 0:
                 qf, xq = frame + q - v, col[q]
                 if p >= 0:
                     line_u = xp + (frame - p) / (qf - p) * (xq - xp)
                     line_a = xp + (a - p) / (qf - p) * (xq - xp)
+                    if self.curve:
+                        m1 = math.nan
+                        for j in range(BRIDGE_SLOPE, 0, -1):  # the farthest valid one it can know
+                            if q + j <= last and col[q + j] == col[q + j]:
+                                m1 = (col[q + j] - xq) / j
+                                break
+                        chord = (xq - xp) / (qf - p)
+                        dm0 = 0.0 if m0 != m0 else m0 - chord
+                        dm1 = 0.0 if m1 != m1 else m1 - chord
+                        scale = self.curve[bisect.bisect_left(BRIDGE_BINS, qf - p - 1)] * (qf - p)
+                        line_u = line_u + scale * _hermite((frame - p) / (qf - p), dm0, dm1)
+                        line_a = line_a + scale * _hermite((a - p) / (qf - p), dm0, dm1)
                     line = line_u + (anchor - line_a) * max(0.0, 1.0 - (frame - a) / BRIDGE_FADE)
                 else:
                     line = anchor + (frame - a) / (qf - a) * (xq - anchor)
@@ -303,6 +388,23 @@ class LiveBridge:
                 value = lo if line < lo else hi if line > hi else line
         self.last[arm] = value
         return value
+
+    def _start(self, col: list[float], v: int, frame: int, arm: int
+               ) -> tuple[int, float, int, float, float]:
+        """A new run at ``frame`` (index ``v`` of ``col``): the frame before it and the output
+        there, the gap's last valid sample within BRIDGE_BACK (frame -1: none) and the slope into
+        the gap (NaN: none)."""
+        j = v - 1
+        while j >= 0 and j >= v - 1 - BRIDGE_BACK and col[j] != col[j]:
+            j -= 1
+        if not (j >= 0 and j >= v - 1 - BRIDGE_BACK):
+            return frame - 1, self.last[arm], -1, math.nan, math.nan
+        m0 = math.nan
+        for i in range(BRIDGE_SLOPE, 0, -1):  # the farthest valid sample it may read
+            if j - i >= 0 and col[j - i] == col[j - i]:
+                m0 = (col[j] - col[j - i]) / i
+                break
+        return frame - 1, self.last[arm], frame - v + j, col[j], m0
 
     def apply_block(self, col: list[float], v: int, frame: int, values: np.ndarray, arm: int) -> None:
         """:meth:`apply` for ``len(values)`` consecutive frames from ``frame`` (at index ``v`` of

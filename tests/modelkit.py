@@ -22,14 +22,15 @@ def random_models(folder: Path, seed: int = 0) -> dict[str, CleaningModel]:
 
 def bridged_model(folder: Path, seed: int = 0) -> CleaningModel:
     """A default-layout model with every option on (seen bound, fitted smoother and regression with
-    random weights, linear bridges in the gap stage and after the noise stage)."""
+    random weights, linear bridges in the gap stage and curved bridges after the noise stage)."""
     torch.manual_seed(seed)
     gap = MaskedGapNet(49, 32, seen_bound=2.0, smoother=True, regression=True, linear_bridges=True)
     with torch.no_grad():
         gap.smoother_w.uniform_(0.0, 2.0 / 49)
         gap.regression_w.normal_(0.0, 0.02)
         gap.regression_b.fill_(25.0)
-    save_model(folder / "bridged", "bridged", "masked", gap, ResidualNoiseNet(), 32, {}, bridge=20)
+    save_model(folder / "bridged", "bridged", "masked", gap, ResidualNoiseNet(), 32, {}, bridge=20,
+               curve=(0.9, 0.7, 0.5, 0.2))
     return load_model(folder / "bridged")
 
 

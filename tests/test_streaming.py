@@ -7,7 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.inference import FLEXION_RANGE
+from models.inference import FLEXION_RANGE, ModelError, load_model
+from models.nets import MaskedGapNet, ResidualNoiseNet
+from models.package import save_model
 from models.streaming import StreamingCleaner
 from models.windows import LATENCY, bridge_gaps
 from tests.modelkit import bridged_model, random_models, shipped_models
@@ -66,7 +68,7 @@ def test_bridged_gaps_are_straight_lines_to_their_end_live_and_in_batch(models):
     raw[100:140, 1] = np.nan  # ends 40 frames on: 120..139 bridged
     base = bridged_model_without_bridge(model).clean(raw)
     for got in (model.clean(raw), np.array([v for _, v in stream(model, raw)])):
-        np.testing.assert_allclose(got, bridge_gaps(raw, base, FLEXION_RANGE), atol=1e-9)
+        np.testing.assert_allclose(got, bridge_gaps(raw, base, FLEXION_RANGE, curve=model.curve), atol=1e-9)
         np.testing.assert_allclose(got[:8, 0], base[:8, 0], atol=1e-9)
         np.testing.assert_allclose(got[55:60, 0], line[55:60, 0], atol=1e-9)  # faded in
         np.testing.assert_allclose(got[125:140, 1], line[125:140, 1], atol=1e-9)
@@ -186,3 +188,11 @@ def test_many_rows_at_once_take_the_all_frames_window_path_with_the_same_values(
         out = cleaner.push_many(raw[:1200]) + cleaner.push_many(raw[1200:]) + cleaner.flush()
         np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=1e-5,
                                    rtol=0, err_msg=name)
+
+
+def test_a_model_keeps_its_bridge_curve_and_a_bad_one_names_the_file(models, tmp_path):
+    assert models["bridged"].curve == (0.9, 0.7, 0.5, 0.2)
+    save_model(tmp_path / "bad", "bad", "masked", MaskedGapNet(49, 32), ResidualNoiseNet(), 32, {},
+               bridge=20, curve=(0.5, 1.5, 0.5, 0.5))
+    with pytest.raises(ModelError, match=r"bad.gap\.onnx: mocapfilter.bridge_curve must be 4 "):
+        load_model(tmp_path / "bad")

@@ -9,6 +9,7 @@ from hypothesis.extra.numpy import arrays
 
 from models.inference import FLEXION_RANGE
 from models.windows import (
+    BRIDGE_BINS,
     NEUTRAL_ANGLE,
     PAPER_OFFSETS,
     LiveBridge,
@@ -111,18 +112,19 @@ def test_batch_cleaning_in_chunks_equals_all_at_once() -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(1, 150), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1))
-def test_live_bridge_gives_the_batch_bridge_bit_for_bit(n, gap_chance, seed):
+@given(st.integers(1, 150), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1), st.booleans())
+def test_live_bridge_gives_the_batch_bridge_bit_for_bit(n, gap_chance, seed, curved):
     rng = np.random.default_rng(seed)
     raw = rng.uniform(-10, 190, (n, 2))
     raw[rng.uniform(size=raw.shape) < gap_chance] = np.nan
     cleaned = rng.uniform(0, 180, (n, 2))
-    want = bridge_gaps(raw, cleaned, FLEXION_RANGE)
-    live = LiveBridge(FLEXION_RANGE)
+    curve = tuple(rng.uniform(0, 1, len(BRIDGE_BINS) + 1)) if curved else ()
+    want = bridge_gaps(raw, cleaned, FLEXION_RANGE, curve=curve)
+    live = LiveBridge(FLEXION_RANGE, curve=curve)
     cols = [list(raw[:, 0]), list(raw[:, 1])]
     got = np.array([[live.apply(cols[k], u, u, cleaned[u, k], k) for k in (0, 1)] for u in range(n)])
     assert np.array_equal(got, want)
-    blocks, start, live = cleaned.copy(), 0, LiveBridge(FLEXION_RANGE)  # in blocks of random sizes
+    blocks, start, live = cleaned.copy(), 0, LiveBridge(FLEXION_RANGE, curve=curve)  # in random blocks
     while start < n:
         size = int(rng.integers(1, 40))
         for k in (0, 1):
@@ -149,3 +151,21 @@ def test_bridge_draws_the_line_between_the_gap_ends_faded_in_from_the_previous_o
     # it began 60 frames before the run: the line starts at the output before the run
     out = bridge_gaps(very_far, np.full((82, 1), 40.0), FLEXION_RANGE)[:, 0]
     np.testing.assert_allclose(out[61:81], 40 + (np.arange(61, 81) - 60) / 21 * (9 - 40))  # from 40
+
+
+def test_curved_bridge_follows_the_motion_through_a_gap_where_the_line_cuts_the_corner():
+    t = np.arange(70.0)
+    swing = (60 + 40 * np.sin(t / 8))[:, None]
+    raw = swing.copy()
+    raw[30:42] = NAN  # 12 frames missing across the swing's top
+    full = tuple([1.0] * (len(BRIDGE_BINS) + 1))
+    straight = bridge_gaps(raw, swing, FLEXION_RANGE)
+    curved = bridge_gaps(raw, swing, FLEXION_RANGE, curve=full)
+    assert np.array_equal(curved[~np.isnan(raw)], swing[~np.isnan(raw)])
+    err_line, err_curve = np.abs(straight - swing).max(), np.abs(curved - swing).max()
+    assert err_line > 5 and err_curve < 0.25 * err_line
+    half = bridge_gaps(raw, swing, FLEXION_RANGE, curve=tuple(d / 2 for d in full))
+    np.testing.assert_allclose(half, (straight + curved) / 2, atol=1e-9)  # the damping scales the bend
+    line = (10 + 2 * t)[:, None]  # on a straight motion the curve is the line
+    held = np.where(np.isnan(raw), NAN, line)
+    np.testing.assert_allclose(bridge_gaps(held, line, FLEXION_RANGE, curve=full), line, atol=1e-9)
