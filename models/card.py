@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from models.package import sha256
+from models.windows import BRIDGE_BINS
 
 DESCRIPTIONS = {
     "paper": "The source paper's two networks (Lynch, 'Utilizing Neural Networks for the Correction "
@@ -27,9 +28,11 @@ DESCRIPTIONS = {
                "arm's window (fitted on the walking takes); a missing centre sample whose gap ends "
                "within the window keeps its linear interpolation. Noise stage: 9 adjacent gap "
                "outputs of both elbows -> a small MLP correction. Last, a missing sample whose gap "
-               "ends within the 20-frame latency is output on the straight line between the gap's "
-               "ends, faded in over 6 frames from the output before it (ONNX metadata "
-               "`mocapfilter.bridge`). "
+               "ends within the 20-frame latency is output on a cubic curve between the gap's ends "
+               "whose end slopes are the motion's (read over 2 frames outside each end), damped "
+               "toward the straight line by a factor per gap length fitted by least squares on the "
+               "training corruptions, faded in over 6 frames from the output before it (ONNX "
+               "metadata `mocapfilter.bridge`, `mocapfilter.bridge_curve`). "
                "Trained with Adam and a Huber loss on every "
                "motion in the training data (walking, running, balancing, everyday actions) under a "
                "mix of jitter, the paper's gaps, long one-arm occlusions and a whole arm missing, "
@@ -68,6 +71,8 @@ def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
         f"- Seed: {cfg.get('seed')}; configuration: `{json.dumps(cfg, sort_keys=True)}`",
         f"- Training windows: {log.get('windows', '?')}; final training loss: gap "
         f"{_last(log.get('gap_loss'))}, noise {_last(log.get('noise_loss'))}",
+        *([f"- Bridge curve damping per gap length ({_bins()} missing frames): "
+           f"{', '.join(f'{d:g}' for d in log['bridge_curve'])}"] if log.get("bridge_curve") else []),
         f"- Reproduce: `{record.get('command', 'mocapfilter train')}` "
         f"({record.get('seconds', 0):.0f} s on {record.get('machine', 'the development machine')}).",
         f"- Environment: {json.dumps(record.get('environment', {}))}",
@@ -84,6 +89,13 @@ def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
     path = folder / "MODEL_CARD.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _bins() -> str:
+    """The gap-length bins of the bridge curve, in words (1-6, 7-15, ..., over 25)."""
+    edges = (0, *BRIDGE_BINS)
+    spans = [f"{a + 1}-{b}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    return ", ".join(spans) + f", over {BRIDGE_BINS[-1]}"
 
 
 def _last(values: list[float] | None) -> str:
