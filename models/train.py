@@ -77,6 +77,7 @@ class TrainConfig:
     default_linear_bridges: bool = True  # a gap whose end is in the window stays interpolated
     default_bridge: int = 20  # frames: a gap ending within this many is output interpolated (<= 20)
     default_bridge_curve: bool = True  # ... on a fitted curve through the gap's end slopes, not a line
+    default_bridge_prior: int = 50  # gaps: a curve bin fitted on this many keeps half its fitted bend
     batch: int = 1024
     lr: float = 2e-3
     max_frames_per_take: int = 0  # 0 = all; tests use a small cap
@@ -382,11 +383,15 @@ def fit_regression(takes: list[Take], cfg: TrainConfig, draws: int = 4) -> tuple
 def fit_bridge_curve(takes: list[Take], cfg: TrainConfig, draws: int = 12) -> tuple[float, ...]:
     """The damping factors of the curved bridges (:func:`models.windows.bridge_gaps`), one per
     gap-length bin: the least-squares factor on the curve's offset from the line, on corruptions
-    drawn as for the default model's training (its gaps, occlusions and speeds), both arms pooled;
-    clipped to [0, 1] (from the line to the measured end slopes) and rounded to 3 decimals, the
-    precision they are stored with."""
+    drawn as for the default model's training (its gaps, occlusions and speeds), both arms pooled.
+
+    A few gaps with steep ends carry most of a bin's weight, so a bin fitted on few gaps swings
+    between 0 and 1 from one draw to the next (measured: docs/model_experiments.md); each factor
+    is shrunk toward the straight line by n / (n + ``default_bridge_prior``) for its n gaps. Clipped to
+    [0, 1] (from the line to the measured end slopes) and rounded to 3 decimals, the precision
+    they are stored with."""
     rng = np.random.default_rng([cfg.seed, 3])
-    num, den = np.zeros(len(BRIDGE_BINS) + 1), np.zeros(len(BRIDGE_BINS) + 1)
+    num, den, gaps = (np.zeros(len(BRIDGE_BINS) + 1) for _ in range(3))
     per_subject = draws_per_subject(takes, draws)
     for take in takes:
         for _ in range(per_subject[take.subject]):
@@ -397,7 +402,9 @@ def fit_bridge_curve(takes: list[Take], cfg: TrainConfig, draws: int = 12) -> tu
                 u, line, offset, bins = bridge_curve_terms(raw[:, arm], cfg.default_bridge)
                 np.add.at(num, bins, offset * (c.clean[u, arm] - line))
                 np.add.at(den, bins, offset * offset)
-    return tuple(round(float(d), 3) for d in np.clip(num / np.maximum(den, 1e-9), 0.0, 1.0))
+                np.add.at(gaps, bins[np.diff(u, prepend=-2) > 1], 1)  # a run's first sample
+    fitted = num / np.maximum(den, 1e-9) * gaps / (gaps + cfg.default_bridge_prior)
+    return tuple(round(float(d), 3) for d in np.clip(fitted, 0.0, 1.0))
 
 
 def config_dict(cfg: TrainConfig) -> dict:

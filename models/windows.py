@@ -270,6 +270,14 @@ def _end_slopes(x: np.ndarray, valid: np.ndarray, u: np.ndarray, p: np.ndarray, 
     return m0, m1
 
 
+def _slope_excess(x: np.ndarray, valid: np.ndarray, u: np.ndarray, p: np.ndarray, q: np.ndarray,
+                  lookahead: int) -> tuple[np.ndarray, np.ndarray]:
+    """How much the end slopes (:func:`_end_slopes`) exceed the chord's; 0 where there is none."""
+    m0, m1 = _end_slopes(x, valid, u, p, q, lookahead)
+    chord = (x[q] - x[p]) / (q - p)
+    return np.where(np.isnan(m0), 0.0, m0 - chord), np.where(np.isnan(m1), 0.0, m1 - chord)
+
+
 def bridge_curve_terms(raw: np.ndarray, lookahead: int = LATENCY
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """For fitting a curved bridge's damping factors on one column ``raw`` ``(n,)``: the bridged
@@ -284,14 +292,6 @@ def bridge_curve_terms(raw: np.ndarray, lookahead: int = LATENCY
     s = (u - p) / (q - p)
     dm0, dm1 = _slope_excess(x, valid, u, p, q, lookahead)
     return u, xp + s * (xq - xp), (q - p) * _hermite(s, dm0, dm1), np.asarray(bridge_bin(q - p - 1))
-
-
-def _slope_excess(x: np.ndarray, valid: np.ndarray, u: np.ndarray, p: np.ndarray, q: np.ndarray,
-                  lookahead: int) -> tuple[np.ndarray, np.ndarray]:
-    """How much the end slopes (:func:`_end_slopes`) exceed the chord's; 0 where there is none."""
-    m0, m1 = _end_slopes(x, valid, u, p, q, lookahead)
-    chord = (x[q] - x[p]) / (q - p)
-    return np.where(np.isnan(m0), 0.0, m0 - chord), np.where(np.isnan(m1), 0.0, m1 - chord)
 
 
 def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, limits: tuple[float, float],
@@ -370,17 +370,8 @@ class LiveBridge:
                     line_u = xp + (frame - p) / (qf - p) * (xq - xp)
                     line_a = xp + (a - p) / (qf - p) * (xq - xp)
                     if self.curve:
-                        m1 = math.nan
-                        for j in range(BRIDGE_SLOPE, 0, -1):  # the farthest valid one it can know
-                            if q + j <= last and col[q + j] == col[q + j]:
-                                m1 = (col[q + j] - xq) / j
-                                break
-                        chord = (xq - xp) / (qf - p)
-                        dm0 = 0.0 if m0 != m0 else m0 - chord
-                        dm1 = 0.0 if m1 != m1 else m1 - chord
-                        scale = self.curve[bisect.bisect_left(BRIDGE_BINS, qf - p - 1)] * (qf - p)
-                        line_u = line_u + scale * _hermite((frame - p) / (qf - p), dm0, dm1)
-                        line_a = line_a + scale * _hermite((a - p) / (qf - p), dm0, dm1)
+                        bend_u, bend_a = self._bend(col, q, last, (p, xp, m0), (qf, xq), frame, a)
+                        line_u, line_a = line_u + bend_u, line_a + bend_a
                     line = line_u + (anchor - line_a) * max(0.0, 1.0 - (frame - a) / BRIDGE_FADE)
                 else:
                     line = anchor + (frame - a) / (qf - a) * (xq - anchor)
@@ -388,6 +379,24 @@ class LiveBridge:
                 value = lo if line < lo else hi if line > hi else line
         self.last[arm] = value
         return value
+
+    def _bend(self, col: list[float], q: int, last: int, start: tuple[int, float, float],
+              end: tuple[int, float], frame: int, a: int) -> tuple[float, float]:
+        """The curve's offsets from the line at ``frame`` and at ``a`` (the frame before the run):
+        the gap runs from frame p (value xp, slope in m0) to frame qf (value xq, at index q of
+        ``col``), whose slope out is read up to index ``last``."""
+        (p, xp, m0), (qf, xq) = start, end
+        m1 = math.nan
+        for j in range(BRIDGE_SLOPE, 0, -1):  # the farthest valid sample it can know
+            if q + j <= last and col[q + j] == col[q + j]:
+                m1 = (col[q + j] - xq) / j
+                break
+        chord = (xq - xp) / (qf - p)
+        dm0 = 0.0 if m0 != m0 else m0 - chord
+        dm1 = 0.0 if m1 != m1 else m1 - chord
+        scale = self.curve[bisect.bisect_left(BRIDGE_BINS, qf - p - 1)] * (qf - p)
+        return (scale * _hermite((frame - p) / (qf - p), dm0, dm1),
+                scale * _hermite((a - p) / (qf - p), dm0, dm1))
 
     def _start(self, col: list[float], v: int, frame: int, arm: int
                ) -> tuple[int, float, int, float, float]:

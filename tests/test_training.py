@@ -12,9 +12,17 @@ from models.export import to_onnx  # noqa: E402
 from models.inference import load_model  # noqa: E402
 from models.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet  # noqa: E402
 from models.scg import scg  # noqa: E402
-from models.train import TrainConfig, fit_regression, fit_smoother, ridge, train_default, train_paper  # noqa: E402
+from models.train import (  # noqa: E402
+    TrainConfig,
+    fit_bridge_curve,
+    fit_regression,
+    fit_smoother,
+    ridge,
+    train_default,
+    train_paper,
+)
 from models.trainrun import QUICK, train_and_save  # noqa: E402
-from models.windows import NEUTRAL_ANGLE, masked_windows  # noqa: E402
+from models.windows import BRIDGE_BINS, NEUTRAL_ANGLE, bridge_gaps, masked_windows  # noqa: E402
 
 TINY = TrainConfig(**(QUICK | {"paper_gap_epochs": 40, "paper_noise_iterations": 40,
                                "default_epochs": 8, "batch": 128}))
@@ -147,6 +155,30 @@ def test_fitted_smoother_and_regression_beat_the_naive_estimates(walks):
         0.7 * np.sqrt(np.mean((NEUTRAL_ANGLE - c.clean[:, arm]) ** 2))
 
 
+def test_fitted_bridge_curve_fills_held_out_gaps_better_than_the_line():
+    """Fitted on subject 07's walks, the curved bridge fills the bridged gaps of subject 35's walks
+    under the paper's gaps closer to the clean curve than the straight bridge (both start from the
+    clean output before the gap, so only the bridges' shape differs)."""
+    from models.corruption import protocol_paper_gaps
+    from models.inference import FLEXION_RANGE
+    from tests.conftest import CMU, need
+
+    takes = [t for t in load_takes(need(CMU), ["07", "35"]) if t.walking]
+    curve = fit_bridge_curve([t for t in takes if t.subject == "07"], TrainConfig(), draws=2)
+    assert len(curve) == len(BRIDGE_BINS) + 1 and all(0.0 <= d <= 1.0 for d in curve)
+    assert curve[0] > 0.2  # short gaps: clearly bent
+    errors = {"line": 0.0, "curve": 0.0}
+    for seed in range(4):
+        for take in (t for t in takes if t.subject == "35"):
+            c = protocol_paper_gaps(take.elbows, take.fps, np.random.default_rng(seed))
+            line = bridge_gaps(c.raw, c.clean, FLEXION_RANGE)
+            bridged = line != c.clean
+            errors["line"] += np.sum((line - c.clean)[bridged] ** 2)
+            curved = bridge_gaps(c.raw, c.clean, FLEXION_RANGE, curve=curve)
+            errors["curve"] += np.sum((curved - c.clean)[bridged] ** 2)
+    assert errors["curve"] < 0.95 * errors["line"]
+
+
 def test_same_seed_gives_the_same_model_files(walks, tmp_path):
     outputs = []
     for _ in range(2):
@@ -184,7 +216,7 @@ def test_scaled_conjugate_gradient_solves_least_squares():
         w = w.detach().requires_grad_(True)
         loss = ((a @ w - b) ** 2).mean()
         loss.backward()
-        return float(loss), w.grad
+        return float(loss.detach()), w.grad
 
     w, history = scg(fun, torch.zeros(6, dtype=torch.float64), 100)
     best = torch.linalg.lstsq(a, b.unsqueeze(1)).solution.squeeze(1)
