@@ -249,10 +249,24 @@ def default_training_set(takes: list[Take], cfg: TrainConfig
                          ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
     """Windows ``(N, past+1+16, 4)`` of corrupted input, clean targets ``(N, 2)``, and the
     [start, end) row range of every corrupted take (the noise stage needs whole takes)."""
-    rng = _seeded(cfg.seed)
     xs, ys, spans = [], [], []
     row = 0
-    draws = draws_per_subject(takes, cfg.default_draws)
+    for raw, clean in _training_draws(takes, cfg, cfg.default_draws, _seeded(cfg.seed)):
+        for flip in (False, True):  # left/right mirror: the model must treat both alike
+            r, y = (raw[:, ::-1], clean[:, ::-1]) if flip else (raw, clean)
+            xs.append(masked_windows(r, cfg.default_past).astype(np.float32))
+            ys.append(y.astype(np.float32))
+            spans.append((row, row + len(y)))
+            row += len(y)
+    return np.concatenate(xs), np.concatenate(ys), spans
+
+
+def _training_draws(takes: list[Take], cfg: TrainConfig, base_draws: int, rng: np.random.Generator
+                    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """The default model's training corruptions, ``(raw, clean)`` at the draw's rate: per take
+    its subject's share of ``base_draws`` (walks times ``default_walk_weight``), each at a random
+    speed with a random mix of jitter and gaps, then the occlusions."""
+    draws = draws_per_subject(takes, base_draws)
     for take in takes:
         clean_src = _capped(take, cfg)
         n_draws = draws[take.subject]
@@ -261,14 +275,7 @@ def default_training_set(takes: list[Take], cfg: TrainConfig
         for _ in range(n_draws):
             fps = _speed(take.fps, cfg, rng)
             c = corrupt(clean_src, fps, random_corruption(fps, rng), rng)
-            raw = occlude(c.raw, rng, cfg.default_arm_missing, cfg.default_occlusion)
-            for flip in (False, True):  # left/right mirror: the model must treat both alike
-                r, y = (raw[:, ::-1], c.clean[:, ::-1]) if flip else (raw, c.clean)
-                xs.append(masked_windows(r, cfg.default_past).astype(np.float32))
-                ys.append(y.astype(np.float32))
-                spans.append((row, row + len(y)))
-                row += len(y)
-    return np.concatenate(xs), np.concatenate(ys), spans
+            yield occlude(c.raw, rng, cfg.default_arm_missing, cfg.default_occlusion), c.clean
 
 
 def _minibatch_train(net: nn.Module, x: np.ndarray, y: np.ndarray, epochs: int, cfg: TrainConfig,
@@ -390,19 +397,13 @@ def fit_bridge_curve(takes: list[Take], cfg: TrainConfig, draws: int = 12) -> tu
     is shrunk toward the straight line by n / (n + ``default_bridge_prior``) for its n gaps. Clipped to
     [0, 1] (from the line to the measured end slopes) and rounded to 3 decimals, the precision
     they are stored with."""
-    rng = np.random.default_rng([cfg.seed, 3])
     num, den, gaps = (np.zeros(len(BRIDGE_BINS) + 1) for _ in range(3))
-    per_subject = draws_per_subject(takes, draws)
-    for take in takes:
-        for _ in range(per_subject[take.subject]):
-            fps = _speed(take.fps, cfg, rng)
-            c = corrupt(_capped(take, cfg), fps, random_corruption(fps, rng), rng)
-            raw = occlude(c.raw, rng, cfg.default_arm_missing, cfg.default_occlusion)
-            for arm in (0, 1):
-                u, line, offset, bins = bridge_curve_terms(raw[:, arm], cfg.default_bridge)
-                np.add.at(num, bins, offset * (c.clean[u, arm] - line))
-                np.add.at(den, bins, offset * offset)
-                np.add.at(gaps, bins[np.diff(u, prepend=-2) > 1], 1)  # a run's first sample
+    for raw, clean in _training_draws(takes, cfg, draws, np.random.default_rng([cfg.seed, 3])):
+        for arm in (0, 1):
+            u, line, offset, bins = bridge_curve_terms(raw[:, arm], cfg.default_bridge)
+            np.add.at(num, bins, offset * (clean[u, arm] - line))
+            np.add.at(den, bins, offset * offset)
+            np.add.at(gaps, bins[np.diff(u, prepend=-2) > 1], 1)  # a run's first sample
     fitted = num / np.maximum(den, 1e-9) * gaps / (gaps + cfg.default_bridge_prior)
     return tuple(round(float(d), 3) for d in np.clip(fitted, 0.0, 1.0))
 
