@@ -241,7 +241,8 @@ def _hermite(s: np.ndarray | float, dm0: np.ndarray | float, dm1: np.ndarray | f
 
 def _runs(valid: np.ndarray, lookahead: int) -> tuple[np.ndarray, ...]:
     """The bridged samples of one column: their indices u, the frame a before their run, the gap's
-    last valid sample p (-1: none) and next valid sample q."""
+    last valid sample p (-1: none) and next valid sample q, and whether p is a usable start (there
+    is one, at most BRIDGE_BACK frames before a)."""
     n = len(valid)
     idx = np.arange(n)
     prev, nxt = _prev_next_valid(valid)
@@ -249,7 +250,8 @@ def _runs(valid: np.ndarray, lookahead: int) -> tuple[np.ndarray, ...]:
     starts = run & ~np.concatenate([[False], run[:-1]])
     a = np.maximum.accumulate(np.where(starts, idx, -1)) - 1  # just before the run
     run &= a >= 0
-    return idx[run], a[run], prev[run], nxt[run]
+    a, p = a[run], prev[run]
+    return idx[run], a, p, nxt[run], (p >= 0) & (a - p <= BRIDGE_BACK)
 
 
 def _end_slopes(x: np.ndarray, valid: np.ndarray, u: np.ndarray, p: np.ndarray, q: np.ndarray,
@@ -285,9 +287,8 @@ def bridge_curve_terms(raw: np.ndarray, lookahead: int = LATENCY
     offset from it at damping 1, and their gap-length bin; the bridge adds damping x offset."""
     x = np.asarray(raw, dtype=np.float64)
     valid = np.isfinite(x)
-    u, a, p, q = _runs(valid, lookahead)
-    keep = (p >= 0) & (a - p <= BRIDGE_BACK)
-    u, p, q = u[keep], p[keep], q[keep]
+    u, _, p, q, has_p = _runs(valid, lookahead)
+    u, p, q = u[has_p], p[has_p], q[has_p]
     xp, xq = x[p], x[q]
     s = (u - p) / (q - p)
     dm0, dm1 = _slope_excess(x, valid, u, p, q, lookahead)
@@ -317,9 +318,8 @@ def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, limits: tuple[float, float
     damping = np.asarray(curve, dtype=np.float64)
     for k in range(x.shape[1]):
         valid = np.isfinite(x[:, k])
-        u, a, p, q = _runs(valid, lookahead)
+        u, a, p, q, has_p = _runs(valid, lookahead)
         anchor, xq = out[a, k], x[q, k]
-        has_p = (p >= 0) & (a - p <= BRIDGE_BACK)
         xp = x[np.where(has_p, p, q), k]
         line_u = xp + (u - p) / (q - p) * (xq - xp)
         line_a = xp + (a - p) / (q - p) * (xq - xp)
