@@ -404,7 +404,7 @@ def fit_bridge_curve(takes: list[Take], cfg: TrainConfig, draws: int = 12) -> tu
             np.add.at(num, bins, offset * (clean[u, arm] - line))
             np.add.at(den, bins, offset * offset)
             np.add.at(gaps, bins[np.diff(u, prepend=-2) > 1], 1)  # a run's first sample
-    fitted = num / np.maximum(den, 1e-9) * gaps / (gaps + cfg.default_bridge_prior)
+    fitted = num / np.maximum(den, 1e-9) * gaps / np.maximum(gaps + cfg.default_bridge_prior, 1)
     return tuple(round(float(d), 3) for d in np.clip(fitted, 0.0, 1.0))
 
 

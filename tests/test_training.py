@@ -221,3 +221,13 @@ def test_scaled_conjugate_gradient_solves_least_squares():
     w, history = scg(fun, torch.zeros(6, dtype=torch.float64), 100)
     best = torch.linalg.lstsq(a, b.unsqueeze(1)).solution.squeeze(1)
     assert history[-1] <= float(((a @ best - b) ** 2).mean()) + 1e-9
+
+
+def test_bridge_curve_fit_without_shrinkage_leaves_an_empty_bin_straight(walks):
+    """No gap of a length bin in the training data: its factor is 0 (the line), never NaN, also
+    with the shrinkage off."""
+    cfg = TrainConfig(**(TINY.__dict__ | {"default_bridge_prior": 0, "default_occlusion": 0.0,
+                                          "default_arm_missing": 0.0}))
+    curve = fit_bridge_curve(walks[:1], cfg, draws=1)
+    assert all(0.0 <= d <= 1.0 for d in curve)
+    assert curve[-1] == 0.0  # no gap over 25 frames in one short walk without occlusions
