@@ -52,9 +52,9 @@ class _Graph:
         self.inits.append(numpy_helper.from_array(np.array(index, dtype=np.int64), name))
         return name
 
-    def gather(self, x: str, index: int | list[int], axis: int = 1) -> str:
-        """``x[:, index]`` (``axis`` 1); a one-element list keeps the axis."""
-        return self.op("Gather", [x, self.index(index)], axis=axis)
+    def gather(self, x: str, index: int | list[int]) -> str:
+        """``x[:, index]`` (axis 1); a one-element list keeps the axis."""
+        return self.op("Gather", [x, self.index(index)], axis=1)
 
     def normalise(self, x: str) -> str:
         return self.op("Div", [self.op("Sub", [x, self.const(CENTER)]), self.const(SCALE)])
