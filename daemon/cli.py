@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import signal
 import sys
 import threading
@@ -66,8 +67,17 @@ def cmd_clean(args: argparse.Namespace, config: dict) -> int:
     return 0
 
 
+# Intel MKL (torch's CPU BLAS) may pick code paths by memory alignment and thread count, so the
+# same seed gave other weights in 3 of 9 `mocapfilter train` runs (first-layer weights off by up
+# to 2.6e-3 from the first epoch); with these, 8 of 8 came out byte-identical
+# (docs/model_experiments.md). Read when MKL loads, so set before torch is imported.
+MKL_REPRODUCIBLE = {"MKL_CBWR": "AUTO,STRICT", "MKL_DYNAMIC": "FALSE"}
+
+
 def _from_train_extra(module: str, name: str, command: str):
     """``module.name``, or None (said on stderr) when the training extra (torch) is missing."""
+    for key, value in MKL_REPRODUCIBLE.items():
+        os.environ.setdefault(key, value)
     try:
         return getattr(importlib.import_module(module), name)
     except ImportError as exc:
