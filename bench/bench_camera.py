@@ -24,21 +24,18 @@ from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 import zmq  # noqa: E402
 
-from daemon import protocol  # noqa: E402
-from daemon.camera import DEPTH, RGB, angles_from_pair  # noqa: E402
-from daemon.protocol import CleanFrame, RawFrame  # noqa: E402
-from models.inference import load_model  # noqa: E402
-from models.streaming import StreamingCleaner  # noqa: E402
-from replay.rgbd_import import import_rgbd  # noqa: E402
-from replay.session import SessionReader  # noqa: E402
-from replay.session_source import img_frame  # noqa: E402
-from skeleton.lift import ArmLifter, Intrinsics  # noqa: E402
-from skeleton.pose import PoseTracker, find_model_dir  # noqa: E402
+from mocapfilter.daemon import protocol  # noqa: E402
+from mocapfilter.daemon.protocol import CleanFrame, RawFrame  # noqa: E402
+from mocapfilter.models.inference import load_model  # noqa: E402
+from mocapfilter.models.streaming import StreamingCleaner  # noqa: E402
+from mocapfilter.replay.graph import DEPTH, RGB, angles_from_pair  # noqa: E402
+from mocapfilter.replay.rgbd_import import import_rgbd  # noqa: E402
+from mocapfilter.replay.session import SessionReader  # noqa: E402
+from mocapfilter.replay.session_source import img_frame  # noqa: E402
+from mocapfilter.skeleton.lift import ArmLifter, Intrinsics  # noqa: E402
+from mocapfilter.skeleton.pose import PoseTracker, find_model_dir  # noqa: E402
 
 # isort: split
 import depthai as dai  # noqa: E402
@@ -127,9 +124,9 @@ def end_to_end(session: Path, repeat: int) -> tuple[int, float, float]:
     """The real thing: ``mocapfilter replay SESSION --fast`` (daemon, session source with its
     decode-ahead thread) to a SUB socket; (clean frames received, seconds, fps) from the first raw
     message to the last cleaned one."""
-    from daemon.config import defaults
-    from daemon.service import Daemon
-    from replay.session_source import session_source
+    from mocapfilter.daemon.config import defaults
+    from mocapfilter.daemon.service import Daemon
+    from mocapfilter.replay.session_source import session_source
 
     config = defaults()
     config["network"].update(pub="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*")

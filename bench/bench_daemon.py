@@ -23,14 +23,13 @@ import numpy as np
 import zmq
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from daemon.config import defaults  # noqa: E402
-from daemon.protocol import TOPIC_CLEAN, decode  # noqa: E402
-from daemon.service import Daemon  # noqa: E402
-from models.inference import load_model  # noqa: E402
-from replay.source import ReplaySource  # noqa: E402
-from skeleton.anglestream import AngleStream, write_angle_csv  # noqa: E402
+from mocapfilter.daemon.config import defaults  # noqa: E402
+from mocapfilter.daemon.protocol import TOPIC_CLEAN, decode  # noqa: E402
+from mocapfilter.daemon.service import Daemon  # noqa: E402
+from mocapfilter.models.inference import load_model  # noqa: E402
+from mocapfilter.replay.source import ReplaySource  # noqa: E402
+from mocapfilter.skeleton.anglestream import AngleStream, write_angle_csv  # noqa: E402
 
 TICKS = os.sysconf("SC_CLK_TCK")
 
@@ -131,7 +130,7 @@ def latency_and_cpu(seconds: float, folder: Path) -> tuple[np.ndarray, float]:
     sub = zmq.Context.instance().socket(zmq.SUB)
     sub.setsockopt_string(zmq.SUBSCRIBE, "angles.")
     sub.connect("tcp://127.0.0.1:5581")
-    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "--config", str(cfg),
+    proc = subprocess.Popen([sys.executable, "-m", "mocapfilter.daemon.cli", "--config", str(cfg),
                              "--log-level", "WARNING", "replay", "--loop"], cwd=ROOT)
     latencies = []
     try:
@@ -169,7 +168,7 @@ def soak(minutes: float, folder: Path) -> tuple[float, float]:
     """Resident memory (MB) of a daemon replaying in a loop at 30 fps: after 1 minute and at the end."""
     cfg = folder / "soak.toml"
     cfg.write_text('[network]\npub = "tcp://127.0.0.1:5583"\ncontrol = "tcp://127.0.0.1:5584"\n')
-    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "--config", str(cfg),
+    proc = subprocess.Popen([sys.executable, "-m", "mocapfilter.daemon.cli", "--config", str(cfg),
                              "--log-level", "WARNING", "replay", "--loop"], cwd=ROOT)
     try:
         time.sleep(60)

@@ -14,11 +14,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from skeleton.amc import read_amc  # noqa: E402
-from skeleton.angles import elbows_from_amc  # noqa: E402
-from skeleton.asf import read_asf  # noqa: E402
+from mocapfilter.skeleton.amc import read_amc  # noqa: E402
+from mocapfilter.skeleton.angles import elbows_from_amc  # noqa: E402
+from mocapfilter.skeleton.asf import read_asf  # noqa: E402
 
 
 def run_once(files: list[Path], subject_asf: Path) -> tuple[int, float]:

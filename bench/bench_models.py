@@ -15,14 +15,11 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models.inference import available_models, load_model  # noqa: E402
-from models.streaming import StreamingCleaner  # noqa: E402
+from mocapfilter.models.inference import available_models, load_model  # noqa: E402
+from mocapfilter.models.streaming import StreamingCleaner  # noqa: E402
 
 
 def take(n: int, seed: int = 0) -> np.ndarray:

@@ -19,10 +19,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from skeleton.lift import ArmLifter, Intrinsics  # noqa: E402
-from skeleton.pose import PoseTracker, find_model_dir  # noqa: E402
+from mocapfilter.skeleton.lift import ArmLifter, Intrinsics  # noqa: E402
+from mocapfilter.skeleton.pose import PoseTracker, find_model_dir  # noqa: E402
 
 BONN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "rgbd" / "bonn_crowd"
 BONN_K = Intrinsics(542.822841, 542.576870, 315.593520, 237.756098)

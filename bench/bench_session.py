@@ -20,11 +20,9 @@ import cv2
 import lz4.frame
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from replay.rgbd_import import associations, import_rgbd  # noqa: E402
-from replay.session import SessionReader  # noqa: E402
-from skeleton.lift import Intrinsics  # noqa: E402
+from mocapfilter.replay.rgbd_import import associations, import_rgbd  # noqa: E402
+from mocapfilter.replay.session import SessionReader  # noqa: E402
+from mocapfilter.skeleton.lift import Intrinsics  # noqa: E402
 
 BONN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "rgbd" / "bonn_crowd"
 BONN_K = Intrinsics(542.822841, 542.576870, 315.593520, 237.756098)

@@ -23,15 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models import windows  # noqa: E402
-from models.corruption import protocol_paper_gaps  # noqa: E402
-from models.data import Take, load_takes  # noqa: E402
-from models.evaluate import ROWS, _selected, benchmark_input  # noqa: E402
-from models.inference import FLEXION_RANGE, load_model  # noqa: E402
-from models.metrics import smoothness_ratio  # noqa: E402
-from models.train import TrainConfig, fit_bridge_curve  # noqa: E402
+from mocapfilter.models import windows  # noqa: E402
+from mocapfilter.models.corruption import protocol_paper_gaps  # noqa: E402
+from mocapfilter.models.inference import FLEXION_RANGE, load_model  # noqa: E402
+from mocapfilter.models.training.data import Take, load_takes  # noqa: E402
+from mocapfilter.models.training.evaluate import ROWS, _selected, benchmark_input  # noqa: E402
+from mocapfilter.models.training.metrics import smoothness_ratio  # noqa: E402
+from mocapfilter.models.training.train import TrainConfig, fit_bridge_curve  # noqa: E402
 
 
 def shape_ratio(curve: tuple[float, ...], test: list[Take], seeds: int = 4) -> float:

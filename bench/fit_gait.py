@@ -1,4 +1,4 @@
-"""Fit the parametric walk of :mod:`skeleton.gait` to the CMU walks; prints the literals to paste.
+"""Fit the parametric walk of :mod:`mocapfilter.skeleton.gait` to the CMU walks; prints the literals to paste.
 
     .venv/bin/python bench/fit_gait.py [--cmu ../shared/data/cmu]
 
@@ -17,21 +17,19 @@ would see them) with the data's (rx of lradius/rradius).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from skeleton.amc import read_amc  # noqa: E402
-from skeleton.angles import elbows_from_amc  # noqa: E402
-from skeleton.asf import AsfSkeleton, read_asf  # noqa: E402
-from skeleton.bvh import Bvh, elbows_from_bvh  # noqa: E402
-from skeleton.convert import amc_to_bvh  # noqa: E402
-from skeleton.gait import HARMONICS, GaitModel, Joint, harmonics, model_bvh  # noqa: E402
-from skeleton.rotations import axis_rotation, euler_to_matrix, matrix_to_euler  # noqa: E402
+from mocapfilter.skeleton.amc import read_amc  # noqa: E402
+from mocapfilter.skeleton.angles import elbows_from_amc  # noqa: E402
+from mocapfilter.skeleton.asf import AsfSkeleton, read_asf  # noqa: E402
+from mocapfilter.skeleton.bvh import Bvh, elbows_from_bvh  # noqa: E402
+from mocapfilter.skeleton.convert import amc_to_bvh  # noqa: E402
+from mocapfilter.skeleton.gait import HARMONICS, GaitModel, Joint, harmonics, model_bvh  # noqa: E402
+from mocapfilter.skeleton.rotations import axis_rotation, euler_to_matrix, matrix_to_euler  # noqa: E402
 
 TRIALS = {"07": [f"07_{k:02d}" for k in range(1, 13)], "35": ["35_01", "35_10"]}
 FPS = 120.0

@@ -23,12 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models import baselines  # noqa: E402
-from models.data import load_takes  # noqa: E402
-from models.evaluate import ROWS, _selected, benchmark_input  # noqa: E402
-from models.windows import GAP_LOOKAHEAD, LATENCY, _bounded, _prev_next_valid  # noqa: E402
+from mocapfilter.models.training import baselines  # noqa: E402
+from mocapfilter.models.training.data import load_takes  # noqa: E402
+from mocapfilter.models.training.evaluate import ROWS, _selected, benchmark_input  # noqa: E402
+from mocapfilter.models.windows import GAP_LOOKAHEAD, LATENCY, _bounded, _prev_next_valid  # noqa: E402
 
 KINDS = ("seen", "gap end in view", "gap end beyond")
 FOLD_KINDS = ("seen", "gap end <= 16 ahead", "gap end 17-20 ahead", "gap end beyond 20")
@@ -92,7 +90,7 @@ def header(kinds: tuple[str, ...], total: bool) -> str:
 
 def fold_table(takes: list, work: Path, seeds: list[int]) -> None:
     """Per kind of sample: the held-out default models of ``work`` against live linear filling."""
-    from models.inference import load_model
+    from mocapfilter.models.inference import load_model
 
     print("\n" + header(FOLD_KINDS, total=False))
     for label, protocol, which in ROWS[1:]:

@@ -20,9 +20,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from skeleton.angles import flexion_from_positions  # noqa: E402
+from mocapfilter.skeleton.angles import flexion_from_positions  # noqa: E402
 
 WINDOW = 9
 ARMS = {"left": (4, 5, 6), "right": (8, 9, 10)}  # Kinect v2 joints: shoulder, elbow, wrist
@@ -39,7 +38,7 @@ def sg_weights(window: int = WINDOW, order: int = 2) -> np.ndarray:
 def read_positions_states(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(time, positions (n, 25, 3), states (n, 25)); uses skeleton.kinect when it exists."""
     try:
-        from skeleton.kinect import read_kinect_csv
+        from mocapfilter.skeleton.kinect import read_kinect_csv
     except ImportError:
         read_kinect_csv = None
     if read_kinect_csv is not None:

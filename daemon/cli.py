@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.config import ConfigError, load_config
-from daemon.plugins.base import PluginError
-from models.inference import ModelError
-from skeleton.anglestream import AngleStream, format_angle_csv
-from skeleton.errors import MocapFormatError
-from skeleton.sources import KINDS, native_stream, to_rate
+from mocapfilter.daemon.config import ConfigError, load_config
+from mocapfilter.daemon.plugins.base import PluginError
+from mocapfilter.models.inference import ModelError
+from mocapfilter.skeleton.anglestream import AngleStream, format_angle_csv
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.sources import KINDS, native_stream, to_rate
 
 log = logging.getLogger("mocapfilter")
 
@@ -57,8 +57,8 @@ def cmd_angles(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_clean(args: argparse.Namespace, config: dict) -> int:
-    from models.cleanfile import clean_file
-    from models.inference import load_model
+    from mocapfilter.models.cleanfile import clean_file
+    from mocapfilter.models.inference import load_model
 
     model = load_model(args.model)
     cleaned = clean_file(model, args.input, args.output, asf=args.asf, fps=args.fps, kind=args.kind)
@@ -87,7 +87,7 @@ def _from_train_extra(module: str, name: str, command: str):
 
 
 def cmd_train(args: argparse.Namespace, config: dict) -> int:
-    train_and_save = _from_train_extra("models.trainrun", "train_and_save", "train")
+    train_and_save = _from_train_extra("mocapfilter.models.training.trainrun", "train_and_save", "train")
     if train_and_save is None:
         return 1
     names = ("paper", "default") if args.model == "all" else (args.model,)
@@ -99,7 +99,7 @@ def cmd_train(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_eval(args: argparse.Namespace, config: dict) -> int:
-    run_eval = _from_train_extra("models.evalrun", "run_eval", "eval")
+    run_eval = _from_train_extra("mocapfilter.models.training.evalrun", "run_eval", "eval")
     if run_eval is None:
         return 1
     print(run_eval(args.data, Path(args.work), Path(args.out), tuple(args.seeds), args.subjects,
@@ -108,14 +108,14 @@ def cmd_eval(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_run(args: argparse.Namespace, config: dict) -> int:
-    from daemon.runner import build_daemon, serve
+    from mocapfilter.daemon.runner import build_daemon, serve
 
     serve(build_daemon(config))
     return 0
 
 
 def cmd_replay(args: argparse.Namespace, config: dict) -> int:
-    from daemon.runner import build_daemon, serve
+    from mocapfilter.daemon.runner import build_daemon, serve
 
     config["source"].update(kind="replay", path=args.recording or "", fast=args.fast,
                             loop=args.loop, asf=args.asf or "", source_fps=args.fps or 0.0)
@@ -125,8 +125,8 @@ def cmd_replay(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_record(args: argparse.Namespace, config: dict) -> int:
-    from daemon.camera import CameraError, CameraSource
-    from replay.recorder import SessionRecorder, record
+    from mocapfilter.daemon.camera import CameraError, CameraSource
+    from mocapfilter.replay.recorder import SessionRecorder, record
 
     cam = config["camera"]
     output = args.output or time.strftime("session-%Y%m%d-%H%M%S.mcap")
@@ -150,8 +150,8 @@ def cmd_record(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_import_rgbd(args: argparse.Namespace, config: dict) -> int:
-    from replay.rgbd_import import import_rgbd
-    from skeleton.lift import Intrinsics
+    from mocapfilter.replay.rgbd_import import import_rgbd
+    from mocapfilter.skeleton.lift import Intrinsics
 
     fx, fy, cx, cy = args.intrinsics
     frames = import_rgbd(args.folder, args.output, Intrinsics(fx, fy, cx, cy),
@@ -162,7 +162,7 @@ def cmd_import_rgbd(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_keys(args: argparse.Namespace, config: dict) -> int:
-    from daemon.security import create_keys
+    from mocapfilter.daemon.security import create_keys
 
     for name in args.names:
         public, secret = create_keys(args.folder, name)
@@ -171,8 +171,8 @@ def cmd_keys(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_listen(args: argparse.Namespace, config: dict) -> int:
-    from daemon.client import Subscriber, load_curve_keys
-    from daemon.listener import build_plugins, daemon_info, listen, topics_of
+    from mocapfilter.daemon.client import Subscriber, load_curve_keys
+    from mocapfilter.daemon.listener import build_plugins, daemon_info, listen, topics_of
 
     plugins = build_plugins(args.plugin or [["print"]])
     curve = (load_curve_keys(args.server_key, args.client_key)
@@ -187,7 +187,7 @@ def cmd_listen(args: argparse.Namespace, config: dict) -> int:
 
 
 def cmd_demo(args: argparse.Namespace, config: dict) -> int:
-    from daemon.listener import demo
+    from mocapfilter.daemon.listener import demo
 
     return demo(Path(args.plot), fast=args.fast, model=config["filter"]["model"])
 

@@ -2,13 +2,13 @@
 
 ::
 
-    from daemon.client import Subscriber
+    from mocapfilter.daemon.client import Subscriber
 
     with Subscriber("tcp://127.0.0.1:5560", topics=("angles.clean",)) as sub:
         for topic, msg in sub:
             print(msg["seq"], msg["left"]["angle"], msg["right"]["angle"])
 
-Messages are multipart ``[topic, JSON]`` (see :mod:`daemon.protocol` and docs/protocol.md);
+Messages are multipart ``[topic, JSON]`` (see :mod:`mocapfilter.daemon.protocol` and docs/protocol.md);
 ``topics`` are prefixes, as with any ZeroMQ SUB socket (``""`` is everything). ZeroMQ drops messages
 for a subscriber that falls behind by more than its high-water mark rather than slow the daemon
 down, so :attr:`Subscriber.lost` counts the sequence numbers missing on ``angles.clean``, whose
@@ -28,7 +28,7 @@ from typing import Any
 import zmq
 import zmq.auth
 
-from daemon.protocol import TOPIC_CLEAN, decode
+from mocapfilter.daemon.protocol import TOPIC_CLEAN, decode
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:5560"
 DEFAULT_RCVHWM = 1000  # about 30 s of both angle topics: a slow plugin loses frames, not memory

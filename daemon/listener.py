@@ -11,13 +11,13 @@ from typing import Any
 
 import zmq
 
-from daemon.client import Subscriber
-from daemon.config import defaults
-from daemon.plugins import Plugin, load_plugin, parse_options
-from daemon.protocol import TOPIC_EVENT
-from daemon.service import Daemon
-from models.inference import load_model
-from replay.source import ReplaySource
+from mocapfilter.daemon.client import Subscriber
+from mocapfilter.daemon.config import defaults
+from mocapfilter.daemon.plugins import Plugin, load_plugin, parse_options
+from mocapfilter.daemon.protocol import TOPIC_EVENT
+from mocapfilter.daemon.service import Daemon
+from mocapfilter.models.inference import load_model
+from mocapfilter.replay.source import ReplaySource
 
 log = logging.getLogger(__name__)
 SUBSCRIBE_SETTLE_S = 0.3  # time for a new subscription to reach the publisher (slow joiner)

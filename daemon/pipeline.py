@@ -14,9 +14,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from daemon.protocol import CleanFrame, RawFrame
-from models.inference import CleaningModel
-from models.streaming import StreamingCleaner
+from mocapfilter.daemon.protocol import CleanFrame, RawFrame
+from mocapfilter.models.inference import CleaningModel
+from mocapfilter.models.streaming import StreamingCleaner
 
 MAX_INSERTED_FRAMES = 30 * 600  # a jump longer than 10 minutes is a clock error, not a gap
 

@@ -17,51 +17,20 @@ from typing import Any
 
 import orjson
 
-SCHEMA_VERSION = 1
-TOPIC_RAW = "angles.raw"  # one per frame as soon as it arrives (NaN -> null)
+from mocapfilter.replay.frames import (  # noqa: F401 (re-exported: part of the protocol)
+    SCHEMA_VERSION,
+    TOPIC_RAW,
+    RawFrame,
+    SourceEvent,
+    json_number,
+    raw_payload,
+)
+
 TOPIC_CLEAN = "angles.clean"  # one per frame, in order, contiguous seq, LATENCY frames later
 TOPIC_STATUS = "status"  # heartbeat, about 1 Hz
 TOPIC_EVENT = "event"  # source connected / lost / ended, recording started / stopped
 TOPICS = (TOPIC_RAW, TOPIC_CLEAN, TOPIC_STATUS, TOPIC_EVENT)
 SIDES = ("left", "right")
-
-
-@dataclass(frozen=True)
-class RawFrame:
-    """One frame from a source: both raw elbow angles (NaN = missing) and their confidences."""
-
-    seq: int  # source sequence number (a jump means frames were dropped)
-    capture_time: float  # seconds, source clock
-    left: float
-    right: float
-    left_confidence: float = 1.0
-    right_confidence: float = 1.0
-
-    def __init__(self, seq: int, capture_time: float, left: float, right: float,
-                 left_confidence: float = 1.0, right_confidence: float = 1.0) -> None:
-        # What the generated frozen __init__ does, without its object.__setattr__ call per field:
-        # a source makes one or two of these per frame (1.2 us instead of 3.1 us each here), in a
-        # thread that shares the GIL with the daemon's loop. Still frozen, compared and hashed
-        # by its fields.
-        d = self.__dict__
-        d["seq"] = seq
-        d["capture_time"] = capture_time
-        d["left"] = left
-        d["right"] = right
-        d["left_confidence"] = left_confidence
-        d["right_confidence"] = right_confidence
-
-
-@dataclass(frozen=True)
-class SourceEvent:
-    """Something a source tells the daemon between frames (``source.lost``, ``source.reconnected``).
-
-    A source yields it from ``frames()`` in line with its frames; the daemon publishes it on the
-    event topic and keeps the source's state for the heartbeat.
-    """
-
-    name: str
-    detail: str = ""
 
 
 @dataclass(frozen=True)
@@ -77,10 +46,6 @@ class CleanFrame:
     filled_left: bool  # True where the raw sample was missing and the cleaner filled it
     filled_right: bool
     received_time: float  # daemon wall clock when the frame arrived (for the latency figure)
-
-
-def _num(x: float) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
 
 
 def encode(topic: str, payload: dict[str, Any]) -> list[bytes]:
@@ -106,16 +71,6 @@ def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
     return topic, payload
 
 
-def raw_payload(frame: RawFrame, publish_time: float | None = None) -> dict[str, Any]:
-    return {
-        "seq": frame.seq,
-        "capture_time": frame.capture_time,
-        "publish_time": publish_time if publish_time is not None else time.time(),
-        "left": {"angle": _num(frame.left), "confidence": _num(frame.left_confidence)},
-        "right": {"angle": _num(frame.right), "confidence": _num(frame.right_confidence)},
-    }
-
-
 def clean_payload(frame: CleanFrame, publish_time: float | None = None) -> dict[str, Any]:
     now = publish_time if publish_time is not None else time.time()
     return {
@@ -123,15 +78,16 @@ def clean_payload(frame: CleanFrame, publish_time: float | None = None) -> dict[
         "capture_time": frame.capture_time,
         "publish_time": now,
         "latency": now - frame.received_time,
-        "left": {"angle": _num(frame.left), "raw": _num(frame.raw_left), "filled": frame.filled_left},
-        "right": {"angle": _num(frame.right), "raw": _num(frame.raw_right),
+        "left": {"angle": json_number(frame.left), "raw": json_number(frame.raw_left),
+                 "filled": frame.filled_left},
+        "right": {"angle": json_number(frame.right), "raw": json_number(frame.raw_right),
                   "filled": frame.filled_right},
     }
 
 
 # The daemon's hot path: the same bytes as ``encode(topic, raw_payload(...))[1]`` (and
 # ``clean_payload``), built in one step. A plain float goes to orjson as it is (orjson writes a
-# non-finite float as null, as _num makes it); anything else goes through _num.
+# non-finite float as null, as json_number makes it); anything else goes through json_number.
 _dumps = orjson.dumps
 _isnan = math.isnan
 
@@ -143,10 +99,10 @@ def raw_message(frame: RawFrame, publish_time: float) -> bytes:
     return _dumps({
         "schema": SCHEMA_VERSION, "seq": frame.seq, "capture_time": frame.capture_time,
         "publish_time": publish_time,
-        "left": {"angle": left if type(left) is float else _num(left),
-                 "confidence": lc if type(lc) is float else _num(lc)},
-        "right": {"angle": right if type(right) is float else _num(right),
-                  "confidence": rc if type(rc) is float else _num(rc)}})
+        "left": {"angle": left if type(left) is float else json_number(left),
+                 "confidence": lc if type(lc) is float else json_number(lc)},
+        "right": {"angle": right if type(right) is float else json_number(right),
+                  "confidence": rc if type(rc) is float else json_number(rc)}})
 
 
 def clean_message(seq: int, capture_time: float, left: float, right: float, raw_left: float,
@@ -156,11 +112,11 @@ def clean_message(seq: int, capture_time: float, left: float, right: float, raw_
     return _dumps({
         "schema": SCHEMA_VERSION, "seq": seq, "capture_time": capture_time,
         "publish_time": publish_time, "latency": publish_time - received_time,
-        "left": {"angle": left if type(left) is float else _num(left),
-                 "raw": raw_left if type(raw_left) is float else _num(raw_left),
+        "left": {"angle": left if type(left) is float else json_number(left),
+                 "raw": raw_left if type(raw_left) is float else json_number(raw_left),
                  "filled": _isnan(raw_left)},
-        "right": {"angle": right if type(right) is float else _num(right),
-                  "raw": raw_right if type(raw_right) is float else _num(raw_right),
+        "right": {"angle": right if type(right) is float else json_number(right),
+                  "raw": raw_right if type(raw_right) is float else json_number(raw_right),
                   "filled": _isnan(raw_right)}})
 
 

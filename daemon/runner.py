@@ -8,8 +8,8 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from daemon.service import Daemon, Source
-from models.inference import load_model
+from mocapfilter.daemon.service import Daemon, Source
+from mocapfilter.models.inference import load_model
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +26,7 @@ def source_factory(config: dict) -> Callable[[], Source]:
         cam = config["camera"]
 
         def open_camera() -> Source:
-            from daemon.camera import CameraSource  # depthai is only imported when used
+            from mocapfilter.daemon.camera import CameraSource  # depthai is only imported when used
 
             return CameraSource(fps=cam["fps"], width=cam["width"], height=cam["height"],
                                 threshold=cam["min_confidence"],
@@ -35,10 +35,10 @@ def source_factory(config: dict) -> Callable[[], Source]:
         return open_camera
 
     def open_replay() -> Source:
-        from replay.source import ReplaySource
+        from mocapfilter.replay.source import ReplaySource
 
         if is_session(src["path"]):  # colour + depth: pose and lifting, as from the live camera
-            from replay.session_source import session_source
+            from mocapfilter.replay.session_source import session_source
 
             return session_source(src["path"], fast=src["fast"], loop=src["loop"],
                                   threshold=config["camera"]["min_confidence"])

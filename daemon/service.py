@@ -22,17 +22,17 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import zmq
 
-from daemon import protocol
-from daemon.control import RequestError, handle
-from daemon.pipeline import Pipeline
-from daemon.protocol import RawFrame, SourceEvent
-from daemon.security import make_server, start_authenticator
-from models.inference import CleaningModel
-from models.windows import GAP_LOOKAHEAD, LATENCY, PAPER_STRIDE
-from replay.capture import CaptureWriter
+from mocapfilter.daemon import protocol
+from mocapfilter.daemon.control import RequestError, handle
+from mocapfilter.daemon.pipeline import Pipeline
+from mocapfilter.daemon.protocol import RawFrame, SourceEvent
+from mocapfilter.daemon.security import make_server, start_authenticator
+from mocapfilter.models.inference import CleaningModel
+from mocapfilter.models.windows import GAP_LOOKAHEAD, LATENCY, PAPER_STRIDE
+from mocapfilter.replay.capture import CaptureWriter
 
 if TYPE_CHECKING:  # imported when a session is recorded (mcap, protobuf)
-    from replay.recorder import SessionRecorder
+    from mocapfilter.replay.recorder import SessionRecorder
 
 log = logging.getLogger(__name__)
 VERSION = "0.1.0"
@@ -354,7 +354,7 @@ class Daemon:
             if source is None or not hasattr(source, "tap"):
                 raise RequestError(f"{self.source_name or 'the source'} delivers no images to record "
                                    "as a session: record a .jsonl capture of the raw angles instead")
-            from replay.recorder import SessionRecorder
+            from mocapfilter.replay.recorder import SessionRecorder
 
             self.session_recorder = SessionRecorder(path, source.source_fps, source=source.name)
             source.tap = self.session_recorder  # the source thread writes each frame it delivers

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from models.inference import CleaningModel
-from skeleton.anglestream import AngleStream, write_angle_csv
-from skeleton.resample import PIPELINE_FPS, resample
-from skeleton.sources import detect_kind, find_asf, native_stream, to_rate
+from mocapfilter.models.inference import CleaningModel
+from mocapfilter.skeleton.anglestream import AngleStream, write_angle_csv
+from mocapfilter.skeleton.resample import PIPELINE_FPS, resample
+from mocapfilter.skeleton.sources import detect_kind, find_asf, native_stream, to_rate
 
 
 def clean_stream(model: CleaningModel, stream: AngleStream) -> AngleStream:
@@ -63,7 +63,7 @@ def set_amc_elbows(motion, skeleton, curve: np.ndarray) -> None:
     NaN entries keep the file's values; a frame where the bone was absent gets it back (at rest but
     for the elbow). Shared by ``mocapfilter clean`` and the ``amc`` plugin.
     """
-    from skeleton.angles import ELBOW_BONE
+    from mocapfilter.skeleton.angles import ELBOW_BONE
 
     for k, side in enumerate(("left", "right")):
         bone = ELBOW_BONE[side]
@@ -83,8 +83,8 @@ def set_bvh_elbows(bvh, curve: np.ndarray) -> None:
 
     NaN entries keep the file's values. Shared by ``mocapfilter clean`` and the ``bvh`` plugin.
     """
-    from skeleton.bvh import find_arm
-    from skeleton.elbow_edit import set_elbow
+    from mocapfilter.skeleton.bvh import find_arm
+    from mocapfilter.skeleton.elbow_edit import set_elbow
 
     for k, side in enumerate(("left", "right")):
         arm = find_arm(bvh, side)
@@ -99,8 +99,8 @@ def set_bvh_elbows(bvh, curve: np.ndarray) -> None:
 
 def _write_amc(source: Path, output: Path, asf: str | Path | None, stream: AngleStream,
                cleaned: AngleStream) -> None:
-    from skeleton.amc import read_amc, write_amc
-    from skeleton.asf import read_asf
+    from mocapfilter.skeleton.amc import read_amc, write_amc
+    from mocapfilter.skeleton.asf import read_asf
 
     skeleton = read_asf(asf or find_asf(source))
     motion = read_amc(source, skeleton)
@@ -109,7 +109,7 @@ def _write_amc(source: Path, output: Path, asf: str | Path | None, stream: Angle
 
 
 def _write_bvh(source: Path, output: Path, stream: AngleStream, cleaned: AngleStream) -> None:
-    from skeleton.bvh import read_bvh, write_bvh
+    from mocapfilter.skeleton.bvh import read_bvh, write_bvh
 
     bvh = read_bvh(source)
     set_bvh_elbows(bvh, _curve(stream, cleaned))

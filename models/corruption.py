@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from skeleton.resample import PIPELINE_FPS, resample, resampled_times
+from mocapfilter.skeleton.resample import PIPELINE_FPS, resample, resampled_times
 
 # Per-frame jitter (deg) of real Kinect v2 elbow angles at ~30 fps, measured by
 # bench/measure_kinect_jitter.py: robust std (1.4826 x MAD) of the residual around a 9-frame

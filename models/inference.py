@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from models.windows import (
+from mocapfilter.models.windows import (
     BRIDGE_BINS,
     GAP_LOOKAHEAD,
     LATENCY,

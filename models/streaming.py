@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.inference import FLEXION_RANGE, CleaningModel
-from models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, LATENCY, NOISE_HALF, LiveBridge
+from mocapfilter.models.inference import FLEXION_RANGE, CleaningModel
+from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, LATENCY, NOISE_HALF, LiveBridge
 
 _NOISE_OFFSETS = np.arange(-NOISE_HALF, NOISE_HALF + 1)
 _NOISE_SPAN = 2 * NOISE_HALF + 1

@@ -14,8 +14,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from daemon.protocol import SCHEMA_VERSION, TOPIC_RAW, RawFrame, raw_payload
-from skeleton.errors import MocapFormatError
+from mocapfilter.replay.frames import SCHEMA_VERSION, TOPIC_RAW, RawFrame, raw_payload
+from mocapfilter.skeleton.errors import MocapFormatError
 
 
 class CaptureWriter:

@@ -1,6 +1,6 @@
 """Recording a live colour + depth source to a session, frame by frame as it is processed.
 
-:class:`SessionRecorder` is a :class:`~daemon.camera.GraphSource` tap: it sees each frame's colour,
+:class:`SessionRecorder` is a :class:`~mocapfilter.replay.graph.GraphSource` tap: it sees each frame's colour,
 depth and raw angles right after pose and lifting, and appends them to the session (one flushed chunk
 per frame, so a kill loses at most the frame in flight). It opens the session at the first frame,
 when the image size and the intrinsics are known.
@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from daemon.protocol import RawFrame, SourceEvent
-from replay.session import JPEG_QUALITY, SessionInfo, SessionWriter
+from mocapfilter.replay.frames import RawFrame, SourceEvent
+from mocapfilter.replay.session import JPEG_QUALITY, SessionInfo, SessionWriter
 
 
 class SessionRecorder:

@@ -18,9 +18,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from replay.session import SessionInfo, SessionWriter
-from skeleton.errors import MocapFormatError
-from skeleton.lift import Intrinsics
+from mocapfilter.replay.session import SessionInfo, SessionWriter
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.lift import Intrinsics
 
 TUM_DEPTH_UNITS_PER_M = 5000.0  # TUM RGB-D and Bonn: depth PNG value / 5000 = metres
 MAX_PAIR_GAP_S = 0.02  # nearest depth further than this from a colour frame: no pair

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.protocol import RawFrame
-from models.corruption import Corruption, corrupt
-from replay.capture import CaptureWriter
-from replay.source import SAMPLE_SESSION
-from skeleton.bvh import elbows_from_bvh
-from skeleton.gait import walk_bvh
+from mocapfilter.models.corruption import Corruption, corrupt
+from mocapfilter.replay.capture import CaptureWriter
+from mocapfilter.replay.frames import RawFrame
+from mocapfilter.replay.source import SAMPLE_SESSION
+from mocapfilter.skeleton.bvh import elbows_from_bvh
+from mocapfilter.skeleton.gait import walk_bvh
 
 SECONDS, SOURCE_FPS, SEED = 20.0, 120.0, 7
 OCCLUSION = (6.0, 7.0)  # s: the right arm goes behind the body for one second

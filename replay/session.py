@@ -40,9 +40,9 @@ from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from daemon.protocol import RawFrame
-from skeleton.errors import MocapFormatError
-from skeleton.lift import Intrinsics
+from mocapfilter.replay.frames import RawFrame
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.lift import Intrinsics
 
 FORMAT_VERSION = "1"
 METADATA = "mocapfilter.session"

@@ -3,9 +3,10 @@
 :class:`SessionGraph` plays a session's frames as real ``dai.ImgFrame``s (BGR888i colour, RAW16
 depth) into a host-side depthai ``Sync`` node, exactly the pairing node of the device graph, and
 hands out its ``MessageGroup``s; :func:`session_source` puts it under the same
-:class:`~daemon.camera.GraphSource` loop (pose, lifting, angles) as the OAK camera. A damaged
-session replays up to the damage, then its :class:`~skeleton.errors.MocapFormatError` ends the source
-(the daemon publishes it as ``source.failed``, naming the file and the last good frame).
+:class:`~mocapfilter.replay.graph.GraphSource` loop (pose, lifting, angles) as the OAK camera. A
+damaged session replays up to the damage, then its
+:class:`~mocapfilter.skeleton.errors.MocapFormatError` ends the source (the daemon publishes it as
+``source.failed``, naming the file and the last good frame).
 """
 
 from __future__ import annotations
@@ -16,8 +17,14 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
-from daemon.camera import DEPTH, END, RGB, GraphSource, RunAhead  # first: it turns depthai telemetry off
-from replay.session import SessionFrame, SessionReader
+from mocapfilter.replay.graph import (  # first: it turns depthai telemetry off
+    DEPTH,
+    END,
+    RGB,
+    GraphSource,
+    RunAhead,
+)
+from mocapfilter.replay.session import SessionFrame, SessionReader
 
 # isort: split
 import depthai as dai
@@ -41,7 +48,7 @@ def img_frame(image: Any, kind: Any, seq: int, capture_time: float) -> dai.ImgFr
 
 
 class SessionGraph:
-    """A session played into a host ``Sync``: the :class:`~daemon.camera.Graph` of a recording.
+    """A session played into a host ``Sync``: the :class:`~mocapfilter.replay.graph.Graph` of a recording.
 
     Paced at the recorded timestamps, or as fast as the consumer takes the groups with ``fast``.
     """

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from daemon.protocol import RawFrame
-from replay.capture import read_capture
-from skeleton.errors import MocapFormatError
-from skeleton.sources import native_stream
+from mocapfilter.replay.capture import read_capture
+from mocapfilter.replay.frames import RawFrame
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.sources import native_stream
 
 SAMPLE_SESSION = Path(__file__).resolve().parent / "data" / "sample_session.jsonl"
 _RATE_PROBE = 64  # capture frames read to estimate a capture's frame rate

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from skeleton.asf import AsfSkeleton
-from skeleton.errors import MocapFormatError
-from skeleton.numbers import parse_floats
+from mocapfilter.skeleton.asf import AsfSkeleton
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.numbers import parse_floats
 
 _INT_LINE = re.compile(r"\s*\d+\s*", re.ASCII)
 _FRAME_LINES = re.compile(r"[0-9 \t\r]*")  # frame lines, joined: digits and blanks only

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from skeleton.amc import AmcMotion
-from skeleton.asf import AsfSkeleton
+from mocapfilter.skeleton.amc import AmcMotion
+from mocapfilter.skeleton.asf import AsfSkeleton
 
 SIDES = ("left", "right")
 ELBOW_BONE = {"left": "lradius", "right": "rradius"}  # CMU/ASF bone whose rx is the elbow

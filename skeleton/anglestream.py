@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from skeleton.errors import MocapFormatError
-from skeleton.numbers import parse_float, parse_int
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.numbers import parse_float, parse_int
 
 COLUMNS = ("frame", "time", "left", "right")
 CONFIDENCE_COLUMNS = ("left_confidence", "right_confidence")

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from skeleton.errors import MocapFormatError
-from skeleton.numbers import parse_float, parse_floats, parse_int
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.numbers import parse_float, parse_floats, parse_int
 
 DOF_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
 

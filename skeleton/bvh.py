@@ -1,6 +1,6 @@
 """BVH (Biovision Hierarchy) reader, writer, forward kinematics and elbow angles.
 
-Reading follows :mod:`skeleton.amc`: the HIERARCHY is parsed token by token (it is small), and the
+Reading follows :mod:`mocapfilter.skeleton.amc`: the HIERARCHY is parsed token by token (it is small), and the
 MOTION block, which is most of the file, goes through one vectorised numpy pass that only accepts
 input it proves well-formed; anything else is re-read line by line, which raises
 :class:`MocapFormatError` with the exact line. Both paths give identical values.
@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from skeleton.angles import SIDES, flexion_from_positions
-from skeleton.errors import MocapFormatError
-from skeleton.numbers import parse_float, parse_floats, parse_int
+from mocapfilter.skeleton.angles import SIDES, flexion_from_positions
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.numbers import parse_float, parse_floats, parse_int
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CANONICAL = {name.lower(): name for name in CHANNEL_NAMES}
@@ -555,7 +555,7 @@ def _local_transform(channels: tuple[str, ...], values: np.ndarray
 
 
 def _axis_matrices(axis: str, angle: np.ndarray) -> np.ndarray:
-    """Same as :func:`skeleton.rotations.axis_rotation` for ``(n,)`` angles, filled in place
+    """Same as :func:`mocapfilter.skeleton.rotations.axis_rotation` for ``(n,)`` angles, filled in place
     (several times faster there, and FK builds one per rotation channel per joint)."""
     i = "XYZ".index(axis)
     j, k = (i + 1) % 3, (i + 2) % 3

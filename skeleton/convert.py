@@ -2,18 +2,18 @@
 
 One BVH joint per ASF bone, at the bone's start (= its parent's end), so the ASF bone ``b`` and
 the BVH joint ``b`` rotate the same segment. The BVH forward kinematics of the result reproduces
-:func:`skeleton.kinematics.forward_kinematics` (a test checks it on every CMU trial).
+:func:`mocapfilter.skeleton.kinematics.forward_kinematics` (a test checks it on every CMU trial).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from skeleton.amc import AmcMotion
-from skeleton.asf import AsfSkeleton
-from skeleton.bvh import Bvh, BvhJoint
-from skeleton.kinematics import _local_rotations, _to_rad
-from skeleton.rotations import euler_to_matrix, matrix_to_euler
+from mocapfilter.skeleton.amc import AmcMotion
+from mocapfilter.skeleton.asf import AsfSkeleton
+from mocapfilter.skeleton.bvh import Bvh, BvhJoint
+from mocapfilter.skeleton.kinematics import _local_rotations, _to_rad
+from mocapfilter.skeleton.rotations import euler_to_matrix, matrix_to_euler
 
 ROOT = "root"
 
@@ -57,14 +57,14 @@ def _channel_values(rotation: np.ndarray, order: str) -> np.ndarray:
     """BVH channel values (deg, listed order) of rotations ``(n, 3, 3)``.
 
     BVH channels ``c1 c2 c3`` mean ``R = R_c1 @ R_c2 @ R_c3``: fixed-axis order ``c3 c2 c1`` in
-    :mod:`skeleton.rotations`, whose angles come out as (c3, c2, c1)."""
+    :mod:`mocapfilter.skeleton.rotations`, whose angles come out as (c3, c2, c1)."""
     angles = matrix_to_euler(np.asarray(rotation, dtype=float), order[::-1])
     return np.degrees(angles[..., ::-1])
 
 
 def _root_motion(skeleton: AsfSkeleton, motion: AmcMotion) -> tuple[np.ndarray, np.ndarray]:
     """Root translation ``(n, 3)`` (without ``root.position``, which is the OFFSET) and world
-    rotation ``(n, 3, 3)``, as :func:`skeleton.kinematics.forward_kinematics` computes them."""
+    rotation ``(n, 3, 3)``, as :func:`mocapfilter.skeleton.kinematics.forward_kinematics` computes them."""
     n = len(motion)
     root = skeleton.root
     values = np.nan_to_num(motion.channels.get(ROOT, np.zeros((n, len(root.order)))), nan=0.0)

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from skeleton.bvh import Bvh, find_arm
-from skeleton.rotations import euler_to_matrix, matrix_to_euler
+from mocapfilter.skeleton.bvh import Bvh, find_arm
+from mocapfilter.skeleton.rotations import euler_to_matrix, matrix_to_euler
 
 _PERPENDICULAR_FALLBACKS = (np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0]))
 
@@ -20,7 +20,7 @@ def _rotation_order(channels: tuple[str, ...]) -> tuple[list[int], str]:
     """Motion-column offsets of the rotation channels and their fixed-axis order string.
 
     BVH multiplies rotation channels in listed order (R = R_c1 R_c2 R_c3), which in the fixed-axes
-    convention of :mod:`skeleton.rotations` is the listed axes read backwards.
+    convention of :mod:`mocapfilter.skeleton.rotations` is the listed axes read backwards.
     """
     index = [k for k, c in enumerate(channels) if c.endswith("rotation")]
     return index, "".join(channels[k][0] for k in index)[::-1]

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skeleton.bvh import Bvh, BvhJoint, write_bvh
+from mocapfilter.skeleton.bvh import Bvh, BvhJoint, write_bvh
 
 HARMONICS = 3
 ROTATIONS = ("Zrotation", "Xrotation", "Yrotation")  # as skeleton.convert.amc_to_bvh writes them

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from skeleton.angles import flexion_from_positions
-from skeleton.errors import MocapFormatError
-from skeleton.numbers import NUMBER_RE, parse_float
+from mocapfilter.skeleton.angles import flexion_from_positions
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.numbers import NUMBER_RE, parse_float
 
 JOINTS = (
     "SpineBase", "SpineMid", "Neck", "Head",

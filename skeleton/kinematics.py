@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from skeleton.amc import AmcMotion
-from skeleton.asf import AsfSkeleton
-from skeleton.rotations import euler_to_matrix
+from mocapfilter.skeleton.amc import AmcMotion
+from mocapfilter.skeleton.asf import AsfSkeleton
+from mocapfilter.skeleton.rotations import euler_to_matrix
 
 
 def _to_rad(values: np.ndarray, unit: str) -> np.ndarray:

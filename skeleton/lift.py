@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from skeleton.angles import SIDES, flexion_from_positions
+from mocapfilter.skeleton.angles import SIDES, flexion_from_positions
 
 ARM_LANDMARKS = {"left": (11, 13, 15), "right": (12, 14, 16)}  # shoulder, elbow, wrist; subject's side
 BONES = ("upper", "fore")

@@ -6,7 +6,7 @@ import math
 import re
 from pathlib import Path
 
-from skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.errors import MocapFormatError
 
 # What a number may look like in ASF/AMC/BVH/CSV: no '_' separators, no hex, no nan, and ASCII
 # digits only (Python's float() and \d would also take e.g. Arabic-Indic digits).

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from skeleton.anglestream import AngleStream, read_angle_csv
-from skeleton.errors import MocapFormatError
-from skeleton.resample import resample
+from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.resample import resample
 
 log = logging.getLogger(__name__)
 
@@ -50,13 +50,13 @@ def native_stream(path: str | Path, asf: str | Path | None = None, fps: float | 
     if kind == "amc":
         return _amc_stream(Path(path), asf, fps)
     if kind == "bvh":
-        from skeleton.bvh import elbows_from_bvh, read_bvh
+        from mocapfilter.skeleton.bvh import elbows_from_bvh, read_bvh
 
         bvh = read_bvh(path)
         angles = elbows_from_bvh(bvh)
         return AngleStream.from_angles(angles["left"], angles["right"], fps or bvh.fps)
     if kind == "kinect":
-        from skeleton.kinect import kinect_elbows, read_kinect_csv
+        from mocapfilter.skeleton.kinect import kinect_elbows, read_kinect_csv
 
         rec = read_kinect_csv(path)
         angles = kinect_elbows(rec)
@@ -73,10 +73,10 @@ def native_stream(path: str | Path, asf: str | Path | None = None, fps: float | 
 
 
 def _amc_stream(path: Path, asf: str | Path | None, fps: float | None) -> AngleStream:
-    from skeleton.amc import read_amc
-    from skeleton.angles import elbows_from_amc
-    from skeleton.asf import read_asf
-    from skeleton.cmu import cmu_fps
+    from mocapfilter.skeleton.amc import read_amc
+    from mocapfilter.skeleton.angles import elbows_from_amc
+    from mocapfilter.skeleton.asf import read_asf
+    from mocapfilter.skeleton.cmu import cmu_fps
 
     asf = asf or find_asf(path)
     if asf is None:
@@ -96,7 +96,7 @@ def _amc_stream(path: Path, asf: str | Path | None, fps: float | None) -> AngleS
 def to_rate(stream: AngleStream, fps: float) -> AngleStream:
     """``stream`` on a uniform grid at ``fps``; dropped frames (frame-number jumps) become missing.
 
-    This is the only place a stream changes rate; it uses :func:`skeleton.resample.resample`.
+    This is the only place a stream changes rate; it uses :func:`mocapfilter.skeleton.resample.resample`.
     """
     frame = stream.frame - stream.frame[0] if len(stream) else stream.frame
     n = int(frame[-1]) + 1 if len(stream) else 0

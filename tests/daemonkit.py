@@ -9,11 +9,11 @@ from pathlib import Path
 
 import zmq
 
-from daemon.config import defaults
-from daemon.protocol import decode
-from daemon.runner import source_factory
-from daemon.service import Daemon
-from models.inference import CleaningModel
+from mocapfilter.daemon.config import defaults
+from mocapfilter.daemon.protocol import decode
+from mocapfilter.daemon.runner import source_factory
+from mocapfilter.daemon.service import Daemon
+from mocapfilter.models.inference import CleaningModel
 
 
 def config_for(recording: Path | None = None, fast: bool = True, **sections) -> dict:

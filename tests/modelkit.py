@@ -6,9 +6,9 @@ from pathlib import Path
 
 import torch
 
-from models.inference import CleaningModel, available_models, load_model
-from models.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
-from models.package import save_model
+from mocapfilter.models.inference import CleaningModel, available_models, load_model
+from mocapfilter.models.training.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
+from mocapfilter.models.training.package import save_model
 
 
 def random_models(folder: Path, seed: int = 0) -> dict[str, CleaningModel]:

@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from skeleton.anglestream import (
+from mocapfilter.skeleton.anglestream import (
     AngleStream,
     format_angle_csv,
     parse_angle_csv,
     read_angle_csv,
     write_angle_csv,
 )
-from skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.errors import MocapFormatError
 
 angle = st.one_of(st.just(float("nan")), st.floats(-10, 180, allow_nan=False))
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.baselines import (
+from mocapfilter.models.training.baselines import (
     BASELINES,
     DEFAULT_PARAMS,
     KALMAN_PRIOR_VAR,
@@ -21,7 +21,7 @@ from models.baselines import (
     savitzky_golay,
     tune,
 )
-from models.metrics import (
+from mocapfilter.models.training.metrics import (
     Scores,
     coverage,
     p95_error,

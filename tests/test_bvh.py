@@ -12,11 +12,11 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from skeleton import bvh as bvh_module
-from skeleton.amc import read_amc
-from skeleton.angles import elbows_from_amc
-from skeleton.asf import read_asf
-from skeleton.bvh import (
+from mocapfilter.skeleton import bvh as bvh_module
+from mocapfilter.skeleton.amc import read_amc
+from mocapfilter.skeleton.angles import elbows_from_amc
+from mocapfilter.skeleton.asf import read_asf
+from mocapfilter.skeleton.bvh import (
     Bvh,
     BvhJoint,
     elbows_from_bvh,
@@ -26,10 +26,10 @@ from skeleton.bvh import (
     read_bvh,
     write_bvh,
 )
-from skeleton.convert import amc_to_bvh
-from skeleton.errors import MocapFormatError
-from skeleton.kinematics import forward_kinematics
-from skeleton.rotations import axis_rotation
+from mocapfilter.skeleton.convert import amc_to_bvh
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.kinematics import forward_kinematics
+from mocapfilter.skeleton.rotations import axis_rotation
 from tests.conftest import CMU, need
 
 SUBJECTS = ("07", "09", "35", "49", "79")

@@ -16,10 +16,11 @@ import cv2
 import numpy as np
 import pytest
 
-from daemon import camera
-from daemon.camera import CameraError, CameraSource, PairConsumer, angles_from_pair
-from skeleton import pose
-from skeleton.lift import ArmLifter, Intrinsics
+from mocapfilter.daemon import camera
+from mocapfilter.daemon.camera import CameraError, CameraSource
+from mocapfilter.replay.graph import DEPTH, RGB, PairConsumer, angles_from_pair
+from mocapfilter.skeleton import pose
+from mocapfilter.skeleton.lift import ArmLifter, Intrinsics
 
 dai = camera.dai
 BONN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "rgbd" / "bonn_crowd"
@@ -72,8 +73,8 @@ def sync_groups(pairs: list[tuple[int, timedelta, np.ndarray, np.ndarray]]) -> l
     with dai.Pipeline(createImplicitDevice=False) as p:
         sync = p.create(dai.node.Sync)
         sync.setRunOnHost(True)
-        q_rgb = sync.inputs[camera.RGB].createInputQueue(blocking=True)
-        q_depth = sync.inputs[camera.DEPTH].createInputQueue(blocking=True)
+        q_rgb = sync.inputs[RGB].createInputQueue(blocking=True)
+        q_depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
         out = sync.out.createOutputQueue(maxSize=16, blocking=True)
         p.start()
         for seq, stamp, rgb, depth in pairs:
@@ -107,9 +108,9 @@ def test_sync_pipeline_to_raw_frames(bonn_pairs, tracker) -> None:
                             depth_scale_m=BONN_DEPTH_SCALE)
     frames = []
     for group, (seq, stamp, rgb, depth) in zip(groups, sent, strict=True):
-        assert sorted(group.getMessageNames()) == [camera.DEPTH, camera.RGB]
-        assert np.array_equal(group[camera.RGB].getCvFrame(), rgb)
-        assert np.array_equal(group[camera.DEPTH].getFrame(), depth)
+        assert sorted(group.getMessageNames()) == [DEPTH, RGB]
+        assert np.array_equal(group[RGB].getCvFrame(), rgb)
+        assert np.array_equal(group[DEPTH].getFrame(), depth)
         frames.append(consumer(group))
         check_frame(frames[-1], seq, stamp.total_seconds())
     assert consumer.failures == 0
@@ -182,11 +183,11 @@ def test_hardware_camera_rate_depth_and_intrinsics() -> None:
             group = graph.next_group(timedelta(seconds=1))
             if group is None:
                 continue
-            rgb, depth = group[camera.RGB].getCvFrame(), group[camera.DEPTH].getFrame()
+            rgb, depth = group[RGB].getCvFrame(), group[DEPTH].getFrame()
             assert rgb.shape == (height, width, 3)
             assert depth.dtype == np.uint16 and depth.shape == (height, width)
-            stamps.append(group[camera.RGB].getTimestamp().total_seconds())
-            own = np.asarray(group[camera.RGB].getTransformation().getIntrinsicMatrix())
+            stamps.append(group[RGB].getTimestamp().total_seconds())
+            own = np.asarray(group[RGB].getTransformation().getIntrinsicMatrix())
     finally:
         graph.close()
     assert len(stamps) >= 30
@@ -198,7 +199,7 @@ def test_hardware_camera_rate_depth_and_intrinsics() -> None:
 
 
 def test_config_depth_presets_are_depthais_own() -> None:
-    from daemon.config import DEPTH_PRESETS
+    from mocapfilter.daemon.config import DEPTH_PRESETS
 
     assert set(DEPTH_PRESETS) == set(dai.node.StereoDepth.PresetMode.__members__)
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from daemon.cli import main
-from models.cleanfile import back_to_rate, clean_file
-from skeleton.amc import read_amc
-from skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
-from skeleton.asf import read_asf
-from skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
-from skeleton.convert import amc_to_bvh
+from mocapfilter.daemon.cli import main
+from mocapfilter.models.cleanfile import back_to_rate, clean_file
+from mocapfilter.skeleton.amc import read_amc
+from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
+from mocapfilter.skeleton.asf import read_asf
+from mocapfilter.skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
+from mocapfilter.skeleton.convert import amc_to_bvh
 from tests.modelkit import random_models
 
 

@@ -8,14 +8,14 @@ import sys
 import numpy as np
 import pytest
 
-from daemon.cli import build_parser, main
-from skeleton.amc import read_amc
-from skeleton.anglestream import read_angle_csv
-from skeleton.asf import read_asf
+from mocapfilter.daemon.cli import build_parser, main
+from mocapfilter.skeleton.amc import read_amc
+from mocapfilter.skeleton.anglestream import read_angle_csv
+from mocapfilter.skeleton.asf import read_asf
 
 
 def test_help_lists_only_working_commands():
-    out = subprocess.run([sys.executable, "-m", "daemon.cli", "--help"], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "mocapfilter.daemon.cli", "--help"], capture_output=True,
                          text=True, check=True).stdout
     commands = set(build_parser()._subparsers._group_actions[0].choices)
     for name in commands:

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skeleton.amc import format_amc, parse_amc, read_amc, write_amc
-from skeleton.angles import elbows_from_amc, elbows_from_asf_positions, flexion_from_positions
-from skeleton.asf import read_asf
-from skeleton.cmu import cmu_fps
-from skeleton.kinematics import forward_kinematics
+from mocapfilter.skeleton.amc import format_amc, parse_amc, read_amc, write_amc
+from mocapfilter.skeleton.angles import elbows_from_amc, elbows_from_asf_positions, flexion_from_positions
+from mocapfilter.skeleton.asf import read_asf
+from mocapfilter.skeleton.cmu import cmu_fps
+from mocapfilter.skeleton.kinematics import forward_kinematics
 from tests.conftest import CMU
 
 SUBJECTS = ("07", "09", "35", "49", "79")

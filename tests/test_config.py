@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon.config import SCHEMA, ConfigError, defaults, load_config
+from mocapfilter.daemon.config import SCHEMA, ConfigError, defaults, load_config
 
 ROOT_CONFIG = Path(__file__).resolve().parents[1] / "config.toml"
 

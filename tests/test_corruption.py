@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.corruption import (
+from mocapfilter.models.corruption import (
     DEFAULT_JITTER_SIGMA,
     GAP_MAXIMA,
     JITTER_MULTIPLIERS,
@@ -26,7 +26,7 @@ from models.corruption import (
     protocol_paper_gaps,
     swing_events,
 )
-from skeleton.resample import resampled_times
+from mocapfilter.skeleton.resample import resampled_times
 from tests.conftest import CMU
 
 PERIOD = 130  # source frames: about a walk's arm-swing period at 120 fps
@@ -290,10 +290,10 @@ def test_default_sigma_is_the_measured_kinect_figure():
 
 
 def test_on_the_real_walk_07_01(cmu):
-    from skeleton.amc import read_amc
-    from skeleton.angles import elbows_from_amc
-    from skeleton.asf import read_asf
-    from skeleton.cmu import cmu_fps
+    from mocapfilter.skeleton.amc import read_amc
+    from mocapfilter.skeleton.angles import elbows_from_amc
+    from mocapfilter.skeleton.asf import read_asf
+    from mocapfilter.skeleton.cmu import cmu_fps
 
     path = CMU / "07" / "07_01.amc"
     skeleton = read_asf(CMU / "07" / "07.asf")

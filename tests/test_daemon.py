@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import zmq
 
-from daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS
-from replay.capture import read_capture
-from replay.source import SAMPLE_SESSION, ReplaySource
+from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS
+from mocapfilter.replay.capture import read_capture
+from mocapfilter.replay.source import SAMPLE_SESSION, ReplaySource
 from tests.daemonkit import Collector, Running, config_for, request
 from tests.modelkit import random_models
 
@@ -67,7 +67,7 @@ def test_replay_reaches_a_subscriber_complete_in_order_and_equal_to_batch_cleani
 
 
 def test_a_subscriber_that_never_reads_does_not_stall_the_daemon(model, context, tmp_path):
-    from skeleton.anglestream import AngleStream, write_angle_csv
+    from mocapfilter.skeleton.anglestream import AngleStream, write_angle_csv
 
     n = 20000
     write_angle_csv(AngleStream.from_angles(30 + 10 * np.sin(np.arange(n) / 9), np.full(n, 40.0),
@@ -157,7 +157,7 @@ def test_sigterm_mid_stream_loses_no_received_frame(context, tmp_path):
     cfg.write_text(f'[filter]\nmodel = "{tmp_path / "models" / "default"}"\n'
                    '[network]\npub = "tcp://127.0.0.1:5591"\ncontrol = "tcp://127.0.0.1:5592"\n')
     sub = Collector(context, "tcp://127.0.0.1:5591")
-    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "--config", str(cfg), "replay"],
+    proc = subprocess.Popen([sys.executable, "-m", "mocapfilter.daemon.cli", "--config", str(cfg), "replay"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             env=os.environ | {"PYTHONUNBUFFERED": "1"})
     try:
@@ -179,15 +179,15 @@ def test_sigterm_mid_stream_loses_no_received_frame(context, tmp_path):
 def test_bad_config_is_a_clear_error(tmp_path):
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[network]\nsndhwm = 0\n")
-    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "--config", str(cfg), "run"],
+    proc = subprocess.run([sys.executable, "-m", "mocapfilter.daemon.cli", "--config", str(cfg), "run"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "[network].sndhwm" in proc.stderr and "bad.toml" in proc.stderr
 
 
 def test_curve_daemon_serves_authorised_clients_and_nobody_else(model, context, tmp_path):
-    from daemon.client import Subscriber, load_curve_keys
-    from daemon.security import create_keys
+    from mocapfilter.daemon.client import Subscriber, load_curve_keys
+    from mocapfilter.daemon.security import create_keys
 
     server_pub, server_secret = create_keys(tmp_path / "keys", "server")
     _, client_secret = create_keys(tmp_path / "authorized", "client")
@@ -230,7 +230,7 @@ class _FlakySource:
         self.gate = gate
 
     def frames(self, stop):
-        from daemon.protocol import RawFrame, SourceEvent
+        from mocapfilter.daemon.protocol import RawFrame, SourceEvent
 
         self.gate.wait(5)
         for i in range(40):
@@ -264,7 +264,7 @@ def test_the_hot_path_messages_are_the_documented_payloads_byte_for_byte():
     encode(topic, raw_payload / clean_payload), NaN, infinities and numpy scalars included."""
     import math
 
-    from daemon.protocol import (
+    from mocapfilter.daemon.protocol import (
         CleanFrame,
         RawFrame,
         clean_message,
@@ -295,7 +295,7 @@ def test_raw_frame_is_still_a_frozen_dataclass():
     """RawFrame's hand-written __init__ (speed) keeps the dataclass' fields, defaults and rules."""
     import dataclasses
 
-    from daemon.protocol import RawFrame
+    from mocapfilter.daemon.protocol import RawFrame
 
     frame = RawFrame(3, 0.1, 10.0, np.nan)
     assert [f.name for f in dataclasses.fields(RawFrame)] == [
@@ -313,8 +313,8 @@ def test_pipeline_blocks_are_the_clean_frames_fields(model):
     """feed_block / flush_block (what the daemon publishes from) carry exactly feed_many's frames."""
     import dataclasses
 
-    from daemon.pipeline import Pipeline
-    from daemon.protocol import RawFrame
+    from mocapfilter.daemon.pipeline import Pipeline
+    from mocapfilter.daemon.protocol import RawFrame
 
     rng = np.random.default_rng(5)
     frames = [RawFrame(s, s / 30, float(rng.uniform(0, 90)) if rng.uniform() > 0.2 else np.nan,
@@ -353,7 +353,7 @@ class _SlowSource:
         self.sent: dict[int, float] = {}
 
     def frames(self, stop):
-        from daemon.protocol import RawFrame
+        from mocapfilter.daemon.protocol import RawFrame
 
         for i in range(12):
             if stop.wait(0.15):
@@ -365,7 +365,7 @@ class _SlowSource:
 def test_an_idle_loop_still_publishes_each_frame_at_once_and_answers_requests(model, context):
     """Between frames the loop waits up to IDLE_WAIT_S for the next one: a frame wakes it at
     once, a control request is answered within that wait."""
-    from daemon.service import IDLE_WAIT_S
+    from mocapfilter.daemon.service import IDLE_WAIT_S
 
     source = _SlowSource()
     with Running(config_for(), model, lambda: source) as daemon:

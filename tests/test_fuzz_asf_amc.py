@@ -19,10 +19,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from skeleton import amc
-from skeleton.amc import AmcMotion, format_amc, parse_amc, read_amc, write_amc
-from skeleton.asf import AsfSkeleton, parse_asf, read_asf
-from skeleton.errors import MocapFormatError
+from mocapfilter.skeleton import amc
+from mocapfilter.skeleton.amc import AmcMotion, format_amc, parse_amc, read_amc, write_amc
+from mocapfilter.skeleton.asf import AsfSkeleton, parse_asf, read_asf
+from mocapfilter.skeleton.errors import MocapFormatError
 from tests.conftest import CMU, need
 
 SUBJECTS = ("07", "09", "35", "49", "79")

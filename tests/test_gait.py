@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skeleton.amc import read_amc
-from skeleton.angles import elbows_from_amc
-from skeleton.asf import read_asf
-from skeleton.bvh import elbows_from_bvh, forward_kinematics_bvh, read_bvh
-from skeleton.gait import GAIT_COEFFICIENTS, main, walk_bvh
+from mocapfilter.skeleton.amc import read_amc
+from mocapfilter.skeleton.angles import elbows_from_amc
+from mocapfilter.skeleton.asf import read_asf
+from mocapfilter.skeleton.bvh import elbows_from_bvh, forward_kinematics_bvh, read_bvh
+from mocapfilter.skeleton.gait import GAIT_COEFFICIENTS, main, walk_bvh
 from tests.conftest import CMU, need
 
 SAMPLE = Path(__file__).resolve().parents[1] / "skeleton" / "data" / "sample_walk.bvh"

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skeleton.errors import MocapFormatError
-from skeleton.kinect import (
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.kinect import (
     INFERRED,
     JOINTS,
     NOT_TRACKED,

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from skeleton.lift import ArmLifter, DepthSampling, Intrinsics, arm_angles, joint_depth
-from skeleton.pose import PoseResult
+from mocapfilter.skeleton.lift import ArmLifter, DepthSampling, Intrinsics, arm_angles, joint_depth
+from mocapfilter.skeleton.pose import PoseResult
 from tests.test_pose import bonn_frames, tracker
 
 K = Intrinsics(542.822841, 542.576870, 315.593520, 237.756098)  # Bonn colour camera

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from daemon.pipeline import GridResampler, Pipeline
-from daemon.protocol import RawFrame
-from skeleton.resample import resample
+from mocapfilter.daemon.pipeline import GridResampler, Pipeline
+from mocapfilter.daemon.protocol import RawFrame
+from mocapfilter.skeleton.resample import resample
 from tests.modelkit import random_models
 
 

@@ -18,10 +18,10 @@ import pytest
 import zmq
 import zmq.auth
 
-from daemon.client import Subscriber, load_curve_keys
-from daemon.plugins import available_plugins, load_plugin, parse_options
-from daemon.plugins.base import PluginError
-from daemon.protocol import (
+from mocapfilter.daemon.client import Subscriber, load_curve_keys
+from mocapfilter.daemon.plugins import available_plugins, load_plugin, parse_options
+from mocapfilter.daemon.plugins.base import PluginError
+from mocapfilter.daemon.protocol import (
     TOPIC_CLEAN,
     TOPIC_EVENT,
     TOPIC_RAW,
@@ -34,14 +34,14 @@ from daemon.protocol import (
     encode,
     raw_payload,
 )
-from models.cleanfile import back_to_rate
-from replay.capture import read_capture
-from skeleton.amc import AmcMotion, read_amc
-from skeleton.anglestream import read_angle_csv
-from skeleton.asf import read_asf
-from skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
-from skeleton.convert import amc_to_bvh
-from skeleton.sources import native_stream, to_rate
+from mocapfilter.models.cleanfile import back_to_rate
+from mocapfilter.replay.capture import read_capture
+from mocapfilter.skeleton.amc import AmcMotion, read_amc
+from mocapfilter.skeleton.anglestream import read_angle_csv
+from mocapfilter.skeleton.asf import read_asf
+from mocapfilter.skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
+from mocapfilter.skeleton.convert import amc_to_bvh
+from mocapfilter.skeleton.sources import native_stream, to_rate
 
 CMU07 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu" / "07"
 EXAMPLE = Path(__file__).resolve().parent / "plugin_example"

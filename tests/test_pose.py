@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from skeleton import pose
-from skeleton.pose import (
+from mocapfilter.skeleton import pose
+from mocapfilter.skeleton.pose import (
     Roi,
     apply_affine,
     crop,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from models.evaluate import kinect_report
+from mocapfilter.models.training.evaluate import kinect_report
 from tests.conftest import KINECT, need
 from tests.modelkit import random_models
 

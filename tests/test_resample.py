@@ -6,9 +6,9 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from skeleton.anglestream import AngleStream
-from skeleton.resample import resample, resampled_times
-from skeleton.sources import to_rate
+from mocapfilter.skeleton.anglestream import AngleStream
+from mocapfilter.skeleton.resample import resample, resampled_times
+from mocapfilter.skeleton.sources import to_rate
 
 
 def test_integer_ratios_are_plain_decimation():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import zmq
 
-from daemon.security import create_keys, make_client, make_server
+from mocapfilter.daemon.security import create_keys, make_client, make_server
 
 
 def test_server_and_client_take_their_key_pairs_and_talk_encrypted(tmp_path):

@@ -18,15 +18,15 @@ import cv2
 import numpy as np
 import pytest
 
-from daemon.camera import CameraError, CameraLost, GraphSource
-from daemon.cli import main
-from daemon.protocol import RawFrame, SourceEvent
-from replay.recorder import SessionRecorder, record
-from replay.rgbd_import import associations, import_rgbd
-from replay.session import SessionInfo, SessionReader, SessionWriter
-from replay.session_source import SessionGraph, session_source
-from skeleton.errors import MocapFormatError
-from skeleton.lift import Intrinsics
+from mocapfilter.daemon.cli import main
+from mocapfilter.daemon.protocol import RawFrame, SourceEvent
+from mocapfilter.replay.graph import CameraError, CameraLost, GraphSource
+from mocapfilter.replay.recorder import SessionRecorder, record
+from mocapfilter.replay.rgbd_import import associations, import_rgbd
+from mocapfilter.replay.session import SessionInfo, SessionReader, SessionWriter
+from mocapfilter.replay.session_source import SessionGraph, session_source
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.lift import Intrinsics
 from tests.conftest import SHARED, need
 
 BONN = SHARED / "data" / "rgbd" / "bonn_crowd"
@@ -148,8 +148,8 @@ def test_not_a_session_is_a_clear_error(tmp_path) -> None:
 
 KILLED_WRITER = """
 import sys, numpy as np
-from replay.session import SessionInfo, SessionWriter
-from skeleton.lift import Intrinsics
+from mocapfilter.replay.session import SessionInfo, SessionWriter
+from mocapfilter.skeleton.lift import Intrinsics
 w = SessionWriter(sys.argv[1], SessionInfo(64, 48, 30.0, 0.001, Intrinsics(50, 50, 32, 24)))
 rng = np.random.default_rng(0)
 for i in range(100000):
@@ -333,8 +333,8 @@ def test_record_without_a_camera_says_so(capsys, tmp_path) -> None:
 
 
 def run_daemon_on(session: Path, context):
-    from daemon.protocol import TOPIC_EVENT
-    from models.inference import load_model
+    from mocapfilter.daemon.protocol import TOPIC_EVENT
+    from mocapfilter.models.inference import load_model
     from tests.daemonkit import Collector, Running, config_for
 
     gate = threading.Event()
@@ -391,13 +391,13 @@ def test_replay_command_runs_a_session_to_its_end(pairs, tmp_path, caplog) -> No
     path = small_session(pairs, tmp_path / "s.mcap", 5)
     cfg = tmp_path / "c.toml"
     cfg.write_text('[network]\npub = "tcp://127.0.0.1:*"\ncontrol = "tcp://127.0.0.1:*"\n')
-    caplog.set_level("INFO", logger="daemon.service")
+    caplog.set_level("INFO", logger="mocapfilter.daemon.service")
     assert main(["--config", str(cfg), "replay", str(path), "--fast"]) == 0
     assert "event source.ended session:s.mcap" in caplog.text
 
 
 def test_the_daemon_records_a_session_through_its_control_socket(pairs, tmp_path, context) -> None:
-    from models.inference import load_model
+    from mocapfilter.models.inference import load_model
     from tests.daemonkit import Collector, Running, config_for, request
 
     source_path = small_session(pairs, tmp_path / "src.mcap", 10)
@@ -428,7 +428,7 @@ def test_the_daemon_records_a_session_through_its_control_socket(pairs, tmp_path
 
 
 def test_an_angle_only_source_cannot_record_a_session(tmp_path, context) -> None:
-    from models.inference import load_model
+    from mocapfilter.models.inference import load_model
     from tests.daemonkit import Running, config_for, request
 
     config = config_for(fast=False)
@@ -456,7 +456,7 @@ def test_pose_ahead_in_its_thread_gives_exactly_the_sequential_frames(pairs, tmp
 
 
 def test_run_ahead_hands_over_the_items_then_the_error() -> None:
-    from daemon.camera import RunAhead
+    from mocapfilter.replay.graph import RunAhead
 
     def items():
         yield from range(5)

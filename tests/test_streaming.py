@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.inference import FLEXION_RANGE, ModelError, load_model
-from models.nets import MaskedGapNet, ResidualNoiseNet
-from models.package import save_model
-from models.streaming import StreamingCleaner
-from models.windows import LATENCY, bridge_gaps
+from mocapfilter.models.inference import FLEXION_RANGE, ModelError, load_model
+from mocapfilter.models.streaming import StreamingCleaner
+from mocapfilter.models.training.nets import MaskedGapNet, ResidualNoiseNet
+from mocapfilter.models.training.package import save_model
+from mocapfilter.models.windows import LATENCY, bridge_gaps
 from tests.modelkit import bridged_model, random_models, shipped_models
 
 
@@ -126,7 +126,7 @@ def test_history_stays_bounded_on_a_long_stream(models):
        st.sampled_from(["paper", "masked", "centre", "three", "strided"]), st.sampled_from([16, 5, 0]))
 def test_the_live_row_is_the_batch_row_bit_for_bit(n, gap_chance, seed, layout, lookahead):
     """The pure-Python window row of the live path has exactly the numpy code's values and flags."""
-    from models.windows import PAPER_OFFSETS, _bounded, bounded_row, masked_offsets
+    from mocapfilter.models.windows import PAPER_OFFSETS, _bounded, bounded_row, masked_offsets
 
     rng = np.random.default_rng(seed)
     x = rng.uniform(0, 150, n)
@@ -174,7 +174,7 @@ def test_live_pushes_and_pushes_of_many_frames_mix(models):
 
 def test_many_rows_at_once_take_the_all_frames_window_path_with_the_same_values(models):
     """Above a few hundred rows gap_inputs computes every frame's window and selects: same values."""
-    from models.windows import masked_windows, paper_gap_inputs
+    from mocapfilter.models.windows import masked_windows, paper_gap_inputs
 
     raw = random_take(np.random.default_rng(11), 1500, 0.3)
     rows = np.arange(40, 1400)

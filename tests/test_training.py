@@ -7,12 +7,12 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
 
-from models.data import load_takes  # noqa: E402
-from models.export import to_onnx  # noqa: E402
-from models.inference import load_model  # noqa: E402
-from models.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet  # noqa: E402
-from models.scg import scg  # noqa: E402
-from models.train import (  # noqa: E402
+from mocapfilter.models.inference import load_model  # noqa: E402
+from mocapfilter.models.training.data import load_takes  # noqa: E402
+from mocapfilter.models.training.export import to_onnx  # noqa: E402
+from mocapfilter.models.training.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet  # noqa: E402
+from mocapfilter.models.training.scg import scg  # noqa: E402
+from mocapfilter.models.training.train import (  # noqa: E402
     TrainConfig,
     fit_bridge_curve,
     fit_regression,
@@ -21,8 +21,8 @@ from models.train import (  # noqa: E402
     train_default,
     train_paper,
 )
-from models.trainrun import QUICK, train_and_save  # noqa: E402
-from models.windows import BRIDGE_BINS, NEUTRAL_ANGLE, bridge_gaps, masked_windows  # noqa: E402
+from mocapfilter.models.training.trainrun import QUICK, train_and_save  # noqa: E402
+from mocapfilter.models.windows import BRIDGE_BINS, NEUTRAL_ANGLE, bridge_gaps, masked_windows  # noqa: E402
 
 TINY = TrainConfig(**(QUICK | {"paper_gap_epochs": 40, "paper_noise_iterations": 40,
                                "default_epochs": 8, "batch": 128}))
@@ -135,7 +135,7 @@ def test_ridge_recovers_a_linear_relation():
 def test_fitted_smoother_and_regression_beat_the_naive_estimates(walks):
     """On held-out walking (07_04 after fitting on 07_01-03): the smoother beats the raw jittered
     value, the regression beats holding NEUTRAL_ANGLE for an arm never seen."""
-    from models.corruption import protocol_arm_missing, protocol_jitter
+    from mocapfilter.models.corruption import protocol_arm_missing, protocol_jitter
 
     cfg = TrainConfig(**(TINY.__dict__ | {"max_frames_per_take": 0}))
     w, b = fit_smoother(walks[:3], cfg)
@@ -159,8 +159,8 @@ def test_fitted_bridge_curve_fills_held_out_gaps_better_than_the_line():
     """Fitted on subject 07's walks, the curved bridge fills the bridged gaps of subject 35's walks
     under the paper's gaps closer to the clean curve than the straight bridge (both start from the
     clean output before the gap, so only the bridges' shape differs)."""
-    from models.corruption import protocol_paper_gaps
-    from models.inference import FLEXION_RANGE
+    from mocapfilter.models.corruption import protocol_paper_gaps
+    from mocapfilter.models.inference import FLEXION_RANGE
     from tests.conftest import CMU, need
 
     takes = [t for t in load_takes(need(CMU), ["07", "35"]) if t.walking]

@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from models.inference import FLEXION_RANGE
-from models.windows import (
+from mocapfilter.models.inference import FLEXION_RANGE
+from mocapfilter.models.windows import (
     BRIDGE_BINS,
     NEUTRAL_ANGLE,
     PAPER_OFFSETS,
@@ -91,7 +91,7 @@ def test_batch_cleaning_in_chunks_equals_all_at_once() -> None:
     of one pass over the whole take, gaps across chunk borders included: the windows are identical
     (so an error in the margins would show in whole degrees); onnxruntime's matrix blocking depends
     on the batch size, which moves a few outputs by an ulp."""
-    import models.inference as inference
+    import mocapfilter.models.inference as inference
 
     rng = np.random.default_rng(5)
     n = 3 * inference._CHUNK_FRAMES + 77

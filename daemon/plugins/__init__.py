@@ -13,20 +13,20 @@ import logging
 from importlib.metadata import entry_points
 from typing import Any
 
-from daemon.plugins.base import CleanTake, Plugin, PluginError, parse_options
+from mocapfilter.daemon.plugins.base import CleanTake, Plugin, PluginError, parse_options
 
 __all__ = ["ENTRY_POINT_GROUP", "CleanTake", "Plugin", "PluginError", "available_plugins",
            "load_plugin", "parse_options"]
 
 ENTRY_POINT_GROUP = "mocapfilter.plugins"
 BUILTINS = {
-    "print": "daemon.plugins.printer:PrintPlugin",
-    "jsonl": "daemon.plugins.jsonl:JsonlPlugin",
-    "csv": "daemon.plugins.csvfile:CsvPlugin",
-    "amc": "daemon.plugins.amc:AmcPlugin",
-    "bvh": "daemon.plugins.bvh:BvhPlugin",
-    "osc": "daemon.plugins.osc:OscPlugin",
-    "plot": "daemon.plugins.plot:PlotPlugin",
+    "print": "mocapfilter.daemon.plugins.printer:PrintPlugin",
+    "jsonl": "mocapfilter.daemon.plugins.jsonl:JsonlPlugin",
+    "csv": "mocapfilter.daemon.plugins.csvfile:CsvPlugin",
+    "amc": "mocapfilter.daemon.plugins.amc:AmcPlugin",
+    "bvh": "mocapfilter.daemon.plugins.bvh:BvhPlugin",
+    "osc": "mocapfilter.daemon.plugins.osc:OscPlugin",
+    "plot": "mocapfilter.daemon.plugins.plot:PlotPlugin",
 }
 
 log = logging.getLogger(__name__)

@@ -13,13 +13,13 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from daemon.plugins.base import PluginError, TakePlugin, float_option
-from models.cleanfile import set_amc_elbows
-from skeleton.amc import read_amc, write_amc
-from skeleton.angles import ELBOW_BONE, SIDES
-from skeleton.asf import read_asf
-from skeleton.cmu import cmu_fps
-from skeleton.sources import find_asf
+from mocapfilter.daemon.plugins.base import PluginError, TakePlugin, float_option
+from mocapfilter.models.cleanfile import set_amc_elbows
+from mocapfilter.skeleton.amc import read_amc, write_amc
+from mocapfilter.skeleton.angles import ELBOW_BONE, SIDES
+from mocapfilter.skeleton.asf import read_asf
+from mocapfilter.skeleton.cmu import cmu_fps
+from mocapfilter.skeleton.sources import find_asf
 
 log = logging.getLogger(__name__)
 

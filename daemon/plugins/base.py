@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from daemon.protocol import TOPIC_CLEAN
+from mocapfilter.daemon.protocol import TOPIC_CLEAN
 
 log = logging.getLogger(__name__)
 
@@ -141,8 +141,8 @@ class CleanTake:
         frame), resampled back as ``mocapfilter clean`` does; NaN where no cleaned frame covers it,
         so a writer keeps the source's own value there.
         """
-        from models.cleanfile import back_to_rate
-        from skeleton.resample import PIPELINE_FPS, resampled_times
+        from mocapfilter.models.cleanfile import back_to_rate
+        from mocapfilter.skeleton.resample import PIPELINE_FPS, resampled_times
 
         grid = len(resampled_times(n, fps, PIPELINE_FPS))
         return back_to_rate(self.cleaned(grid), fps, n)

@@ -3,7 +3,7 @@
 Options: ``source`` (the BVH the daemon replays, required), ``fps`` (override of its Frame Time),
 ``path`` (output, default ``SOURCE_clean.bvh``). Seq ``k`` is grid frame ``k`` of the source at
 30 fps, resampled back to the source rate as ``mocapfilter clean`` does; only the elbow joints'
-rotation channels change (:func:`skeleton.elbow_edit.set_elbow` keeps twist and plane), and frames
+rotation channels change (:func:`mocapfilter.skeleton.elbow_edit.set_elbow` keeps twist and plane), and frames
 no cleaned frame reached keep their values exactly.
 """
 
@@ -15,11 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from daemon.plugins.base import PluginError, TakePlugin, float_option
-from models.cleanfile import set_bvh_elbows
-from skeleton.angles import SIDES
-from skeleton.bvh import Bvh, find_arm, read_bvh, write_bvh
-from skeleton.elbow_edit import set_elbow
+from mocapfilter.daemon.plugins.base import PluginError, TakePlugin, float_option
+from mocapfilter.models.cleanfile import set_bvh_elbows
+from mocapfilter.skeleton.angles import SIDES
+from mocapfilter.skeleton.bvh import Bvh, find_arm, read_bvh, write_bvh
+from mocapfilter.skeleton.elbow_edit import set_elbow
 
 log = logging.getLogger(__name__)
 

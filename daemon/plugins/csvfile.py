@@ -1,7 +1,7 @@
 """``csv``: the cleaned stream as an angle-stream CSV (``frame,time,left,right``), flushed per frame.
 
 The file is exactly the project's format (``frame`` = seq, ``time`` = capture time), so it reads back
-with :func:`skeleton.anglestream.read_angle_csv` and feeds every other command. Options: ``path``
+with :func:`mocapfilter.skeleton.anglestream.read_angle_csv` and feeds every other command. Options: ``path``
 (default ``angles_clean.csv``), ``raw`` (a second angle-stream CSV of the raw values on the same
 grid; empty = missing). A frame whose seq or time does not increase (a restarted daemon) is skipped
 and counted in ``skipped``: the format needs both to increase.
@@ -15,9 +15,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from daemon.plugins.base import Plugin
-from daemon.protocol import TOPIC_CLEAN
-from skeleton.anglestream import COLUMNS, AngleStream, format_angle_csv
+from mocapfilter.daemon.plugins.base import Plugin
+from mocapfilter.daemon.protocol import TOPIC_CLEAN
+from mocapfilter.skeleton.anglestream import COLUMNS, AngleStream, format_angle_csv
 
 
 def _row(frame: int, time: float, left: Any, right: Any) -> str:

@@ -1,7 +1,7 @@
 """``jsonl``: every message as one JSON object per line, flushed per message (a kill loses nothing).
 
 Each line is the message's payload with its ``"topic"`` added, the format of
-:mod:`replay.capture`, so a file of ``angles.raw`` lines replays with ``mocapfilter replay``.
+:mod:`mocapfilter.replay.capture`, so a file of ``angles.raw`` lines replays with ``mocapfilter replay``.
 Options: ``path`` (default ``mocapfilter.jsonl``; appended to), ``topics`` (comma-separated topic
 prefixes, default all four).
 """
@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from daemon.plugins.base import Plugin, topics_option
-from daemon.protocol import TOPICS
-from replay.capture import CaptureWriter
+from mocapfilter.daemon.plugins.base import Plugin, topics_option
+from mocapfilter.daemon.protocol import TOPICS
+from mocapfilter.replay.capture import CaptureWriter
 
 
 class JsonlPlugin(Plugin):

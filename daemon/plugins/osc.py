@@ -23,8 +23,8 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from daemon.plugins.base import Plugin, PluginError, int_option
-from daemon.protocol import SIDES, TOPIC_CLEAN
+from mocapfilter.daemon.plugins.base import Plugin, PluginError, int_option
+from mocapfilter.daemon.protocol import SIDES, TOPIC_CLEAN
 
 log = logging.getLogger(__name__)
 

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from daemon.plugins.base import TakePlugin, int_option
-from models.plot import Curve, plot_panels
+from mocapfilter.daemon.plugins.base import TakePlugin, int_option
+from mocapfilter.models.plot import Curve, plot_panels
 
 log = logging.getLogger(__name__)
 

@@ -13,8 +13,8 @@ import json
 import sys
 from typing import Any
 
-from daemon.plugins.base import Plugin, int_option
-from daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT
+from mocapfilter.daemon.plugins.base import Plugin, int_option
+from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT
 
 HEADER = f"{'seq':>8} {'time s':>9} {'left':>7} {'right':>7} {'raw L':>7} {'raw R':>7} {'fill':>4} " \
          f"{'lat ms':>7}"

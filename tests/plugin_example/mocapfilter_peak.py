@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from daemon.plugins import Plugin
+from mocapfilter.daemon.plugins import Plugin
 
 
 class PeakPlugin(Plugin):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from torch import nn
 
-from models.export import save_onnx
+from mocapfilter.models.training.export import save_onnx
 
 
 def sha256(path: Path) -> str:
@@ -22,7 +22,7 @@ def save_model(folder: str | Path, name: str, kind: str, gap: nn.Module, noise: 
 
     ``training`` holds the config, the data (subjects, takes, frames) and the loss history; it is
     what the model card is written from (:func:`write_card`). ``bridge`` and ``curve``: see
-    :class:`models.inference.CleaningModel` (stored as ONNX metadata; 0 and () = none).
+    :class:`mocapfilter.models.inference.CleaningModel` (stored as ONNX metadata; 0 and () = none).
     """
     folder = Path(folder)
     meta = {"mocapfilter.name": name, "mocapfilter.kind": kind, "mocapfilter.past": str(past)}

@@ -14,8 +14,16 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 from torch import nn
 
-from models.nets import CENTER, REL_SCALE, SCALE, MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
-from models.windows import NEUTRAL_ANGLE
+from mocapfilter.models.training.nets import (
+    CENTER,
+    REL_SCALE,
+    SCALE,
+    MaskedGapNet,
+    PaperGapNet,
+    PaperNoiseNet,
+    ResidualNoiseNet,
+)
+from mocapfilter.models.windows import NEUTRAL_ANGLE
 
 OPSET = 17
 # The exported graphs compute in float64: float32 has a spacing of 1.5e-5 deg above 128 deg, so

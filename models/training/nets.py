@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from models.windows import NEUTRAL_ANGLE
+from mocapfilter.models.windows import NEUTRAL_ANGLE
 
 CENTER = 40.0  # deg: input/output normalisation, (x - CENTER) / SCALE
 SCALE = 40.0
@@ -72,7 +72,8 @@ class MaskedGapNet(nn.Module):
     squashed to at most that (``bound * tanh(d / bound)``): a seen sample is smoothed, not moved.
 
     Two classical estimates replace the network where one is known to do better (weights fitted
-    in closed form at training time, :func:`models.train.fit_smoother` and ``fit_regression``):
+    in closed form at training time, :func:`~mocapfilter.models.training.train.fit_smoother` and
+    ``fit_regression``):
     ``smoother``: an arm known at every tap of the window is a fixed-lag linear smoother of its
     own window (the least-squares optimum for jitter; the network only loses against it there);
     ``regression``: an arm with no sample in reach at all (out of view for longer than the window

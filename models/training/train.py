@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.corruption import (
+from mocapfilter.models.corruption import (
     DEFAULT_JITTER_SIGMA,
     PAPER_FPS,
     Corruption,
@@ -31,11 +31,11 @@ from models.corruption import (
     paper_augmentations,
     source_start_prob,
 )
-from models.data import Take
-from models.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
-from models.progress import Progress
-from models.scg import scg
-from models.windows import (
+from mocapfilter.models.training.data import Take
+from mocapfilter.models.training.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
+from mocapfilter.models.training.progress import Progress
+from mocapfilter.models.training.scg import scg
+from mocapfilter.models.windows import (
     BRIDGE_BINS,
     GAP_LOOKAHEAD,
     LATENCY,
@@ -388,7 +388,7 @@ def fit_regression(takes: list[Take], cfg: TrainConfig, draws: int = 4) -> tuple
 
 
 def fit_bridge_curve(takes: list[Take], cfg: TrainConfig, draws: int = 12) -> tuple[float, ...]:
-    """The damping factors of the curved bridges (:func:`models.windows.bridge_gaps`), one per
+    """The damping factors of the curved bridges (:func:`mocapfilter.models.windows.bridge_gaps`), one per
     gap-length bin: the least-squares factor on the curve's offset from the line, on corruptions
     drawn as for the default model's training (its gaps, occlusions and speeds), both arms pooled.
 

@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
-from models.card import write_card
-from models.data import Take
-from models.evaluate import METHODS, evaluate, format_table, kinect_report, to_json
-from models.inference import MODELS_DIR, available_models, load_model
-from models.plot import Curve, plot_panels
-from models.trainrun import train_config
+from mocapfilter.models.inference import MODELS_DIR, available_models, load_model
+from mocapfilter.models.plot import Curve, plot_panels
+from mocapfilter.models.training.card import write_card
+from mocapfilter.models.training.data import Take
+from mocapfilter.models.training.evaluate import METHODS, evaluate, format_table, kinect_report, to_json
+from mocapfilter.models.training.trainrun import train_config
 
 FIGURE_TAKES = {"07_01", "35_01", "79_01", "49_18", "09_06"}  # one figure per protocol for these
 

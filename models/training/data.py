@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from skeleton.amc import read_amc
-from skeleton.angles import elbows_from_amc
-from skeleton.asf import read_asf
-from skeleton.cmu import cmu_fps
+from mocapfilter.skeleton.amc import read_amc
+from mocapfilter.skeleton.angles import elbows_from_amc
+from mocapfilter.skeleton.asf import read_asf
+from mocapfilter.skeleton.cmu import cmu_fps
 
 WALK_WORDS = ("walk",)  # CMU index descriptions that count as walking (the paper's training motion)
 

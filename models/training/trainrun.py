@@ -8,10 +8,10 @@ from pathlib import Path
 
 import torch
 
-from models.card import write_card
-from models.data import load_takes
-from models.package import save_model
-from models.train import TrainConfig, config_dict, train_default, train_paper
+from mocapfilter.models.training.card import write_card
+from mocapfilter.models.training.data import load_takes
+from mocapfilter.models.training.package import save_model
+from mocapfilter.models.training.train import TrainConfig, config_dict, train_default, train_paper
 
 QUICK = dict(paper_gap_epochs=20, paper_noise_iterations=20, default_epochs=2, default_draws=1,
              default_noise_epochs=1, max_frames_per_take=400)

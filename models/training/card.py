@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from models.package import sha256
-from models.windows import BRIDGE_BINS
+from mocapfilter.models.training.package import sha256
+from mocapfilter.models.windows import BRIDGE_BINS
 
 DESCRIPTIONS = {
     "paper": "The source paper's two networks (Lynch, 'Utilizing Neural Networks for the Correction "

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from models.metrics import abs_errors
+from mocapfilter.models.training.metrics import abs_errors
 
 NEUTRAL_POSE_DEG = 20.0  # elbow flexion of a relaxed, hanging arm: the value when nothing is known
 PIPELINE_FPS = 30.0

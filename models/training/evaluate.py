@@ -22,15 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-from models import baselines
-from models.corruption import PROTOCOLS, CorruptTake
-from models.data import Take, load_takes
-from models.inference import CleaningModel, load_model
-from models.metrics import range_of_motion, score, smoothness_ratio
-from models.package import save_model
-from models.progress import Progress
-from models.train import TrainConfig, config_dict, train_default, train_paper
-from models.trainrun import bridge_of
+from mocapfilter.models.corruption import PROTOCOLS, CorruptTake
+from mocapfilter.models.inference import CleaningModel, load_model
+from mocapfilter.models.training import baselines
+from mocapfilter.models.training.data import Take, load_takes
+from mocapfilter.models.training.metrics import range_of_motion, score, smoothness_ratio
+from mocapfilter.models.training.package import save_model
+from mocapfilter.models.training.progress import Progress
+from mocapfilter.models.training.train import TrainConfig, config_dict, train_default, train_paper
+from mocapfilter.models.training.trainrun import bridge_of
 
 ROWS = (  # (label, protocol, which takes)
     ("1 jitter", "jitter", "walking"),
@@ -210,8 +210,8 @@ def to_json(table: dict[str, dict[str, Cell]]) -> dict:
 def kinect_report(kinect_dir: str | Path, models: dict[str, CleaningModel],
                   plot_dir: Path | None = None) -> str:
     """Clean the real Kinect elbow curves: smoothness (vs the raw input) and range of motion kept."""
-    from models.plot import Curve, plot_panels
-    from skeleton.sources import native_stream, to_rate
+    from mocapfilter.models.plot import Curve, plot_panels
+    from mocapfilter.skeleton.sources import native_stream, to_rate
 
     lines = ["| file | method | smoothness vs raw | range of motion kept (L / R) |", "|---|---|---:|---:|"]
     for path in sorted(Path(kinect_dir).glob("*.csv")):

@@ -1,0 +1,67 @@
+"""What a source produces: one :class:`RawFrame` per captured frame and :class:`SourceEvent`s between
+them, and the JSON form of a raw frame (the ``angles.raw`` payload, which is also a line of a JSONL
+capture). They sit below the daemon and the replay sources so both depend on them, not on each other.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+SCHEMA_VERSION = 1  # the payload schema of every message and capture line
+TOPIC_RAW = "angles.raw"  # one per frame as soon as it arrives (NaN -> null)
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """One frame from a source: both raw elbow angles (NaN = missing) and their confidences."""
+
+    seq: int  # source sequence number (a jump means frames were dropped)
+    capture_time: float  # seconds, source clock
+    left: float
+    right: float
+    left_confidence: float = 1.0
+    right_confidence: float = 1.0
+
+    def __init__(self, seq: int, capture_time: float, left: float, right: float,
+                 left_confidence: float = 1.0, right_confidence: float = 1.0) -> None:
+        # What the generated frozen __init__ does, without its object.__setattr__ call per field:
+        # a source makes one or two of these per frame (1.2 us instead of 3.1 us each here), in a
+        # thread that shares the GIL with the daemon's loop. Still frozen, compared and hashed
+        # by its fields.
+        d = self.__dict__
+        d["seq"] = seq
+        d["capture_time"] = capture_time
+        d["left"] = left
+        d["right"] = right
+        d["left_confidence"] = left_confidence
+        d["right_confidence"] = right_confidence
+
+
+@dataclass(frozen=True)
+class SourceEvent:
+    """Something a source tells the daemon between frames (``source.lost``, ``source.reconnected``).
+
+    A source yields it from ``frames()`` in line with its frames; the daemon publishes it on the
+    event topic and keeps the source's state for the heartbeat.
+    """
+
+    name: str
+    detail: str = ""
+
+
+def json_number(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+
+def raw_payload(frame: RawFrame, publish_time: float | None = None) -> dict[str, Any]:
+    return {
+        "seq": frame.seq,
+        "capture_time": frame.capture_time,
+        "publish_time": publish_time if publish_time is not None else time.time(),
+        "left": {"angle": json_number(frame.left), "confidence": json_number(frame.left_confidence)},
+        "right": {"angle": json_number(frame.right), "confidence": json_number(frame.right_confidence)},
+    }
