@@ -9,6 +9,19 @@ from mocapfilter.skeleton.asf import AsfSkeleton
 
 SIDES = ("left", "right")
 ELBOW_BONE = {"left": "lradius", "right": "rradius"}  # CMU/ASF bone whose rx is the elbow
+# deg: what an elbow measurement can be. Outside it (a sensor glitch, 1e300, 1000 deg) a sample is
+# not data but a missing sample, counted, so one bad value never bends a cleaned curve.
+PLAUSIBLE_RANGE = (-30.0, 200.0)
+
+
+def drop_implausible(values: np.ndarray) -> tuple[np.ndarray, int]:
+    """``values`` with every sample outside PLAUSIBLE_RANGE (infinities included) made NaN, and
+    how many were; NaN stays NaN and is not counted (it already is a missing sample)."""
+    x = np.array(values, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isnan(x) & ~((x >= PLAUSIBLE_RANGE[0]) & (x <= PLAUSIBLE_RANGE[1]))
+    x[bad] = np.nan
+    return x, int(bad.sum())
 
 
 def flexion_from_positions(shoulder: np.ndarray, elbow: np.ndarray, wrist: np.ndarray) -> np.ndarray:

@@ -110,3 +110,15 @@ def test_flexion_from_positions_known_angles():
     np.testing.assert_allclose(got[:2], [0.0, 90.0], atol=1e-12)
     assert np.isnan(got[2])  # zero-length forearm: no angle, not a guess
     assert np.isnan(got[3])
+
+
+def test_implausible_angles_become_counted_missing_samples() -> None:
+    from mocapfilter.skeleton.angles import PLAUSIBLE_RANGE, drop_implausible
+
+    lo, hi = PLAUSIBLE_RANGE
+    x = np.array([10.0, np.nan, 1e300, -np.inf, np.inf, hi, lo, hi + 1e-9, lo - 1.0, 1000.0])
+    out, count = drop_implausible(x)
+    assert count == 6
+    assert np.array_equal(np.isnan(out), [False, True, True, True, True, False, False, True, True, True])
+    assert out[0] == 10.0 and out[5] == hi and out[6] == lo
+    assert x[2] == 1e300  # the input is not changed
