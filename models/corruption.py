@@ -5,12 +5,18 @@ curves get Gaussian jitter per frame and gaps (each non-gap frame starts one wit
 length an exponential draw with a cap), gaps are linearly interpolated, all at the source rate, and
 everything is then decimated to the pipeline's 30 fps (targets too). Pure numpy; every random draw
 comes from the ``np.random.Generator`` (or seed) the caller passes, so a seed reproduces a take.
+
+Real sensors are not one Gaussian, so the jitter may also have heavy tails (Student-t), outlier
+spikes, a slow wobble, and a level that changes within the take (:class:`Corruption`'s noise
+fields); every one of them is defined per frame or in seconds, so it means the same at any source
+rate once decimated.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -44,6 +50,14 @@ class Corruption:
     gap_max: int = 0  # cap on a gap's length (source frames); 0 = no gaps
     placement: Placement = None  # where gaps may start: None = anywhere
     region_fraction: float = 0.10  # half-width of a placement region, as a share of the swing period
+    # The jitter's shape beyond one Gaussian (all off by default):
+    tail_df: float = 0.0  # > 0: Student-t jitter with this many degrees of freedom (heavy tails),
+    # scaled so its robust std (1.4826 x MAD) is jitter_sigma, as a Gaussian's is
+    spike_prob: float = 0.0  # chance per frame of an outlier spike
+    spike_deg: float = 20.0  # a spike's size: uniform in [spike_deg / 2, spike_deg], either sign
+    wobble_deg: float = 0.0  # RMS (deg) of a slow wobble: three sinusoids in WOBBLE_HZ
+    change_s: float = 0.0  # > 0: the jitter level changes, in segments of mean length change_s (s)
+    change_ratio: float = 4.0  # a segment's level: jitter_sigma x a log-uniform factor in [1/r, r]
 
     def __post_init__(self) -> None:
         if self.jitter_sigma < 0 or self.gap_mean < 0 or self.gap_max < 0:
@@ -54,6 +68,10 @@ class Corruption:
             raise ValueError(f"placement must be None or one of {PLACEMENTS}, got {self.placement!r}")
         if self.region_fraction <= 0:
             raise ValueError(f"region_fraction must be positive, got {self.region_fraction}")
+        if not 0.0 <= self.spike_prob <= 1.0:
+            raise ValueError(f"spike_prob must be in [0, 1], got {self.spike_prob}")
+        if min(self.tail_df, self.spike_deg, self.wobble_deg, self.change_s) < 0 or self.change_ratio < 1:
+            raise ValueError(f"negative noise size, or change_ratio below 1, in {self}")
 
 
 @dataclass
@@ -225,6 +243,82 @@ def _jitter(clean: np.ndarray, sigma: float, gen: np.random.Generator) -> np.nda
     return clean + gen.normal(0.0, sigma, clean.shape) if sigma > 0 else clean.copy()
 
 
+WOBBLE_HZ = (0.2, 1.0)  # a wobble's frequencies: slower than jitter, as fast as slow arm motion
+
+
+def student_t_mad(df: float) -> float:
+    """The median of |T| for Student's t with ``df`` degrees of freedom (its 75 % quantile).
+
+    Found by bisection on the CDF, the density integrated on a fine grid (numpy only, no scipy;
+    deterministic), so Student-t jitter can be scaled to the same robust std as a Gaussian's.
+    """
+    if df <= 0:
+        raise ValueError(f"degrees of freedom must be positive, got {df}")
+    log_c = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+
+    def cdf_above_half(t: float) -> float:  # P(0 < T < t)
+        grid = np.linspace(0.0, t, 4001)
+        pdf = np.exp(log_c - (df + 1) / 2 * np.log1p(grid * grid / df))
+        return float(np.sum((pdf[1:] + pdf[:-1]) * np.diff(grid)) / 2)
+
+    lo, hi = 0.0, 10.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cdf_above_half(mid) < 0.25 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def _levels(n: int, fps: float, corruption: Corruption, gen: np.random.Generator) -> np.ndarray:
+    """Per-frame jitter level ``(n,)``: jitter_sigma, or piecewise constant when it changes."""
+    sigma = corruption.jitter_sigma
+    if corruption.change_s <= 0 or n == 0:
+        return np.full(n, sigma)
+    out = np.empty(n)
+    start, span = 0, math.log(corruption.change_ratio)
+    while start < n:
+        length = max(1, int(round(gen.exponential(corruption.change_s) * fps)))
+        out[start:start + length] = sigma * math.exp(gen.uniform(-span, span))
+        start += length
+    return out
+
+
+def jitter_noise(n: int, fps: float, corruption: Corruption, gen: np.random.Generator) -> np.ndarray:
+    """The additive noise ``(n,)`` of one elbow at ``fps``: Gaussian or Student-t jitter at its
+    (possibly changing) level, plus spikes and a slow wobble, as ``corruption`` asks."""
+    levels = _levels(n, fps, corruption, gen)
+    if corruption.tail_df > 0:
+        base = gen.standard_t(corruption.tail_df, n) / (student_t_mad(corruption.tail_df) * 1.4826)
+    else:
+        base = gen.standard_normal(n)
+    noise = levels * base
+    if corruption.spike_prob > 0:
+        hit = gen.random(n) < corruption.spike_prob
+        size = gen.uniform(corruption.spike_deg / 2, corruption.spike_deg, n)
+        noise += np.where(hit, size * gen.choice((-1.0, 1.0), n), 0.0)
+    if corruption.wobble_deg > 0:
+        t = np.arange(n) / fps
+        freq = gen.uniform(*WOBBLE_HZ, 3)
+        phase = gen.uniform(0.0, 2 * math.pi, 3)
+        wave = np.sin(2 * math.pi * freq[:, None] * t + phase[:, None]).sum(0)
+        noise += corruption.wobble_deg * wave / math.sqrt(1.5)  # three unit sines: RMS sqrt(3/2)
+    return noise
+
+
+def _plain_gaussian(corruption: Corruption) -> bool:
+    return not (corruption.tail_df or corruption.spike_prob or corruption.wobble_deg
+                or corruption.change_s)
+
+
+def noisy(clean: np.ndarray, src_fps: float, corruption: Corruption,
+          gen: np.random.Generator) -> np.ndarray:
+    """``clean`` ``(n, 2)`` plus each elbow's own jitter (the draws of plain Gaussian jitter are
+    the same as before the other noise kinds existed, so old seeds give old takes)."""
+    if _plain_gaussian(corruption):
+        return _jitter(clean, corruption.jitter_sigma, gen)
+    return clean + np.stack([jitter_noise(len(clean), src_fps, corruption, gen)
+                             for _ in range(clean.shape[1])], axis=1)
+
+
 def corrupt(clean: np.ndarray, src_fps: float, corruption: Corruption,
             rng: RngLike = None) -> CorruptTake:
     """Corrupt a clean ``(n, 2)`` curve at ``src_fps``: jitter, gaps, interpolation, then 30 fps.
@@ -233,7 +327,7 @@ def corrupt(clean: np.ndarray, src_fps: float, corruption: Corruption,
     """
     x = _check_clean(clean)
     gen = _rng(rng)
-    jittered = _jitter(x, corruption.jitter_sigma, gen)
+    jittered = noisy(x, src_fps, corruption, gen)
     gaps = np.zeros(x.shape, dtype=bool)
     for c in range(2):
         allowed = None
@@ -272,18 +366,29 @@ def paper_augmentations(base_sigma: float = DEFAULT_JITTER_SIGMA,
     return out
 
 
-# Benchmark protocols: (clean (n, 2), src_fps, rng, sigma) -> CorruptTake.
+# Benchmark protocols: (clean (n, 2), src_fps, rng, sigma, noise) -> CorruptTake. ``noise``, when
+# given, is the jitter recipe (its noise fields and jitter_sigma; its gap fields are ignored) in
+# place of plain Gaussian jitter of ``sigma``.
 Protocol = Callable[..., CorruptTake]
 
 
+def _noise(sigma: float, noise: Corruption | None) -> Corruption:
+    """The jitter recipe of a protocol, without gaps."""
+    if noise is None:
+        return Corruption(jitter_sigma=sigma)
+    return replace(noise, gap_start_prob=0.10, gap_mean=0.0, gap_max=0, placement=None)
+
+
 def protocol_jitter(clean: np.ndarray, src_fps: float, rng: RngLike = None,
-                    sigma: float = DEFAULT_JITTER_SIGMA) -> CorruptTake:
+                    sigma: float = DEFAULT_JITTER_SIGMA, noise: Corruption | None = None
+                    ) -> CorruptTake:
     """Protocol 1: jitter only, no gaps (what the jitter network alone must clean)."""
-    return corrupt(clean, src_fps, Corruption(jitter_sigma=sigma), rng)
+    return corrupt(clean, src_fps, _noise(sigma, noise), rng)
 
 
 def protocol_paper_gaps(clean: np.ndarray, src_fps: float, rng: RngLike = None,
-                        sigma: float = DEFAULT_JITTER_SIGMA) -> CorruptTake:
+                        sigma: float = DEFAULT_JITTER_SIGMA, noise: Corruption | None = None
+                        ) -> CorruptTake:
     """Protocol 2: the paper's gaps anywhere (max 100, mean 100/3 frames at 120 fps) plus jitter.
 
     Lengths and the start chance are rescaled to ``src_fps`` so that, in seconds, a 60-fps take is
@@ -291,8 +396,8 @@ def protocol_paper_gaps(clean: np.ndarray, src_fps: float, rng: RngLike = None,
     """
     scale = src_fps / PAPER_FPS
     gap_max = int(round(100 * scale))
-    corruption = Corruption(jitter_sigma=sigma, gap_start_prob=source_start_prob(0.10, src_fps),
-                            gap_mean=100.0 / 3.0 * scale, gap_max=gap_max)
+    corruption = replace(_noise(sigma, noise), gap_start_prob=source_start_prob(0.10, src_fps),
+                         gap_mean=100.0 / 3.0 * scale, gap_max=gap_max)
     return corrupt(clean, src_fps, corruption, rng)
 
 
@@ -300,7 +405,8 @@ OCCLUSION_FRAMES_30 = (15, 36)  # 0.5-1.2 s at 30 fps, inclusive
 
 
 def protocol_occlusion(clean: np.ndarray, src_fps: float, rng: RngLike = None,
-                       sigma: float = DEFAULT_JITTER_SIGMA) -> CorruptTake:
+                       sigma: float = DEFAULT_JITTER_SIGMA, noise: Corruption | None = None
+                       ) -> CorruptTake:
     """Protocol 3: one random arm hidden for one 0.5-1.2 s stretch (as behind the body); jitter on both.
 
     The stretch is drawn in 30-fps frames and mapped to source frames, so at integer rate ratios the
@@ -309,7 +415,7 @@ def protocol_occlusion(clean: np.ndarray, src_fps: float, rng: RngLike = None,
     """
     x = _check_clean(clean)
     gen = _rng(rng)
-    jittered = _jitter(x, sigma, gen)
+    jittered = noisy(x, src_fps, _noise(sigma, noise), gen)
     n30 = len(resampled_times(len(x), src_fps))
     arm = int(gen.integers(2))
     k = int(gen.integers(OCCLUSION_FRAMES_30[0], OCCLUSION_FRAMES_30[1] + 1))
@@ -325,11 +431,12 @@ def protocol_occlusion(clean: np.ndarray, src_fps: float, rng: RngLike = None,
 
 
 def protocol_arm_missing(clean: np.ndarray, src_fps: float, rng: RngLike = None,
-                         sigma: float = DEFAULT_JITTER_SIGMA) -> CorruptTake:
+                         sigma: float = DEFAULT_JITTER_SIGMA, noise: Corruption | None = None
+                         ) -> CorruptTake:
     """Protocol 4: one random arm never seen (out of frame for the whole take); jitter on the other."""
     x = _check_clean(clean)
     gen = _rng(rng)
-    jittered = _jitter(x, sigma, gen)
+    jittered = noisy(x, src_fps, _noise(sigma, noise), gen)
     gaps = np.zeros(x.shape, dtype=bool)
     gaps[:, int(gen.integers(2))] = True
     return _assemble(x, jittered, gaps, src_fps)

@@ -315,3 +315,67 @@ def test_on_the_real_walk_07_01(cmu):
     for name, protocol in PROTOCOLS.items():
         take = protocol(clean, fps, 0)
         assert take.raw.shape == (n30, 2), name
+
+
+def _robust_std(x: np.ndarray) -> float:
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def test_student_t_jitter_has_the_robust_std_of_sigma_and_heavy_tails():
+    from mocapfilter.models.corruption import jitter_noise
+
+    gen = np.random.default_rng(0)
+    noise = jitter_noise(200_000, 120.0, Corruption(jitter_sigma=2.0, tail_df=3.0), gen)
+    assert abs(_robust_std(noise) - 2.0) < 0.03
+    gauss = np.random.default_rng(1).normal(0, 2.0, 200_000)
+    assert np.mean(np.abs(noise) > 8.0) > 10 * np.mean(np.abs(gauss) > 8.0)  # 4 robust std
+
+
+def test_spikes_hit_their_share_of_frames_with_their_size():
+    from mocapfilter.models.corruption import jitter_noise
+
+    corruption = Corruption(jitter_sigma=0.5, spike_prob=0.02, spike_deg=30.0)
+    noise = jitter_noise(100_000, 30.0, corruption, np.random.default_rng(2))
+    big = np.abs(noise) > 10.0
+    assert 0.018 < big.mean() < 0.022
+    assert np.abs(noise[big]).min() > 13.0 and np.abs(noise[big]).max() < 32.5
+
+
+def test_wobble_is_slow_and_has_its_rms_at_any_rate():
+    from mocapfilter.models.corruption import jitter_noise
+
+    for fps in (30.0, 120.0):
+        rms = []
+        for seed in range(40):
+            w = jitter_noise(int(60 * fps), fps, Corruption(jitter_sigma=0.0, wobble_deg=2.0),
+                             np.random.default_rng(seed))
+            rms.append(np.sqrt(np.mean(w ** 2)))
+            assert np.abs(np.diff(w)).max() < 2.0 * 2.0 * 2 * np.pi * 1.0 / fps * 1.3  # <= 1 Hz
+        assert abs(np.mean(rms) - 2.0) < 0.2
+
+
+def test_a_changing_level_changes_within_the_take_and_is_reproducible():
+    from mocapfilter.models.corruption import jitter_noise
+
+    corruption = Corruption(jitter_sigma=1.0, change_s=2.0, change_ratio=4.0)
+    a = jitter_noise(30 * 60, 30.0, corruption, np.random.default_rng(3))
+    b = jitter_noise(30 * 60, 30.0, corruption, np.random.default_rng(3))
+    assert np.array_equal(a, b)
+    levels = [_robust_std(a[s:s + 30]) for s in range(0, len(a), 30)]  # one per second
+    assert max(levels) > 3 * min(levels)
+
+
+def test_noise_kinds_are_validated():
+    for bad in (dict(spike_prob=1.5), dict(tail_df=-1.0), dict(wobble_deg=-0.1), dict(change_ratio=0.5)):
+        with pytest.raises(ValueError):
+            Corruption(**bad)
+
+
+def test_protocols_take_a_noise_recipe_and_keep_their_own_gaps():
+    clean = two_arms(12_000)
+    noise = Corruption(jitter_sigma=3.0, tail_df=4.0, spike_prob=0.01, gap_max=100, gap_mean=30)
+    plain = protocol_jitter(clean, 120, 5, noise=noise)
+    assert not plain.missing.any()  # the recipe's gap fields are not used
+    assert abs(_robust_std((plain.raw - plain.clean)[:, 0]) - 3.0) < 0.25
+    gaps = protocol_paper_gaps(clean, 120, 5, noise=noise)
+    assert 0.6 < gaps.missing.mean() < 0.9
