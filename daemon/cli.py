@@ -18,6 +18,7 @@ import numpy as np
 from mocapfilter.daemon.config import ConfigError, load_config
 from mocapfilter.daemon.plugins.base import PluginError
 from mocapfilter.models.inference import ModelError
+from mocapfilter.skeleton.angles import SIDES
 from mocapfilter.skeleton.anglestream import AngleStream, format_angle_csv
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.sources import KINDS, native_stream, to_rate
@@ -25,25 +26,71 @@ from mocapfilter.skeleton.sources import KINDS, native_stream, to_rate
 log = logging.getLogger("mocapfilter")
 
 SAMPLE = Path(__file__).resolve().parents[1] / "skeleton" / "data" / "sample_walk.bvh"
+ARMS_METAVAR = "L_UPPER,L_FORE,L_HAND:R_UPPER,R_FORE,R_HAND"
+ARMS_HELP = ("a BVH's arm joints (shoulder, elbow, wrist per side), where their names are not "
+             "among the known ones")
 
 
-def _summary(stream: AngleStream, source: str) -> str:
-    """A short table for the terminal: what came in, what is missing, the range of motion."""
+def _stats(values: np.ndarray) -> str:
+    ok = values[np.isfinite(values)]
+    return (f"{ok.min():7.1f} {ok.max():7.1f} {ok.mean():7.1f}" if len(ok)
+            else f"{'-':>7} {'-':>7} {'-':>7}")
+
+
+def _summary(stream: AngleStream, source: str, rejected: dict[str, int]) -> str:
+    """A short table for the terminal: what came in, what is missing (samples outside the plausible
+    range included, and counted apart), the range of motion."""
     lines = [f"{source}: {len(stream)} frames at {stream.fps:g} fps "
              f"({len(stream) / stream.fps if stream.fps else 0:.1f} s)",
-             f"{'elbow':<6} {'missing':>8} {'min':>7} {'max':>7} {'mean':>7}  (degrees)"]
-    for side in ("left", "right"):
+             f"{'elbow':<6} {'missing':>8} {'rejected':>8} {'min':>7} {'max':>7} {'mean':>7}  "
+             "(degrees; rejected: outside the plausible range, now missing)"]
+    for side in SIDES:
         values = getattr(stream, side)
-        ok = values[~np.isnan(values)]
-        stats = (f"{ok.min():7.1f} {ok.max():7.1f} {ok.mean():7.1f}" if len(ok)
-                 else f"{'-':>7} {'-':>7} {'-':>7}")
-        lines.append(f"{side:<6} {len(values) - len(ok):>8} {stats}")
+        lines.append(f"{side:<6} {int(np.isnan(values).sum()):>8} {rejected[side]:>8} "
+                     f"{_stats(values)}")
     return "\n".join(lines)
 
 
+def _clean_summary(report) -> str:
+    """What ``clean`` did to one file, per arm: samples missing in the input (rejected ones
+    included), rejected as implausible, filled by the cleaner, still missing in the output."""
+    stream = report.cleaned
+    lines = [f"{report.source.name} -> {report.output} (model {report.model}): {len(stream)} "
+             f"frames at {stream.fps:g} fps ({len(stream) / stream.fps if stream.fps else 0:.1f} s)",
+             f"{'elbow':<6} {'missing':>8} {'rejected':>8} {'filled':>8} {'unfilled':>8} "
+             f"{'min':>7} {'max':>7} {'mean':>7}  (degrees, after cleaning)"]
+    for side in SIDES:
+        lines.append(f"{side:<6} {report.missing[side]:>8} {report.rejected[side]:>8} "
+                     f"{report.filled[side]:>8} {report.still_missing[side]:>8} "
+                     f"{_stats(getattr(stream, side))}")
+    return "\n".join(lines)
+
+
+def _arms(text: str | None) -> dict[str, tuple[str, str, str] | None] | None:
+    """``--arms L_UPPER,L_FORE,L_HAND:R_UPPER,R_FORE,R_HAND`` (a side left empty: no arm)."""
+    if text is None:
+        return None
+    sides = text.split(":")
+    arms: dict[str, tuple[str, str, str] | None] = {}
+    for side, names in zip(SIDES, sides, strict=False):
+        joints = tuple(n.strip() for n in names.split(",")) if names.strip() else None
+        if len(sides) != 2 or (joints is not None and (len(joints) != 3 or not all(joints))):
+            raise argparse.ArgumentTypeError(
+                f"expected LEFT_UPPER,LEFT_FORE,LEFT_HAND:RIGHT_UPPER,RIGHT_FORE,RIGHT_HAND (three "
+                f"joint names per side, one side may be empty), got {text!r}")
+        arms[side] = joints  # type: ignore[assignment]
+    return arms
+
+
 def cmd_angles(args: argparse.Namespace, config: dict) -> int:
+    from mocapfilter.skeleton.angles import drop_implausible
+
     source = Path(args.input) if args.input else SAMPLE
-    stream = native_stream(source, asf=args.asf, fps=args.fps, kind=args.kind)
+    stream = native_stream(source, asf=args.asf, fps=args.fps, kind=args.kind, arms=args.arms)
+    rejected = {}
+    for side in SIDES:
+        values, rejected[side] = drop_implausible(getattr(stream, side))
+        setattr(stream, side, values)
     if not args.source_rate:
         stream = to_rate(stream, config["stream"]["fps"])
     text = format_angle_csv(stream)
@@ -52,18 +99,18 @@ def cmd_angles(args: argparse.Namespace, config: dict) -> int:
     else:
         Path(args.output).write_text(text, encoding="utf-8")
         print(f"wrote {args.output}", file=sys.stderr)
-    print(_summary(stream, source.name), file=sys.stderr)
+    print(_summary(stream, source.name, rejected), file=sys.stderr)
     return 0
 
 
 def cmd_clean(args: argparse.Namespace, config: dict) -> int:
-    from mocapfilter.models.cleanfile import clean_file
+    from mocapfilter.models.cleanfile import CLEAN_MODEL, clean_file
     from mocapfilter.models.inference import load_model
 
-    model = load_model(args.model)
-    cleaned = clean_file(model, args.input, args.output, asf=args.asf, fps=args.fps, kind=args.kind)
-    print(f"wrote {args.output} (model {model.name})", file=sys.stderr)
-    print(_summary(cleaned, f"{Path(args.input).name} cleaned"), file=sys.stderr)
+    model = load_model(config["filter"]["model"] if args.live else args.model or CLEAN_MODEL)
+    report = clean_file(model, args.input, args.output, asf=args.asf, fps=args.fps,
+                        kind=args.kind, arms=args.arms)
+    print(_clean_summary(report), file=sys.stderr)
     return 0
 
 
@@ -209,25 +256,32 @@ def build_parser() -> argparse.ArgumentParser:
     angles.add_argument("input", nargs="?", help="AMC, BVH, Kinect v2 CSV or angle-stream CSV")
     angles.add_argument("-o", "--output", default="-", help="output CSV (default: stdout)")
     angles.add_argument("--asf", help="skeleton of an AMC file (default: the one .asf beside it)")
-    angles.add_argument("--fps", type=float, help="source frame rate (AMC has none; default: the "
-                        "CMU index.csv if found)")
+    angles.add_argument("--fps", type=float, help="source frame rate, 1-1000 (AMC has none; "
+                        "default: the CMU index.csv if found)")
     angles.add_argument("--kind", choices=KINDS, help="input format (default: from the file)")
+    angles.add_argument("--arms", type=_arms, metavar=ARMS_METAVAR, help=ARMS_HELP)
     angles.add_argument("--source-rate", action="store_true",
                         help="keep the source frame rate instead of resampling to [stream].fps")
     angles.set_defaults(func=cmd_angles)
 
     clean = sub.add_parser(
         "clean", help="clean the elbows of an angle-stream CSV, AMC or BVH file",
-        description="Fill gaps and remove jitter from both elbow angles. Writes the same format: an "
-                    "angle-stream CSV at 30 fps, or a copy of the AMC/BVH where only the elbow "
-                    "channels changed.")
+        description="Fill gaps and remove jitter from both elbow angles. Writes the same format at "
+                    "the input's own frames: an angle-stream CSV with the same rows, frame numbers "
+                    "and times (and left_filled/right_filled columns), or a copy of the AMC/BVH in "
+                    "which only the text of the elbow values changed.")
     clean.add_argument("input", help="angle-stream CSV, Kinect v2 CSV, AMC or BVH")
     clean.add_argument("-o", "--output", required=True, help="output file (same format as input)")
-    clean.add_argument("--model", default="default",
-                       help="shipped model name (default, paper) or a model folder")
+    which = clean.add_mutually_exclusive_group()
+    which.add_argument("--model", help="shipped model name (default, paper) or a model folder "
+                       "(default: the one `clean` ships with)")
+    which.add_argument("--live", action="store_true",
+                       help="the daemon's live model ([filter].model): what the daemon would have "
+                            "published for this take")
     clean.add_argument("--asf", help="skeleton of an AMC file (default: the one .asf beside it)")
-    clean.add_argument("--fps", type=float, help="source frame rate (AMC has none)")
+    clean.add_argument("--fps", type=float, help="source frame rate (AMC has none; 1-1000)")
     clean.add_argument("--kind", choices=KINDS, help="input format (default: from the file)")
+    clean.add_argument("--arms", type=_arms, metavar=ARMS_METAVAR, help=ARMS_HELP)
     clean.set_defaults(func=cmd_clean)
 
     train = sub.add_parser(

@@ -1,60 +1,174 @@
 """Batch cleaning of recorded files: angle-stream CSV, AMC (+ASF) and BVH, written back in kind.
 
-The networks run at 30 fps: a file at another rate is resampled to 30 fps (skeleton.resample, the one
-place rates change), cleaned, and the cleaned curve is resampled back to the file's rate. AMC and BVH
-keep every channel except the elbows exactly; only the elbow flexion changes.
+The output has the input's own frames: the same rows, frame numbers and times, at the source rate.
+The networks run at 30 fps, so a stream at ``fps`` is cleaned as ``k = round(fps / 30)``
+interleaved phases (120 fps: frames 0, 4, 8, ..., then 1, 5, 9, ...), each a stream of about
+30 fps: a phase at exactly 30 fps is cleaned as it is (a 30-fps file: the daemon's values, bit for
+bit); a phase at any other rate goes to the 30-fps grid (skeleton.resample), is cleaned there, and
+only the correction (cleaned - raw on the grid) is read back at its frames and added to their
+values. So every frame is cleaned by a network that saw it, nothing is held at the end, and an
+input the model leaves alone comes out exactly as it went in. bench/native_rates.py measures this
+against reading back the 30-fps curve (before) and adding the 30-fps correction alone (k = 1),
+which keeps a clean take closer but leaves jitter between the grid frames (on real takes with
+jitter added it is worse than not cleaning).
+
+Values outside skeleton.angles.PLAUSIBLE_RANGE are rejected (missing samples, counted). A value
+the cleaner filled in where the input had none is marked as filled; where the model returns NaN
+(nothing can be estimated) the output stays missing (CSV) or keeps the file's value (AMC, BVH).
+AMC and BVH copies differ from the input only in the text of the elbow values
+(skeleton.textedit): every other byte is as it was read.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from mocapfilter.models.inference import CleaningModel
+from mocapfilter.models.streaming import StreamingCleaner
+from mocapfilter.skeleton.angles import SIDES, drop_implausible
 from mocapfilter.skeleton.anglestream import AngleStream, write_angle_csv
-from mocapfilter.skeleton.resample import PIPELINE_FPS, resample
-from mocapfilter.skeleton.sources import detect_kind, find_asf, native_stream, to_rate
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.resample import PIPELINE_FPS, at_positions, resample
+from mocapfilter.skeleton.sources import Arms, detect_kind, find_asf, native_stream
+
+# The model `mocapfilter clean` runs unless --model or --live names another. It becomes the
+# whole-take offline model ("offline") once that ships: change it here, and nowhere else.
+CLEAN_MODEL = "default"
+_BLOCK = 4096  # frames per streaming-cleaner block: the gap stage's windows stay in the cache
+OUTPUT_SUFFIXES = {"angles": (".csv", ".txt"), "kinect": (".csv", ".txt"), "amc": (".amc",),
+                   "bvh": (".bvh",)}
 
 
-def clean_stream(model: CleaningModel, stream: AngleStream) -> AngleStream:
-    """The cleaned stream on the 30-fps grid."""
-    grid = to_rate(stream, PIPELINE_FPS)
-    raw = np.stack([grid.left, grid.right], axis=1)
-    cleaned = model.clean(raw).astype(float) if len(raw) else np.zeros((0, 2))
-    out = AngleStream(grid.frame, grid.time, cleaned[:, 0], cleaned[:, 1], PIPELINE_FPS)
+@dataclass
+class CleanReport:
+    """What one ``clean`` did, per arm: samples rejected as implausible, missing in the input
+    (rejected ones included), filled by the cleaner, and still missing in the output."""
+
+    source: Path
+    output: Path
+    model: str
+    cleaned: AngleStream  # the output values at the source's frames (NaN: none)
+    rejected: dict[str, int] = field(default_factory=dict)
+    missing: dict[str, int] = field(default_factory=dict)
+    filled: dict[str, int] = field(default_factory=dict)
+    still_missing: dict[str, int] = field(default_factory=dict)
+
+
+def clean30(model: CleaningModel, raw: np.ndarray) -> np.ndarray:
+    """Cleaned ``(n, 2)`` for a 30-fps ``(n, 2)`` stream (NaN = missing).
+
+    A live model (CleaningModel) runs as the streaming cleaner, a block of frames at a time: the
+    values of ``model.clean`` bit for bit (the live == batch property), in memory that does not
+    grow with the take. Any other model is called as ``model.clean(raw)`` on the whole take.
+    """
+    raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+    if not isinstance(model, CleaningModel):
+        return np.asarray(model.clean(raw), dtype=np.float64).reshape(-1, 2)
+    cleaner = StreamingCleaner(model)
+    out = np.empty_like(raw)
+    for a in range(0, len(raw), _BLOCK):
+        first, block = cleaner.push_block(raw[a:a + _BLOCK])
+        out[first:first + len(block)] = block
+    first, block = cleaner.flush_block()
+    out[first:first + len(block)] = block
     return out
 
 
+def phases(fps: float) -> int:
+    """How many interleaved phases of about 30 fps a stream at ``fps`` is cleaned as (1 below 45)."""
+    return max(1, int(fps / PIPELINE_FPS + 0.5))
+
+
+def clean_native(model: CleaningModel, values: np.ndarray, fps: float, k: int | None = None
+                 ) -> np.ndarray:
+    """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps`` (see the module
+    docstring); ``k`` phases (default: :func:`phases`; bench/native_rates.py compares others)."""
+    values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
+    out = np.empty_like(values)
+    k = k or phases(fps)
+    rate = fps / k
+    for p in range(k):
+        phase = values[p::k]
+        if rate == PIPELINE_FPS:
+            out[p::k] = clean30(model, phase)
+            continue
+        grid = resample(phase, rate, PIPELINE_FPS)
+        cleaned = clean30(model, grid)
+        where = np.arange(len(phase)) * (PIPELINE_FPS / rate)
+        residual = phase - at_positions(grid, where)  # 0 on a grid frame; NaN: nothing to add
+        base = at_positions(cleaned, where)
+        out[p::k] = np.where(np.isfinite(residual), base + residual, base)
+    return out
+
+
+def clean_stream(model: CleaningModel, stream: AngleStream) -> tuple[AngleStream, dict[str, int]]:
+    """The cleaned stream at ``stream``'s own rows, with filled flags; and the implausible samples
+    rejected per arm. Dropped frames (frame-number jumps) are missing samples to the cleaner;
+    where the model returns NaN (nothing can be estimated) the input's value stays, or none."""
+    n = len(stream)
+    values = np.empty((n, 2))
+    rejected = {}
+    for k, side in enumerate(SIDES):
+        values[:, k], rejected[side] = drop_implausible(getattr(stream, side))
+    if n == 0:
+        cleaned = values.copy()
+    else:
+        index = stream.frame - stream.frame[0]
+        grid = np.full((int(index[-1]) + 1, 2), np.nan)
+        grid[index] = values
+        cleaned = clean_native(model, grid, stream.fps)[index]
+        cleaned = np.where(np.isnan(cleaned), values, cleaned)  # nothing estimated: the input
+    filled = np.isnan(values) & np.isfinite(cleaned)
+    out = AngleStream(stream.frame, stream.time, cleaned[:, 0], cleaned[:, 1], stream.fps,
+                      left_filled=filled[:, 0], right_filled=filled[:, 1])
+    return out, rejected
+
+
+def check_output(source: Path, output: Path, kind: str) -> None:
+    """The output must be of the input's format: ``clean x.csv -o y.bvh`` is an error."""
+    if output.suffix.lower() not in OUTPUT_SUFFIXES[kind]:
+        raise MocapFormatError(output, None, f"the output of {source.name} ({kind}) must end in "
+                               f"{' or '.join(OUTPUT_SUFFIXES[kind])}: clean writes the input's "
+                               "format")
+
+
+def clean_file(model: CleaningModel, source: str | Path, output: str | Path,
+               asf: str | Path | None = None, fps: float | None = None,
+               kind: str | None = None, arms: Arms | None = None) -> CleanReport:
+    """Clean ``source`` into ``output`` (same format); returns what was done."""
+    source, output = Path(source), Path(output)
+    kind = kind or detect_kind(source)
+    check_output(source, output, kind)
+    stream = native_stream(source, asf=asf, fps=fps, kind=kind, arms=arms)
+    cleaned, rejected = clean_stream(model, stream)
+    report = CleanReport(source, output, model.name, cleaned, rejected)
+    if kind in ("angles", "kinect"):
+        write_angle_csv(cleaned, output)
+        written = np.column_stack([cleaned.left, cleaned.right])
+    elif kind == "amc":
+        written = _write_amc(source, output, asf, stream.fps, cleaned)
+    else:
+        written = _write_bvh(source, output, cleaned, arms)
+    for k, side in enumerate(SIDES):
+        missing = np.isnan(drop_implausible(getattr(stream, side))[0])
+        report.missing[side] = int(missing.sum())
+        report.filled[side] = int((missing & np.isfinite(written[:, k])).sum())
+        report.still_missing[side] = int((missing & ~np.isfinite(written[:, k])).sum())
+    return report
+
+
 def back_to_rate(cleaned30: np.ndarray, fps: float, n: int) -> np.ndarray:
-    """A cleaned 30-fps ``(m, 2)`` curve at ``fps`` for ``n`` source frames (the tail held)."""
+    """A cleaned 30-fps ``(m, 2)`` curve at ``fps`` for ``n`` source frames, the tail held: what
+    the amc and bvh plugins write from the daemon's 30-fps stream (``clean`` does not use it)."""
     if n == 0:
         return np.zeros((0, 2))
     out = resample(cleaned30, PIPELINE_FPS, fps)[:n]
     if len(out) < n:
         out = np.concatenate([out, np.repeat(out[-1:], n - len(out), axis=0)])
     return out
-
-
-def clean_file(model: CleaningModel, source: str | Path, output: str | Path,
-               asf: str | Path | None = None, fps: float | None = None,
-               kind: str | None = None) -> AngleStream:
-    """Clean ``source`` into ``output`` (same format); returns the cleaned 30-fps stream."""
-    source = Path(source)
-    kind = kind or detect_kind(source)
-    stream = native_stream(source, asf=asf, fps=fps, kind=kind)
-    cleaned = clean_stream(model, stream)
-    if kind in ("angles", "kinect"):
-        write_angle_csv(cleaned, output)
-    elif kind == "amc":
-        _write_amc(source, Path(output), asf, stream, cleaned)
-    elif kind == "bvh":
-        _write_bvh(source, Path(output), stream, cleaned)
-    return cleaned
-
-
-def _curve(stream: AngleStream, cleaned: AngleStream) -> np.ndarray:
-    return back_to_rate(np.stack([cleaned.left, cleaned.right], 1), stream.fps, len(stream))
 
 
 def set_amc_elbows(motion, skeleton, curve: np.ndarray) -> None:
@@ -97,20 +211,86 @@ def set_bvh_elbows(bvh, curve: np.ndarray) -> None:
         bvh.motion[unknown, cols] = before
 
 
-def _write_amc(source: Path, output: Path, asf: str | Path | None, stream: AngleStream,
-               cleaned: AngleStream) -> None:
-    from mocapfilter.skeleton.amc import read_amc, write_amc
+def _text(path: Path) -> str:
+    """A file's text exactly as stored (the readers accepted it, so it is UTF-8)."""
+    return path.read_bytes().decode("utf-8")
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.write_bytes(text.encode("utf-8"))
+
+
+def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
+               cleaned: AngleStream) -> np.ndarray:
+    """The AMC with only the elbows' ``rx`` text changed; returns the elbow values the copy holds
+    (deg, NaN where the frame lists no such bone)."""
+    from mocapfilter.skeleton.amc import read_amc
+    from mocapfilter.skeleton.angles import ELBOW_BONE
     from mocapfilter.skeleton.asf import read_asf
+    from mocapfilter.skeleton.textedit import named_line_token_spans, replace_spans
 
     skeleton = read_asf(asf or find_asf(source))
-    motion = read_amc(source, skeleton)
-    set_amc_elbows(motion, skeleton, _curve(stream, cleaned))
-    write_amc(motion, output)
+    motion = read_amc(source, skeleton, fps)
+    text = _text(source)
+    starts, ends, tokens = [], [], []
+    written = np.full((len(motion), 2), np.nan)
+    for k, side in enumerate(SIDES):
+        bone = ELBOW_BONE[side]
+        if bone not in motion.channels:
+            continue
+        dof = skeleton.bones[bone].dof
+        index = dof.index("rx") if "rx" in dof else 0
+        column = motion.channels[bone][:, index]
+        present = np.flatnonzero(~np.isnan(motion.channels[bone]).all(axis=1))
+        a, b = named_line_token_spans(text, bone, index + 1)
+        if len(a) != len(present):
+            raise MocapFormatError(source, None, f"found {len(a)} {bone} lines for {len(present)} "
+                                   "frames that list it (a layout this writer does not know)")
+        new = np.array(getattr(cleaned, side), dtype=float)
+        new_units = np.radians(new) if motion.angle_unit == "rad" else new
+        degrees = np.degrees(column) if motion.angle_unit == "rad" else column
+        written[:, k] = np.where(np.isfinite(new), new, degrees)
+        written[np.isnan(column), k] = np.nan
+        change = np.isfinite(new_units[present]) & (new_units[present] != column[present])
+        starts.append(a[change])
+        ends.append(b[change])
+        tokens += [repr(v) for v in new_units[present][change].tolist()]
+    order = np.argsort(np.concatenate(starts)) if starts else np.zeros(0, dtype=int)
+    s = np.concatenate(starts)[order] if starts else order
+    e = np.concatenate(ends)[order] if ends else order
+    _write_text(output, replace_spans(text, s, e, [tokens[i] for i in order.tolist()]))
+    return written
 
 
-def _write_bvh(source: Path, output: Path, stream: AngleStream, cleaned: AngleStream) -> None:
-    from mocapfilter.skeleton.bvh import read_bvh, write_bvh
+def _write_bvh(source: Path, output: Path, cleaned: AngleStream, arms: Arms | None) -> np.ndarray:
+    """The BVH with only the elbow joints' rotation values changed (their text, where a value
+    changed); returns the elbow flexion the copy holds (deg)."""
+    from mocapfilter.skeleton.bvh import elbows_from_bvh, read_bvh, resolve_arms
+    from mocapfilter.skeleton.elbow_edit import set_elbow
+    from mocapfilter.skeleton.textedit import line_starts, line_token_spans, replace_spans
 
     bvh = read_bvh(source)
-    set_bvh_elbows(bvh, _curve(stream, cleaned))
-    write_bvh(bvh, output)
+    found = resolve_arms(bvh, arms, source)
+    before = bvh.motion.copy()
+    for side in SIDES:
+        arm = found[side]
+        if arm is None:
+            continue
+        curve = np.asarray(getattr(cleaned, side), dtype=float)
+        unknown = ~np.isfinite(curve)
+        cols = bvh.channel_index(arm[1])
+        try:
+            set_elbow(bvh, side, np.where(unknown, 0.0, curve), arm)
+        except ValueError as exc:
+            raise MocapFormatError(source, None, str(exc)) from None
+        bvh.motion[unknown, cols] = before[unknown, cols]
+    changed = np.flatnonzero((bvh.motion != before).any(axis=0))
+    text = _text(source)
+    rows = np.flatnonzero((bvh.motion[:, changed] != before[:, changed]).any(axis=1))
+    assert bvh.frame_lines is not None
+    a, b = line_token_spans(text, line_starts(text)[bvh.frame_lines[rows]], changed.tolist())
+    differs = bvh.motion[rows][:, changed] != before[rows][:, changed]
+    tokens = [repr(v) for v in bvh.motion[rows][:, changed][differs].tolist()]
+    _write_text(output, replace_spans(text, a[differs], b[differs], tokens))
+    elbows = elbows_from_bvh(bvh, found)
+    return np.column_stack([elbows[side] for side in SIDES])

@@ -2,34 +2,51 @@
 
 ::
 
-    frame,time,left,right[,left_confidence,right_confidence]
+    frame,time,left,right[,left_confidence,right_confidence][,left_filled,right_filled]
     0,0.0,12.5,30.25,1.0,0.9
     1,0.033333333,,31.0,0.0,0.9
 
 ``frame`` is an integer frame number (increasing; a jump means frames were dropped), ``time`` the
 capture time in seconds (increasing), ``left``/``right`` the elbow flexion in degrees (0 = straight
-arm); an empty field is a missing sample. The two confidence columns are optional, in [0, 1].
-Angles are written with ``repr``, so a write -> read round trip is lossless; times to 1 ns.
+arm); an empty field is a missing sample. The two confidence columns are optional, in [0, 1]; the
+two filled columns are optional, 0 or 1: 1 = this value was not measured but filled in by the
+cleaner. Angles are written with ``repr``, so a write -> read round trip is lossless; times to 1 ns.
+
+Reading and writing go a block of rows at a time through numpy (a well-formed file is parsed in one
+vectorised pass per block); a block the fast path cannot prove well-formed is read line by line,
+which names the exact bad line. Both give the same values.
 """
 
 from __future__ import annotations
 
-import io
+import itertools
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.numbers import parse_float, parse_int
+from mocapfilter.skeleton.resample import MAX_GAP_S, PIPELINE_FPS, check_fps
 
 COLUMNS = ("frame", "time", "left", "right")
 CONFIDENCE_COLUMNS = ("left_confidence", "right_confidence")
+FILLED_COLUMNS = ("left_filled", "right_filled")
+HEADERS = (COLUMNS, COLUMNS + CONFIDENCE_COLUMNS, COLUMNS + FILLED_COLUMNS,
+           COLUMNS + CONFIDENCE_COLUMNS + FILLED_COLUMNS)
+MAX_FRAME = 2**53  # |frame| below this: exact as a float64 and as an int64
+_BLOCK_ROWS = 65536  # rows per vectorised block (reading and writing): memory stays flat
+_BLOCK_BYTES = 4 << 20
+_NUMBER_BYTES = np.zeros(256, dtype=bool)  # bytes a well-formed data line may hold
+_NUMBER_BYTES[list(b"0123456789+-.eE,\r\n")] = True
 
 
 @dataclass
 class AngleStream:
-    """Elbow angles over time; NaN = missing. Confidences are None when the source has none."""
+    """Elbow angles over time; NaN = missing. Confidences and filled flags are None when the
+    source has none."""
 
     frame: np.ndarray  # (n,) int
     time: np.ndarray  # (n,) seconds
@@ -38,6 +55,8 @@ class AngleStream:
     fps: float
     left_confidence: np.ndarray | None = None
     right_confidence: np.ndarray | None = None
+    left_filled: np.ndarray | None = None  # (n,) bool: the cleaner filled this value in
+    right_filled: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -57,96 +76,316 @@ class AngleStream:
             return None if a is None else a[:n]
 
         return AngleStream(self.frame[:n], self.time[:n], self.left[:n], self.right[:n], self.fps,
-                           cut(self.left_confidence), cut(self.right_confidence))
+                           cut(self.left_confidence), cut(self.right_confidence),
+                           cut(self.left_filled), cut(self.right_filled))
+
+    @property
+    def has_confidence(self) -> bool:
+        return self.left_confidence is not None and self.right_confidence is not None
+
+    @property
+    def has_filled(self) -> bool:
+        return self.left_filled is not None and self.right_filled is not None
 
 
-def _fmt(x: float) -> str:
-    return "" if np.isnan(x) else repr(float(x))
+# --------------------------------------------------------------------------------------- writing
+
+
+def _header(stream: AngleStream) -> tuple[str, ...]:
+    return (COLUMNS + (CONFIDENCE_COLUMNS if stream.has_confidence else ())
+            + (FILLED_COLUMNS if stream.has_filled else ()))
+
+
+def _reprs(values: np.ndarray) -> list[str]:
+    """``repr`` of every value, '' for NaN (a missing sample)."""
+    out = list(map(repr, values.tolist()))
+    for i in np.flatnonzero(np.isnan(values)).tolist():
+        out[i] = ""
+    return out
+
+
+def _rows(stream: AngleStream, a: int, b: int) -> str:
+    """CSV text of rows a .. b-1 (each line ends in a newline)."""
+    times = np.asarray(stream.time[a:b], dtype=float)
+    cols = [list(map(str, stream.frame[a:b].tolist())),
+            _reprs(np.fromiter(map(round, times.tolist(), itertools.repeat(9)), float, b - a)),
+            _reprs(stream.left[a:b]), _reprs(stream.right[a:b])]
+    if stream.has_confidence:
+        cols += [_reprs(stream.left_confidence[a:b]), _reprs(stream.right_confidence[a:b])]
+    if stream.has_filled:
+        cols += [np.where(stream.left_filled[a:b], "1", "0").tolist(),
+                 np.where(stream.right_filled[a:b], "1", "0").tolist()]
+    return "\n".join(map(",".join, zip(*cols, strict=True))) + "\n" if b > a else ""
+
+
+def write_angle_stream(stream: AngleStream, handle: TextIO) -> None:
+    """Write ``stream`` as angle-stream CSV text to ``handle``, a block of rows at a time."""
+    handle.write(",".join(_header(stream)) + "\n")
+    for a in range(0, len(stream), _BLOCK_ROWS):
+        handle.write(_rows(stream, a, min(a + _BLOCK_ROWS, len(stream))))
 
 
 def format_angle_csv(stream: AngleStream) -> str:
     """CSV text of ``stream`` (see the module docstring)."""
-    has_conf = stream.left_confidence is not None and stream.right_confidence is not None
-    header = COLUMNS + (CONFIDENCE_COLUMNS if has_conf else ())
-    out = io.StringIO()
-    out.write(",".join(header) + "\n")
-    cols = [stream.frame.tolist(), [round(t, 9) for t in stream.time.tolist()],
-            stream.left.tolist(), stream.right.tolist()]
-    if has_conf:
-        cols += [stream.left_confidence.tolist(), stream.right_confidence.tolist()]
-    for row in zip(*cols, strict=True):
-        out.write(",".join([str(row[0]), *(_fmt(v) for v in row[1:])]) + "\n")
-    return out.getvalue()
+    return ",".join(_header(stream)) + "\n" + _rows(stream, 0, len(stream))
 
 
 def write_angle_csv(stream: AngleStream, path: str | Path) -> None:
     """Write ``stream`` as an angle-stream CSV."""
-    Path(path).write_text(format_angle_csv(stream), encoding="utf-8")
+    with open(path, "w", encoding="utf-8", newline="\n") as handle:
+        write_angle_stream(stream, handle)
+
+
+# --------------------------------------------------------------------------------------- reading
 
 
 def read_angle_csv(path: str | Path) -> AngleStream:
     """Read an angle-stream CSV; bad input raises :class:`MocapFormatError` (with ``partial``)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise MocapFormatError(path, None, f"not UTF-8 text ({exc.reason})") from None
-    return parse_angle_csv(text, path)
+    return parse_angle_bytes(path.read_bytes(), path)
 
 
 def parse_angle_csv(text: str, path: str | Path | None = None) -> AngleStream:
     """Parse angle-stream CSV text (see :func:`read_angle_csv`)."""
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
+    return parse_angle_bytes(text.encode("utf-8", errors="surrogatepass"), path)
+
+
+def parse_angle_bytes(data: bytes, path: str | Path | None = None) -> AngleStream:
+    """Parse the bytes of an angle-stream CSV (see :func:`read_angle_csv`)."""
+    data = data.removeprefix(b"\xef\xbb\xbf")
+    end = data.find(b"\n")
+    first = data if end < 0 else data[:end]
+    try:
+        header_text = first.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MocapFormatError(path, 1, f"not UTF-8 text ({exc.reason})") from None
+    header = tuple(h.strip() for h in header_text.split(","))
+    if not header_text.strip():
         raise MocapFormatError(path, 1, f"expected the header {','.join(COLUMNS)}")
-    header = tuple(h.strip() for h in lines[0].lstrip("\ufeff").split(","))
-    if header not in (COLUMNS, COLUMNS + CONFIDENCE_COLUMNS):
+    if header not in HEADERS:
         raise MocapFormatError(path, 1, f"expected the header {','.join(COLUMNS)} (optionally "
-                               f"followed by {','.join(CONFIDENCE_COLUMNS)}), got {lines[0][:80]!r}")
+                               f"followed by {','.join(CONFIDENCE_COLUMNS)} and/or "
+                               f"{','.join(FILLED_COLUMNS)}), got {header_text[:80]!r}")
+    body = b"" if end < 0 else data[end + 1:]
+    table = _Table(header)
+    line = 2
+    for block in _blocks(body.rstrip(b" \t\r\n")):
+        values = _fast_block(block, header)
+        if values is None:
+            values, lines = _slow_block(block, line, header, path, table)
+        else:
+            lines = np.arange(line, line + len(values))
+        table.add(values, lines)
+        line += block.count(b"\n")
+    return table.stream(path)
+
+
+def _blocks(body: bytes):
+    """``body`` in pieces of about _BLOCK_BYTES that end at a line end (the last one at the end)."""
+    start = 0
+    while start < len(body):
+        stop = body.find(b"\n", start + _BLOCK_BYTES)
+        stop = len(body) if stop < 0 else stop + 1
+        yield body[start:stop]
+        start = stop
+
+
+def _fast_block(block: bytes, header: tuple[str, ...]) -> np.ndarray | None:
+    """``(rows, width)`` values of a block of data lines (NaN: empty field), or None unless it is
+    proven well-formed: number bytes only, exactly width - 1 commas on every line, no blank line,
+    frame and time present, one number per non-empty field, all finite, frame numbers integers
+    below MAX_FRAME, confidences in [0, 1], filled flags 0 or 1."""
+    width = len(header)
+    buf = np.frombuffer(block, dtype=np.uint8)
+    if not buf.size or not np.all(_NUMBER_BYTES[buf]):
+        return None
+    newline = buf == 10
+    ends = np.flatnonzero(newline)
+    if buf[-1] != 10:
+        ends = np.append(ends, buf.size)
+    cr = buf == 13
+    at = np.flatnonzero(cr)
+    if at.size and (at[-1] + 1 >= buf.size or not np.all(buf[at + 1] == 10)):
+        return None  # a carriage return only as part of a CRLF line end
+    content_end = ends - cr[np.maximum(ends - 1, 0)]
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    rows = len(starts)
+    if np.any(content_end <= starts):  # a blank line: the slow path skips it
+        return None
+    commas = np.flatnonzero(buf == 44)
+    if commas.size != rows * (width - 1):
+        return None
+    commas = commas.reshape(rows, width - 1)
+    if np.any(commas[:, 0] <= starts) or np.any(commas[:, -1] >= content_end):
+        return None  # a line with too few commas and one with too many
+    field_start = np.concatenate([starts[:, None], commas + 1], axis=1)
+    field_end = np.concatenate([commas, content_end[:, None]], axis=1)
+    empty = field_end == field_start
+    if empty[:, :2].any():
+        return None
+    # frame numbers: digits (and a sign) only, so '1e2' or '3.0' go to the slow path's error
+    edges = np.zeros(buf.size + 1, dtype=np.int8)
+    edges[starts] = 1
+    edges[commas[:, 0]] = -1
+    in_frame = np.cumsum(edges[:-1], dtype=np.int8).astype(bool)
+    if np.any(in_frame & ((buf == 46) | (buf == 101) | (buf == 69))):
+        return None
+    text = np.where(newline | cr | (buf == 44), np.uint8(32), buf)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            numbers = np.fromstring(text.tobytes(), dtype=float, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+    if numbers.size != int((~empty).sum()) or not np.all(np.isfinite(numbers)):
+        return None
+    values = np.full((rows, width), np.nan)
+    values[~empty] = numbers
+    if np.any(np.abs(values[:, 0]) >= MAX_FRAME):
+        return None
+    if CONFIDENCE_COLUMNS[0] in header:
+        conf = values[:, 4:6]
+        with np.errstate(invalid="ignore"):
+            if np.any((conf < 0) | (conf > 1)):
+                return None
+    if FILLED_COLUMNS[0] in header:
+        k = header.index(FILLED_COLUMNS[0])
+        flags = values[:, k:k + 2]
+        if np.any(field_end[:, k:k + 2] - field_start[:, k:k + 2] != 1) or not np.all(
+                (flags == 0) | (flags == 1)):
+            return None
+    return values
+
+
+class _Table:
+    """Rows gathered block by block, with the file line of each row (for later checks)."""
+
+    def __init__(self, header: tuple[str, ...]) -> None:
+        self.header = header
+        self.parts: list[np.ndarray] = []
+        self.lines: list[np.ndarray] = []
+
+    def add(self, values: np.ndarray, lines: np.ndarray) -> None:
+        self.parts.append(values)
+        self.lines.append(np.asarray(lines, dtype=np.int64))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        width = len(self.header)
+        values = np.concatenate(self.parts) if self.parts else np.zeros((0, width))
+        lines = np.concatenate(self.lines) if self.lines else np.zeros(0, dtype=np.int64)
+        return values.reshape(-1, width), lines
+
+    def stream(self, path, extra: list[np.ndarray] | None = None) -> AngleStream:
+        """The stream of every row so far, after the checks that span rows (order, jumps, rate)."""
+        values, lines = self.arrays()
+        if extra:
+            values = np.concatenate([values, *extra])
+        stream = _assemble(values, self.header)
+        _check_order(stream, lines, path)
+        return stream
+
+
+def _assemble(values: np.ndarray, header: tuple[str, ...]) -> AngleStream:
+    frame, time = values[:, 0].astype(np.int64), values[:, 1]
+    column = {name: values[:, k] for k, name in enumerate(header)}
+    conf = ((column["left_confidence"], column["right_confidence"]) if "left_confidence" in column
+            else (None, None))
+    filled = ((column["left_filled"] == 1, column["right_filled"] == 1)
+              if "left_filled" in column else (None, None))
+    return AngleStream(frame, time, values[:, 2], values[:, 3], _estimate_fps(frame, time),
+                       *conf, *filled)
+
+
+def _check_order(stream: AngleStream, lines: np.ndarray, path) -> None:
+    """Frames and times increase row to row, no jump is longer than MAX_GAP_S and the rate is
+    within bounds; else the error names the first bad row's line and keeps the rows before it."""
+    if len(stream) < 2:
+        return
+    dframe, dtime = np.diff(stream.frame), np.diff(stream.time)
+    checks = [(~((dframe > 0) & (dtime > 0)), "frame and time must increase from row to row"),
+              (dtime > MAX_GAP_S, f"the time jumps by more than {MAX_GAP_S:g} s from the row "
+               "before (a clock error, not dropped frames)")]
+    fps = stream.fps
+    if np.isfinite(fps) and fps > 0:
+        checks.append((dframe / fps > MAX_GAP_S, f"the frame number jumps by more than "
+                       f"{MAX_GAP_S:g} s of frames at {fps:g} fps from the row before"))
+    bad = [int(np.argmax(mask)) for mask, _ in checks if mask.any()]
+    if bad:
+        first = min(bad)
+        message = next(m for mask, m in checks if mask.any() and int(np.argmax(mask)) == first)
+        err = MocapFormatError(path, int(lines[first + 1]), message)
+        err.partial = stream.head(first + 1)
+        raise err
+    check_fps(fps, path, None, "the time column")
+
+
+def _slow_block(block: bytes, line: int, header: tuple[str, ...], path, table: _Table
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Line-by-line parse of one block: exact error lines, ``partial`` = every row before."""
     width = len(header)
     rows: list[list[float]] = []
-    for number, line in enumerate(lines[1:], start=2):
-        if not line.strip():
+    lines: list[int] = []
+    for number, raw in enumerate(block.split(b"\n"), start=line):
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise _with_partial(MocapFormatError(path, number, f"not UTF-8 text ({exc.reason})"),
+                                table, rows, path) from None
+        if not text.strip():
             continue
         try:
-            rows.append(_parse_row(line, width, number, path, rows[-1] if rows else None))
+            rows.append(_parse_row(text, header, number, path))
         except MocapFormatError as err:
-            err.partial = _assemble(rows, width)
-            raise
-    return _assemble(rows, width)
+            raise _with_partial(err, table, rows, path) from None
+        lines.append(number)
+    return np.asarray(rows, dtype=float).reshape(-1, width), np.asarray(lines, dtype=np.int64)
 
 
-def _parse_row(line: str, width: int, number: int, path, previous: list[float] | None
-               ) -> list[float]:
+def _with_partial(err: MocapFormatError, table: _Table, rows: list[list[float]], path
+                  ) -> MocapFormatError:
+    """``err`` with the rows before it as ``partial``; an earlier bad row (order, jumps) wins."""
+    width = len(table.header)
+    before = np.asarray(rows, dtype=float).reshape(-1, width)
+    values, lines = table.arrays()
+    table_lines = np.concatenate([lines, np.full(len(before), err.line or 0)])
+    try:
+        stream = _assemble(np.concatenate([values, before]), table.header)
+        _check_order(stream, table_lines, path)
+    except MocapFormatError as earlier:
+        if earlier.line is not None and err.line is not None and earlier.line < err.line:
+            return earlier
+    err.partial = stream
+    return err
+
+
+def _parse_row(line: str, header: tuple[str, ...], number: int, path) -> list[float]:
     fields = [f.strip() for f in line.split(",")]
-    if len(fields) != width:
-        raise MocapFormatError(path, number, f"expected {width} fields, got {len(fields)}")
+    if len(fields) != len(header):
+        raise MocapFormatError(path, number, f"expected {len(header)} fields, got {len(fields)}")
     if not fields[0] or not fields[1]:
         raise MocapFormatError(path, number, "frame and time must not be empty")
     frame = parse_int(fields[0], path, number, "frame")
-    time = parse_float(fields[1], path, number, "time")
-    if previous is not None and (frame <= previous[0] or time <= previous[1]):
-        raise MocapFormatError(path, number, "frame and time must increase from row to row")
-    values = [np.nan if not f else parse_float(f, path, number, COLUMNS[2 + k] if k < 2 else
-                                               CONFIDENCE_COLUMNS[k - 2])
-              for k, f in enumerate(fields[2:])]
-    for k, v in enumerate(values[2:]):
-        if not np.isnan(v) and not 0.0 <= v <= 1.0:
-            raise MocapFormatError(path, number, f"{CONFIDENCE_COLUMNS[k]} must be in [0, 1]")
-    return [float(frame), time, *values]
-
-
-def _assemble(rows: list[list[float]], width: int) -> AngleStream:
-    data = np.asarray(rows, dtype=float).reshape(-1, width)
-    frame, time = data[:, 0].astype(np.int64), data[:, 1]
-    fps = _estimate_fps(frame, time)
-    conf = (data[:, 4], data[:, 5]) if width == 6 else (None, None)
-    return AngleStream(frame, time, data[:, 2], data[:, 3], fps, *conf)
+    if abs(frame) >= MAX_FRAME:
+        raise MocapFormatError(path, number, f"frame number {fields[0][:40]} is too large (at most "
+                               f"{MAX_FRAME - 1})")
+    values = [float(frame), parse_float(fields[1], path, number, "time")]
+    for name, field in zip(header[2:], fields[2:], strict=True):
+        if name in FILLED_COLUMNS:
+            if field not in ("0", "1"):
+                raise MocapFormatError(path, number, f"{name} must be 0 or 1, got {field[:40]!r}")
+            values.append(float(field))
+            continue
+        value = np.nan if not field else parse_float(field, path, number, name)
+        if name in CONFIDENCE_COLUMNS and not np.isnan(value) and not 0.0 <= value <= 1.0:
+            raise MocapFormatError(path, number, f"{name} must be in [0, 1]")
+        values.append(value)
+    return values
 
 
 def _estimate_fps(frame: np.ndarray, time: np.ndarray) -> float:
     """Frames per second from the median time per frame step (robust to dropped frames)."""
     if len(frame) < 2:
-        return 30.0
-    step = np.diff(time) / np.diff(frame)
-    return round(float(1.0 / np.median(step)), 3)  # times are written to 1 ns
+        return PIPELINE_FPS
+    with np.errstate(divide="ignore", invalid="ignore"):
+        step = np.diff(time) / np.diff(frame)
+        return round(float(1.0 / np.median(step)), 3)  # times are written to 1 ns

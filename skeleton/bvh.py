@@ -26,6 +26,7 @@ import numpy as np
 from mocapfilter.skeleton.angles import SIDES, flexion_from_positions
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.numbers import parse_float, parse_floats, parse_int
+from mocapfilter.skeleton.resample import check_fps
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CANONICAL = {name.lower(): name for name in CHANNEL_NAMES}
@@ -60,6 +61,7 @@ class Bvh:
     frame_time: float  # seconds; NaN only on an error's ``partial`` when it was not read
     motion: np.ndarray  # (n_frames, n_channels), degrees and file length units
     path: str | None = None
+    frame_lines: np.ndarray | None = None  # (n_frames,) 0-based line of each frame in the text read
 
     @property
     def fps(self) -> float:
@@ -363,14 +365,17 @@ def _parse_motion(lines: list[str], start: int, labels: list[str], path: str | P
     frames_line = index + 1
     value, index = _header(lines, index + 1, _FRAME_TIME, "Frame Time: t", path)
     frame_time = parse_float(value, path, index + 1, "Frame Time")
-    if not frame_time > 0 or not math.isfinite(frame_time):
+    if not frame_time > 0:
         raise MocapFormatError(path, index + 1, f"Frame Time must be a finite number > 0, got "
                                f"{value}")
+    check_fps(1.0 / frame_time, path, index + 1, f"Frame Time {value}")
     result.frame_time = frame_time
     body = index + 1
     motion = _frames_fast(lines[body:], len(labels), declared)
     if motion is None:
-        motion = _frames_slow(lines, body, labels, declared, frames_line, path)
+        motion, result.frame_lines = _frames_slow(lines, body, labels, declared, frames_line, path)
+    else:
+        result.frame_lines = np.arange(body, body + len(motion))
     result.motion = motion
 
 
@@ -412,10 +417,12 @@ def _frames_fast(lines: list[str], width: int, declared: int) -> np.ndarray | No
 
 
 def _frames_slow(lines: list[str], body: int, labels: list[str], declared: int,
-                 frames_line: int, path: str | Path | None) -> np.ndarray:
-    """Line-by-line frame reader: blank lines allowed, exact error lines, ``partial`` on error."""
+                 frames_line: int, path: str | Path | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Line-by-line frame reader: blank lines allowed, exact error lines, ``partial`` on error.
+    Returns the frames and the 0-based line index of each (None with no channels)."""
     width = len(labels)
     rows: list[list[float]] = []
+    where: list[int] = []
     last = body  # 1-based number of the last frame line read (the Frame Time line before any)
 
     def fail(line: int, message: str) -> MocapFormatError:
@@ -439,6 +446,7 @@ def _frames_slow(lines: list[str], body: int, labels: list[str], declared: int,
                          for k, t in enumerate(parts)])
         except MocapFormatError as exc:
             raise fail(number, exc.reason) from None
+        where.append(index)
         last = number
     if len(rows) < declared and width > 0:
         raise fail(last + 1, f"file ended after {len(rows)} of the {declared} frames that "
@@ -446,8 +454,8 @@ def _frames_slow(lines: list[str], body: int, labels: list[str], declared: int,
     if width == 0:
         if declared > _MAX_EMPTY_FRAMES:  # nothing to check it against, and numpy has limits
             raise fail(frames_line, f"'Frames: {declared}' is implausibly large")
-        return np.zeros((declared, 0))
-    return np.array(rows, dtype=float).reshape(len(rows), width)
+        return np.zeros((declared, 0)), None
+    return np.array(rows, dtype=float).reshape(len(rows), width), np.asarray(where, dtype=np.int64)
 
 
 def _finite(token: str, path: str | Path | None, line: int, frame: int, label: str) -> float:
@@ -595,6 +603,7 @@ def forward_kinematics_bvh(bvh: Bvh) -> dict[str, np.ndarray]:
 # (shoulder, elbow, wrist) joint names, {L}/{l} filled per side; the first complete triple wins.
 # The shoulder is the joint whose origin is the shoulder: the upper-arm joint, not the clavicle
 # (BVH "LeftShoulder" is usually the clavicle, so it only counts next to LeftElbow/LeftWrist).
+# A name is also found without a prefix ending in ':' or '_' (mixamorig:, mixamorig_, Character1_).
 _ARM_TRIPLES = (
     ("{l}humerus", "{l}radius", "{l}wrist"),  # CMU ASF bone names
     ("{Left}Arm", "{Left}ForeArm", "{Left}Hand"),  # MotionBuilder, CMU BVH, Mixamo
@@ -604,6 +613,7 @@ _ARM_TRIPLES = (
     ("{Left}Arm", "{Left}Elbow", "{Left}Wrist"),
     ("{Left}Shoulder", "{Left}Elbow", "{Left}Wrist"),
     ("{Left}UpperArm", "{Left}Elbow", "{Left}Wrist"),
+    ("Shoulder{Left}", "Elbow{Left}", "Wrist{Left}"),  # Kinect joint names
     ("{l}_shoulder", "{l}_elbow", "{l}_wrist"),
     ("{l}shoulder", "{l}elbow", "{l}wrist"),
     ("{l}_upperarm", "{l}_forearm", "{l}_hand"),
@@ -611,15 +621,22 @@ _ARM_TRIPLES = (
     ("bip01 {l} upperarm", "bip01 {l} forearm", "bip01 {l} hand"),  # 3ds Max Biped
 )
 _SIDE_WORDS = {"left": {"l": "l", "Left": "left"}, "right": {"l": "r", "Left": "right"}}
+_PREFIX_END = re.compile(r"[:_]")
 
 
 def _lookup(bvh: Bvh) -> dict[str, str]:
-    """Lower-cased name -> joint name; names with a namespace (``mixamorig:LeftArm``) are also
-    found without it, full names taking precedence."""
+    """Lower-cased name -> joint name; a name is also found with any prefix that ends in ':' or
+    '_' removed (``mixamorig:LeftArm``, ``Character1_LeftArm``); full names take precedence, then
+    longer remainders."""
     table: dict[str, str] = {}
+    shorter: list[tuple[int, str, str]] = []
     for name in bvh.joints:
-        short = name.rsplit(":", 1)[-1].lower()
-        table.setdefault(short, name)
+        for match in _PREFIX_END.finditer(name):
+            rest = name[match.end():].lower()
+            if rest:
+                shorter.append((-len(rest), rest, name))
+    for _, rest, name in sorted(shorter, key=lambda item: item[0]):
+        table.setdefault(rest, name)
     for name in bvh.joints:
         table[name.lower()] = name
     return table
@@ -635,17 +652,50 @@ def find_arm(bvh: Bvh, side: str) -> tuple[str, str, str] | None:
     return None
 
 
-def elbows_from_bvh(bvh: Bvh, names: dict[str, tuple[str, str, str]] | None = None
+def _joint_list(bvh: Bvh, limit: int = 60) -> str:
+    names = list(bvh.joints)
+    shown = ", ".join(names[:limit])
+    return shown + (f", ... ({len(names)} in all)" if len(names) > limit else "")
+
+
+def resolve_arms(bvh: Bvh, names: dict[str, tuple[str, str, str] | None] | None = None,
+                 path: str | Path | None = None) -> dict[str, tuple[str, str, str] | None]:
+    """Each side's (shoulder, elbow, wrist) joints: ``names`` where given (a side given as None has
+    no arm), else :func:`find_arm`. A named joint that is not in the file, or no arm found at all,
+    is a :class:`MocapFormatError` that lists the joints the file has."""
+    where = path if path is not None else bvh.path
+    arms: dict[str, tuple[str, str, str] | None] = {}
+    for side in SIDES:
+        if names is not None and side in names:
+            arm = names[side]
+            missing = [n for n in arm or () if n not in bvh.joints]
+            if missing:
+                raise MocapFormatError(where, None, f"{side} arm: no joint(s) "
+                                       f"{', '.join(map(repr, missing))}; the joints are: "
+                                       f"{_joint_list(bvh)}")
+        else:
+            arm = find_arm(bvh, side)
+        arms[side] = arm
+    if not any(arms.values()):
+        raise MocapFormatError(where, None, "no arm (shoulder, elbow and wrist joints) found under "
+                               f"a known name; the joints are: {_joint_list(bvh)}; name them with "
+                               "--arms LEFT_UPPER,LEFT_FORE,LEFT_HAND:RIGHT_UPPER,RIGHT_FORE,"
+                               "RIGHT_HAND")
+    return arms
+
+
+def elbows_from_bvh(bvh: Bvh, names: dict[str, tuple[str, str, str] | None] | None = None
                     ) -> dict[str, np.ndarray]:
     """Left and right elbow flexion (deg, 0 = straight) from joint origins.
 
-    ``names`` maps a side to its (shoulder, elbow, wrist) joints and overrides the lookup; it must
-    name joints that exist. A side not found by the lookup is all NaN (missing, not an error).
+    ``names`` maps a side to its (shoulder, elbow, wrist) joints (None: that side has no arm) and
+    overrides the lookup; it must name joints that exist. A side not found by the lookup is all
+    NaN (missing, not an error).
     """
     positions: dict[str, np.ndarray] | None = None
     out: dict[str, np.ndarray] = {}
     for side in SIDES:
-        arm = (names or {}).get(side) or find_arm(bvh, side)
+        arm = names[side] if names is not None and side in names else find_arm(bvh, side)
         if arm is None:
             out[side] = np.full(len(bvh.motion), np.nan)
             continue

@@ -36,9 +36,12 @@ def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * k + (1 - c) * (k @ k)
 
 
-def set_elbow(bvh: Bvh, side: str, flexion_deg: np.ndarray) -> None:
-    """Set one arm's elbow flexion (degrees, per frame) in place; raises ValueError if impossible."""
-    arm = find_arm(bvh, side)
+def set_elbow(bvh: Bvh, side: str, flexion_deg: np.ndarray,
+              arm: tuple[str, str, str] | None = None) -> None:
+    """Set one arm's elbow flexion (degrees, per frame) in place; raises ValueError if impossible.
+
+    ``arm`` names the (shoulder, elbow, wrist) joints; default: :func:`find_arm`."""
+    arm = arm or find_arm(bvh, side)
     if arm is None:
         raise ValueError(f"the BVH has no {side} arm (shoulder, elbow and wrist joints)")
     shoulder, elbow, wrist = arm

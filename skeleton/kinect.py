@@ -16,6 +16,7 @@ import numpy as np
 from mocapfilter.skeleton.angles import flexion_from_positions
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.numbers import NUMBER_RE, parse_float
+from mocapfilter.skeleton.resample import MAX_GAP_S
 
 JOINTS = (
     "SpineBase", "SpineMid", "Neck", "Head",
@@ -81,7 +82,8 @@ def parse_kinect_csv(text: str, path: str | Path | None = None) -> KinectRecordi
     overflow = np.flatnonzero(~np.isfinite(values).all(axis=(1, 2)))
     if overflow.size:
         bad = int(overflow[0])
-    backwards = np.flatnonzero(np.diff(ticks[:bad]) <= 0)
+    step = np.diff(ticks[:bad])
+    backwards = np.flatnonzero((step <= 0) | (step > MAX_GAP_S * TICKS_PER_SECOND))
     if backwards.size:
         bad = int(backwards[0]) + 1
     rec = _recording(ticks[:bad], values[:bad], path)
@@ -115,6 +117,10 @@ def _diagnose(line: str, number: int, path: str | Path | None, previous: int | N
     if previous is not None and int(fields[0]) <= previous:
         raise MocapFormatError(path, number, f"timestamp {fields[0]} is not after the previous "
                                f"frame's {previous}")
+    if previous is not None and int(fields[0]) - previous > MAX_GAP_S * TICKS_PER_SECOND:
+        raise MocapFormatError(path, number, f"timestamp {fields[0]} is more than {MAX_GAP_S:g} s "
+                               f"after the previous frame's {previous} (a clock error, not dropped "
+                               "frames)")
     for k, token in enumerate(fields[1:]):
         joint, column = JOINTS[k // 4], k % 4
         if column < 3:

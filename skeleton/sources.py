@@ -13,7 +13,7 @@ import numpy as np
 
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv
 from mocapfilter.skeleton.errors import MocapFormatError
-from mocapfilter.skeleton.resample import resample
+from mocapfilter.skeleton.resample import check_fps, resample
 
 log = logging.getLogger(__name__)
 
@@ -39,28 +39,35 @@ def find_asf(amc_path: str | Path) -> Path | None:
     return found[0] if len(found) == 1 else None
 
 
+Arms = dict[str, "tuple[str, str, str] | None"]  # side -> a BVH's (shoulder, elbow, wrist) joints
+
+
 def native_stream(path: str | Path, asf: str | Path | None = None, fps: float | None = None,
-                  kind: str | None = None) -> AngleStream:
+                  kind: str | None = None, arms: Arms | None = None) -> AngleStream:
     """The elbow angles of ``path`` at the file's own rate.
 
     ``fps`` is needed for AMC (the format has no rate) unless the CMU ``index.csv`` is found beside
-    the data; for other formats it overrides the file's rate.
+    the data; for other formats it overrides the file's rate. Every rate, given or read, must be
+    within resample.FPS_RANGE. ``arms`` names a BVH's arm joints (default: found by name; a BVH
+    with no arm found is an error that lists its joints).
     """
     kind = kind or detect_kind(path)
+    if fps is not None:
+        fps = check_fps(fps, path, None, "--fps")
     if kind == "amc":
         return _amc_stream(Path(path), asf, fps)
     if kind == "bvh":
-        from mocapfilter.skeleton.bvh import elbows_from_bvh, read_bvh
+        from mocapfilter.skeleton.bvh import elbows_from_bvh, read_bvh, resolve_arms
 
         bvh = read_bvh(path)
-        angles = elbows_from_bvh(bvh)
+        angles = elbows_from_bvh(bvh, resolve_arms(bvh, arms, path))
         return AngleStream.from_angles(angles["left"], angles["right"], fps or bvh.fps)
     if kind == "kinect":
         from mocapfilter.skeleton.kinect import kinect_elbows, read_kinect_csv
 
         rec = read_kinect_csv(path)
         angles = kinect_elbows(rec)
-        rate = fps or rec.fps
+        rate = fps or check_fps(rec.fps if len(rec) > 1 else 30.0, path, None, "the timestamps")
         frame = np.rint(rec.time * rate).astype(np.int64)
         return AngleStream(frame, rec.time, angles["left"], angles["right"], rate,
                            angles["left_confidence"], angles["right_confidence"])
@@ -86,6 +93,7 @@ def _amc_stream(path: Path, asf: str | Path | None, fps: float | None) -> AngleS
         if fps is None:
             raise MocapFormatError(path, None, "AMC files store no frame rate and this trial is "
                                    "not in a CMU index.csv: pass --fps")
+        fps = check_fps(fps, path, None, "the CMU index.csv")
         log.info("%s: %g fps from the CMU index", path.name, fps)
     skeleton = read_asf(asf)
     motion = read_amc(path, skeleton, fps)

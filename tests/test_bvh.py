@@ -235,7 +235,7 @@ def test_fast_and_slow_frame_paths_agree_on_a_real_file(cmu):
     body = lines.index("MOTION") + 3
     labels = [str(k) for k in range(len(lines[body].split()))]
     fast = bvh_module._frames_fast(lines[body:], len(labels), len(motion))
-    slow = bvh_module._frames_slow(lines, body, labels, len(motion), body - 1, None)
+    slow, _ = bvh_module._frames_slow(lines, body, labels, len(motion), body - 1, None)
     assert fast is not None and np.array_equal(fast, slow)
 
 
@@ -407,6 +407,8 @@ MALFORMED = [
     ("Frame Time zero", edit(SMALL, 18, "Frame Time: 0"), 18, "> 0"),
     ("Frame Time negative", edit(SMALL, 18, "Frame Time: -0.1"), 18, "> 0"),
     ("Frame Time nan", edit(SMALL, 18, "Frame Time: nan"), 18, "Frame Time"),
+    ("Frame Time a million", edit(SMALL, 18, "Frame Time: 1000000"), 18, "1-1000 fps"),
+    ("Frame Time 10 kHz", edit(SMALL, 18, "Frame Time: 0.0001"), 18, "1-1000 fps"),
     ("Frame Time missing", edit(SMALL, 18, None), 18, "expected 'Frame Time: t'"),
     ("OFFSET count", edit(SMALL, 8, "\t\tOFFSET 0 5"), 8, "expected 3 value(s)"),
     ("OFFSET missing", edit(SMALL, 8, None), 13, "expected an OFFSET in joint 'Chest'"),
@@ -538,7 +540,7 @@ def test_the_fast_frame_path_never_accepts_what_the_slow_path_would_not(lines, w
     if fast is None:
         return
     labels = [str(k) for k in range(width)]
-    slow = bvh_module._frames_slow(["MOTION", *lines], 1, labels, len(lines), 1, None)
+    slow, _ = bvh_module._frames_slow(["MOTION", *lines], 1, labels, len(lines), 1, None)
     assert np.array_equal(fast, slow)
 
 
@@ -560,3 +562,21 @@ def test_any_whitespace_layout_reads_the_same_values(real_text, seed, crlf):
     assert np.array_equal(parsed.motion, expected.motion)
     assert list(parsed.joints) == list(expected.joints)
     assert format_bvh(parsed) == format_bvh(expected)
+
+
+def test_frame_lines_name_each_frames_line_in_the_text():
+    fast = parse_bvh(SMALL)
+    np.testing.assert_array_equal(fast.frame_lines, [18, 19, 20])
+    spaced = parse_bvh(insert(SMALL, 21, ""))  # a blank line among the frames: the slow path
+    np.testing.assert_array_equal(spaced.frame_lines, [18, 19, 21])
+    np.testing.assert_array_equal(spaced.motion, fast.motion)
+
+
+def test_a_bvh_with_no_arm_found_is_an_error_listing_its_joints():
+    from mocapfilter.skeleton.bvh import resolve_arms
+
+    bvh = parse_bvh(SMALL, "small.bvh")
+    with pytest.raises(MocapFormatError, match="no arm .* the joints are: Hips, Chest; name them"):
+        resolve_arms(bvh)
+    with pytest.raises(MocapFormatError, match="left arm: no joint.s. 'Wrist'; the joints are"):
+        resolve_arms(bvh, {"left": ("Hips", "Chest", "Wrist"), "right": None})

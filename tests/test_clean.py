@@ -1,4 +1,5 @@
-"""``mocapfilter clean`` on angle-stream CSV, AMC and BVH: same format out, only elbows changed."""
+"""``mocapfilter clean``: the input's own frames out, filled values marked, AMC/BVH text untouched
+but for the elbow values, bad input refused or rejected and counted."""
 
 from __future__ import annotations
 
@@ -6,12 +7,16 @@ import numpy as np
 import pytest
 
 from mocapfilter.daemon.cli import main
-from mocapfilter.models.cleanfile import back_to_rate, clean_file
+from mocapfilter.models.cleanfile import clean30, clean_file, clean_native, clean_stream, phases
+from mocapfilter.models.inference import load_model
 from mocapfilter.skeleton.amc import read_amc
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
 from mocapfilter.skeleton.asf import read_asf
-from mocapfilter.skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
+from mocapfilter.skeleton.bvh import elbows_from_bvh, find_arm, format_bvh, read_bvh
 from mocapfilter.skeleton.convert import amc_to_bvh
+from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.resample import resample
+from mocapfilter.skeleton.sources import native_stream
 from tests.modelkit import random_models
 
 
@@ -20,51 +25,362 @@ def model(tmp_path_factory):
     return random_models(tmp_path_factory.mktemp("m"))["default"]
 
 
+@pytest.fixture(scope="module")
+def shipped():
+    return load_model("default")
+
+
+class Identity:
+    """The smallest model of the ``.clean(raw30)`` interface: it changes nothing, so whatever a
+    file gains or loses on the way is the rate handling's own doing."""
+
+    name = "identity"
+
+    def clean(self, raw: np.ndarray) -> np.ndarray:
+        return np.asarray(raw, dtype=float)
+
+
+class Unknowable:
+    """A model that can estimate nothing for the left arm (NaN), and keeps the right."""
+
+    name = "unknowable"
+
+    def clean(self, raw: np.ndarray) -> np.ndarray:
+        out = np.asarray(raw, dtype=float).copy()
+        out[:, 0] = np.nan
+        return out
+
+
+def roughness(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.diff(x, 2) ** 2)))
+
+
+def cmu_angles(cmu, trial: str) -> AngleStream:
+    return native_stream(cmu / trial.split("_")[0] / f"{trial}.amc")
+
+
+# ------------------------------------------------------------------------------ rates and rows
+
+
 @pytest.mark.parametrize("n", [0, 1, 5, 19, 20, 21, 100])
 def test_csv_of_any_length_and_with_a_whole_arm_missing(model, tmp_path, n):
     left = np.linspace(10, 60, n)
     right = np.full(n, np.nan)
     src, dst = tmp_path / "in.csv", tmp_path / "out.csv"
     write_angle_csv(AngleStream.from_angles(left, right, 30.0), src)
-    cleaned = clean_file(model, src, dst)
+    report = clean_file(model, src, dst)
     again = read_angle_csv(dst)
     assert len(again) == n and np.all(np.isfinite(again.left)) and np.all(np.isfinite(again.right))
-    np.testing.assert_array_equal(again.left, cleaned.left)
-    np.testing.assert_allclose(again.left, model.clean(np.column_stack([left, right]))[:, 0])
+    np.testing.assert_array_equal(again.left, report.cleaned.left)
+    np.testing.assert_array_equal(again.left, model.clean(np.column_stack([left, right]))[:, 0])
+    np.testing.assert_array_equal(again.left_filled, np.zeros(n, bool))
+    np.testing.assert_array_equal(again.right_filled, np.ones(n, bool))
+    assert report.filled == {"left": 0, "right": n} and report.still_missing["right"] == 0
 
 
-def test_amc_keeps_every_channel_but_the_elbows(model, tmp_path, cmu):
-    asf = cmu / "07" / "07.asf"
+def test_the_streaming_blocks_equal_the_whole_take_bit_for_bit(shipped, cmu):
+    take = cmu_angles(cmu, "79_01")
+    raw = np.tile(resample(np.column_stack([take.left, take.right]), take.fps), (30, 1))
+    raw[np.random.default_rng(0).random(raw.shape) < 0.2] = np.nan
+    raw[500:900, 1] = np.nan
+    assert len(raw) > 2 * 4096
+    np.testing.assert_array_equal(clean30(shipped, raw), shipped.clean(raw))
+
+
+@pytest.mark.parametrize("fps", [15.0, 25.0, 30.0, 60.0, 120.0])
+def test_csv_keeps_its_rows_frame_numbers_and_times_at_any_rate(shipped, cmu, tmp_path, fps):
+    take = cmu_angles(cmu, "07_01")  # 120 fps
+    step = 120.0 / fps
+    pick = np.unique(np.round(np.arange(0, len(take), step)).astype(int))
+    frame = np.arange(len(pick)) + 7
+    frame[40:] += 3  # three dropped frames
+    rng = np.random.default_rng(1)
+    jitter = 0.0 if fps == 30.0 else 0.2  # irregular times, but for a regular 30-fps file
+    time = 0.25 + frame / fps + rng.uniform(-jitter, jitter, len(frame)) / fps
+    stream = AngleStream(frame, time, take.left[pick], take.right[pick], fps)
+    src, dst = tmp_path / "in.csv", tmp_path / "out.csv"
+    write_angle_csv(stream, src)
+    clean_file(shipped, src, dst)
+    out, back = read_angle_csv(dst), read_angle_csv(src)
+    np.testing.assert_array_equal(out.frame, back.frame)
+    np.testing.assert_array_equal(out.time, back.time)
+    assert out.fps == back.fps
+    if fps == 30.0:  # on the grid: the model's own values (what the daemon publishes)
+        grid = np.full((frame[-1] - frame[0] + 1, 2), np.nan)
+        grid[frame - frame[0]] = np.column_stack([back.left, back.right])
+        expected = shipped.clean(grid)[frame - frame[0]]
+        np.testing.assert_array_equal(np.column_stack([out.left, out.right]), expected)
+
+
+@pytest.mark.parametrize("fps", [15.0, 24.0, 29.97, 30.0, 50.0, 60.0, 100.0, 120.0, 240.0])
+def test_a_model_that_changes_nothing_gives_the_input_back_exactly(fps):
+    rng = np.random.default_rng(2)
+    values = 40 + 30 * np.sin(np.arange(997)[:, None] / fps * np.array([5.0, 7.0]))
+    values += rng.normal(0, 1, values.shape)
+    np.testing.assert_array_equal(clean_native(Identity(), values, fps), values)
+    np.testing.assert_array_equal(clean_native(Identity(), values, fps, k=1), values)
+
+
+def test_phases_cover_each_rate_with_streams_of_about_30_fps():
+    assert [phases(f) for f in (1, 15, 30, 44, 45, 60, 119, 120, 1000)] == [1, 1, 1, 1, 2, 2, 4, 4,
+                                                                            33]
+
+
+@pytest.mark.parametrize("trial", ["07_01", "35_01", "49_18", "09_06"])
+def test_clean_120_fps_cmu_takes_change_no_more_than_the_model_does_and_no_rougher(
+        shipped, cmu, tmp_path, trial):
+    """What `clean` adds to the model's own change at 30 fps is little: the change on a clean
+    120-fps take is within 5 % of the model's change on the take's 30-fps decimation, the last
+    frames are not held (before: up to 7 deg on the last frame), and the roughness does not rise
+    but on 09_06 (1.2 s; the four phases' cleaned values differ: 1.075x), which bounds it here."""
+    src = cmu / trial.split("_")[0] / f"{trial}.amc"
+    out = tmp_path / "out.amc"
+    report = clean_file(shipped, src, out)
+    take = native_stream(src)
+    raw = np.column_stack([take.left, take.right])
+    cleaned = np.column_stack([report.cleaned.left, report.cleaned.right])
+    change = np.sqrt(np.mean((cleaned - raw) ** 2))
+    r30 = resample(raw, take.fps)
+    model_change = np.sqrt(np.mean((shipped.clean(r30) - r30) ** 2))
+    assert change <= model_change * 1.05
+    for k in range(2):
+        assert roughness(cleaned[:, k]) <= roughness(raw[:, k]) * (1.08 if trial == "09_06" else 1)
+    assert np.abs(cleaned[-4:] - raw[-4:]).max() < 2.0
+    again = native_stream(out, asf=src.parent / f"{trial.split('_')[0]}.asf", fps=take.fps)
+    np.testing.assert_allclose(again.left, report.cleaned.left, rtol=0, atol=1e-12)
+
+
+def test_fifteen_fps_csv_from_a_real_take(shipped, cmu, tmp_path):
+    take = cmu_angles(cmu, "79_01")  # 60 fps
+    stream = AngleStream.from_angles(take.left[::4], take.right[::4], 15.0)
+    src, dst = tmp_path / "in.csv", tmp_path / "out.csv"
+    write_angle_csv(stream, src)
+    assert main(["clean", str(src), "-o", str(dst)]) == 0
+    out = read_angle_csv(dst)
+    assert len(out) == len(stream) and out.fps == 15.0
+    np.testing.assert_array_equal(out.time, read_angle_csv(src).time)
+    grid = shipped.clean(resample(np.column_stack([stream.left, stream.right]), 15.0))
+    np.testing.assert_array_equal(np.column_stack([out.left, out.right]), grid[::2])
+
+
+# --------------------------------------------------------------------- filled and never made up
+
+
+def test_filled_and_unfillable_samples_are_marked_and_counted(tmp_path, cmu):
+    take = cmu_angles(cmu, "79_01")
+    left, right = take.left[::2].copy(), take.right[::2].copy()
+    left[50:60] = np.nan
+    right[10:15] = np.nan
+    src = tmp_path / "in.csv"
+    write_angle_csv(AngleStream.from_angles(left, right, 30.0), src)
+    report = clean_file(Unknowable(), src, tmp_path / "out.csv")
+    out = read_angle_csv(tmp_path / "out.csv")
+    np.testing.assert_array_equal(out.left, left)  # where nothing can be estimated: the input
+    assert not out.left_filled.any() and report.filled["left"] == 0  # never a made-up value
+    assert report.still_missing == {"left": 10, "right": 5} and not out.right_filled.any()
+    assert report.missing == {"left": 10, "right": 5}
+
+
+def test_amc_and_bvh_keep_the_file_value_where_the_model_has_none(cmu, tmp_path):
     src = cmu / "07" / "07_01.amc"
-    out = tmp_path / "clean.amc"
-    clean_file(model, src, out, asf=asf, fps=120.0)
-    skeleton = read_asf(asf)
-    before, after = read_amc(src, skeleton), read_amc(out, skeleton)
-    assert list(before.channels) == list(after.channels)
-    for name in before.channels:
-        if name in ("lradius", "rradius"):
-            assert not np.array_equal(before.channels[name], after.channels[name])
-        else:
-            np.testing.assert_array_equal(before.channels[name], after.channels[name])
-    np.testing.assert_array_equal(before.frames, after.frames)
-    assert after.comments == before.comments
+    clean_file(Unknowable(), src, tmp_path / "out.amc")
+    before, after = src.read_text().split("\n"), (tmp_path / "out.amc").read_text().split("\n")
+    assert [a for a, b in zip(before, after, strict=True) if a != b] == []  # identity on the right
 
 
-def test_bvh_keeps_every_channel_but_the_elbow_joints(model, tmp_path, cmu):
+def test_implausible_samples_are_rejected_counted_and_move_nothing_else(shipped, tmp_path, cmu,
+                                                                        capsys):
+    take = cmu_angles(cmu, "79_01")
+    left, right = take.left[::2].copy(), take.right[::2].copy()
+    plain, bad, gap = tmp_path / "plain.csv", tmp_path / "bad.csv", tmp_path / "gap.csv"
+    write_angle_csv(AngleStream.from_angles(left, right, 30.0), plain)
+    text = plain.read_text().split("\n")
+    for row, value in ((101, "1e300"), (151, "1000")):  # row k is on line k + 2
+        fields = text[row + 1].split(",")
+        fields[2] = value
+        text[row + 1] = ",".join(fields)
+    bad.write_text("\n".join(text))
+    holes = left.copy()
+    holes[[101, 151]] = np.nan
+    write_angle_csv(AngleStream.from_angles(holes, right, 30.0), gap)
+    assert main(["clean", str(bad), "-o", str(tmp_path / "a.csv")]) == 0
+    assert "left          2        2        2        0" in capsys.readouterr().err
+    report_gap = clean_file(shipped, gap, tmp_path / "b.csv")
+    report_clean = clean_file(shipped, plain, tmp_path / "c.csv")
+    a, b = read_angle_csv(tmp_path / "a.csv"), read_angle_csv(tmp_path / "b.csv")
+    np.testing.assert_array_equal(a.left, b.left)  # a rejected sample is a missing sample
+    np.testing.assert_array_equal(a.right, b.right)
+    assert a.left_filled[[101, 151]].all() and a.left_filled.sum() == 2
+    # the other arm moves by the joint model's response to two missing samples (0.14 deg here),
+    # not by the 7-20 deg that the values themselves bent it by before
+    assert np.abs(report_gap.cleaned.right - report_clean.cleaned.right).max() < 0.25
+
+
+# ------------------------------------------------------------------ AMC and BVH text untouched
+
+
+def changed_tokens(before: str, after: str) -> list[tuple[int, int]]:
+    """(line, token index) of every whitespace-separated token that differs; the lines must
+    correspond one to one and every other character must be identical."""
+    a, b = before.split("\n"), after.split("\n")
+    assert len(a) == len(b)
+    out = []
+    for number, (x, y) in enumerate(zip(a, b, strict=True)):
+        if x == y:
+            continue
+        tx, ty = x.split(), y.split()
+        assert len(tx) == len(ty)
+        diff = [k for k, (p, q) in enumerate(zip(tx, ty, strict=True)) if p != q]
+        assert x.endswith("\r") == y.endswith("\r")
+        out += [(number, k) for k in diff]
+    return out
+
+
+def exponent(token: str) -> str:
+    """A number token in C's %e with a three-digit exponent (``-2.43511e-015``)."""
+    try:
+        mantissa, power = f"{float(token):.5e}".split("e")
+    except ValueError:
+        return token
+    return f"{mantissa}e{power[0]}{int(power[1:]):03d}"
+
+
+@pytest.mark.parametrize("variant", ["as is", "crlf", "no final newline", "exponents"])
+def test_amc_diff_shows_only_elbow_values(shipped, cmu, tmp_path, variant):
+    text = (cmu / "07" / "07_02.amc").read_bytes().decode()
+    if variant == "crlf":
+        text = text.replace("\n", "\r\n")
+    elif variant == "no final newline":
+        text = text.rstrip("\n")
+    elif variant == "exponents":  # numbers as some exporters write them: -2.43511e-015
+        text = "\n".join(" ".join(exponent(t) for t in line.split(" ")) if line[:1].isalpha()
+                         else line for line in text.split("\n"))
+    src = tmp_path / "07_02.amc"
+    src.write_bytes(text.encode())
+    out = tmp_path / "out.amc"
+    clean_file(shipped, src, out, asf=cmu / "07" / "07.asf", fps=120.0)
+    after = out.read_bytes().decode()
+    lines = text.split("\n")
+    changes = changed_tokens(text, after)
+    assert changes and {lines[n].split()[0] for n, _ in changes} == {"lradius", "rradius"}
+    assert {k for _, k in changes} == {1}
     skeleton = read_asf(cmu / "07" / "07.asf")
-    bvh = amc_to_bvh(skeleton, read_amc(cmu / "07" / "07_02.amc", skeleton), 120.0)
+    motion = read_amc(out, skeleton)
+    report_values = native_stream(out, asf=cmu / "07" / "07.asf", fps=120.0)
+    assert len(motion) == len(read_amc(src, skeleton))
+    np.testing.assert_array_equal(report_values.left, motion.channels["lradius"][:, 0])
+
+
+def bvh_text(cmu, variant: str) -> str:
+    skeleton = read_asf(cmu / "07" / "07.asf")
+    text = format_bvh(amc_to_bvh(skeleton, read_amc(cmu / "07" / "07_03.amc", skeleton), 120.0))
+    if variant == "crlf":
+        text = text.replace("\n", "\r\n")
+    elif variant == "odd numbers":
+        lines = text.split("\n")
+        body = lines.index("MOTION") + 3
+        for i in range(body, len(lines) - 1):
+            lines[i] = "  ".join(f"{float(t):.6e}".replace("e-0", "e-00").replace("e+0", "e+00")
+                                 for t in lines[i].split()) + " \t"
+        text = "\n".join(lines).rstrip("\n")
+    return text
+
+
+@pytest.mark.parametrize("variant", ["as written", "crlf", "odd numbers"])
+def test_bvh_diff_shows_only_elbow_values(shipped, cmu, tmp_path, variant):
+    text = bvh_text(cmu, variant)
     src, out = tmp_path / "in.bvh", tmp_path / "out.bvh"
-    write_bvh(bvh, src)
-    cleaned = clean_file(model, src, out)
-    before, after = read_bvh(src), read_bvh(out)
-    keep = np.ones(before.n_channels, dtype=bool)
+    src.write_bytes(text.encode())
+    report = clean_file(shipped, src, out)
+    bvh = read_bvh(src)
+    lines = text.split("\n")
+    start = bvh.frame_lines[0]
+    elbow_columns = set()
     for side in ("left", "right"):
-        keep[before.channel_index(find_arm(before, side)[1])] = False
-    np.testing.assert_array_equal(before.motion[:, keep], after.motion[:, keep])
-    elbows = elbows_from_bvh(after)
-    curve = back_to_rate(np.column_stack([cleaned.left, cleaned.right]), 120.0, len(before))
-    np.testing.assert_allclose(elbows["left"], curve[:, 0], atol=1e-6)
-    np.testing.assert_allclose(elbows["right"], curve[:, 1], atol=1e-6)
+        cols = bvh.channel_index(find_arm(bvh, side)[1])
+        elbow_columns |= set(range(cols.start, cols.stop))
+    changes = changed_tokens(text, out.read_bytes().decode())
+    assert changes and all(n >= start for n, _ in changes)
+    assert {k for _, k in changes} <= elbow_columns
+    elbows = elbows_from_bvh(read_bvh(out))
+    np.testing.assert_allclose(elbows["left"], report.cleaned.left, atol=1e-6)
+    np.testing.assert_allclose(elbows["right"], report.cleaned.right, atol=1e-6)
+    assert text.endswith("\n") == out.read_bytes().decode().endswith("\n")
+    assert len(lines) == len(out.read_bytes().decode().split("\n"))
+
+
+# --------------------------------------------------------------------------- errors and names
+
+
+def test_output_of_another_format_is_an_error(tmp_path, capsys):
+    src = tmp_path / "in.csv"
+    write_angle_csv(AngleStream.from_angles(np.arange(40.0), np.arange(40.0), 30.0), src)
+    assert main(["clean", str(src), "-o", str(tmp_path / "y.bvh")]) == 1
+    err = capsys.readouterr().err
+    assert "y.bvh" in err and "must end in .csv" in err and "Traceback" not in err
+    assert not (tmp_path / "y.bvh").exists()
+
+
+@pytest.mark.parametrize("fps", ["0.001", "-30", "nan", "inf", "1e9"])
+def test_bad_rate_flags_are_errors_naming_the_flag(cmu, tmp_path, capsys, fps):
+    src = cmu / "07" / "07_01.amc"
+    assert main(["clean", str(src), "-o", str(tmp_path / "o.amc"), f"--fps={fps}"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--fps" in err[0] and "1-1000 fps" in err[0]
+
+
+def renamed_bvh(cmu, rename) -> str:
+    skeleton = read_asf(cmu / "07" / "07.asf")
+    bvh = amc_to_bvh(skeleton, read_amc(cmu / "07" / "07_01.amc", skeleton), 120.0)
+    text = format_bvh(bvh)
+    for old, new in rename.items():
+        text = text.replace(f"JOINT {old}\n", f"JOINT {new}\n")
+    return text
+
+
+CMU_ARM = {"lhumerus": "{}Arm", "lradius": "{}ForeArm", "lwrist": "{}Hand"}
+
+
+@pytest.mark.parametrize("pattern", ["Character1_Left{}", "mixamorig_Left{}", "mixamorig:Left{}",
+                                     "Kinect"])
+def test_bvh_arms_under_prefixes_and_kinect_names_are_found(cmu, tmp_path, pattern):
+    if pattern == "Kinect":
+        rename = {"lhumerus": "ShoulderLeft", "lradius": "ElbowLeft", "lwrist": "WristLeft",
+                  "rhumerus": "ShoulderRight", "rradius": "ElbowRight", "rwrist": "WristRight"}
+    else:
+        rename = {}
+        for side, word in (("l", "Left"), ("r", "Right")):
+            for bone, part in (("humerus", "Arm"), ("radius", "ForeArm"), ("wrist", "Hand")):
+                rename[f"{side}{bone}"] = pattern.replace("Left", word).format(part)
+    src = tmp_path / "named.bvh"
+    src.write_text(renamed_bvh(cmu, rename))
+    expected = native_stream(cmu / "07" / "07_01.amc")
+    got = native_stream(src)
+    np.testing.assert_allclose(got.left, expected.left, atol=1e-6)
+    np.testing.assert_allclose(got.right, expected.right, atol=1e-6)
+
+
+def test_bvh_without_known_arm_names_is_an_error_listing_its_joints_or_takes_arms(
+        cmu, tmp_path, capsys):
+    rename = {"lhumerus": "A1", "lradius": "A2", "lwrist": "A3",
+              "rhumerus": "B1", "rradius": "B2", "rwrist": "B3"}
+    src = tmp_path / "odd.bvh"
+    src.write_text(renamed_bvh(cmu, rename))
+    out = tmp_path / "out.bvh"
+    assert main(["clean", str(src), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "no arm" in err and "A2" in err and "B3" in err and "--arms" in err
+    assert not out.exists()
+    assert main(["clean", str(src), "-o", str(out), "--arms", "A1,A2,A3:B1,B2,B3"]) == 0
+    expected = native_stream(cmu / "07" / "07_01.amc")
+    got = native_stream(out, arms={"left": ("A1", "A2", "A3"), "right": ("B1", "B2", "B3")})
+    assert np.abs(got.left - expected.left).max() > 0  # cleaned
+    assert main(["clean", str(src), "-o", str(out), "--arms", "A1,A2,Nope:"]) == 1
+    assert "'Nope'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["clean", str(src), "-o", str(out), "--arms", "A1,A2"])
+    with pytest.raises(MocapFormatError, match="no arm"):
+        native_stream(src)
 
 
 def test_clean_command_with_the_shipped_default_model(tmp_path, capsys):
@@ -73,8 +389,22 @@ def test_clean_command_with_the_shipped_default_model(tmp_path, capsys):
     left[30:45] = np.nan
     write_angle_csv(AngleStream.from_angles(left, left + 5, 30.0), src)
     assert main(["clean", str(src), "-o", str(dst)]) == 0
-    assert np.all(np.isfinite(read_angle_csv(dst).left))
-    assert "cleaned" in capsys.readouterr().err
+    out = read_angle_csv(dst)
+    assert np.all(np.isfinite(out.left)) and out.left_filled.sum() == 15
+    err = capsys.readouterr().err
+    assert "(model default)" in err and "left         15        0       15        0" in err
+
+
+def test_clean_live_is_the_daemons_model(tmp_path, capsys):
+    src = tmp_path / "in.csv"
+    write_angle_csv(AngleStream.from_angles(np.linspace(10, 90, 60), np.full(60, 40.0), 30.0), src)
+    config = tmp_path / "c.toml"
+    config.write_text('[filter]\nmodel = "paper"\n')
+    assert main(["--config", str(config), "clean", str(src), "-o", str(tmp_path / "o.csv"),
+                 "--live"]) == 0
+    assert "(model paper)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["clean", str(src), "-o", str(tmp_path / "o.csv"), "--live", "--model", "paper"])
 
 
 def test_clean_command_reports_bad_input_and_unknown_models(tmp_path, capsys):
@@ -86,3 +416,8 @@ def test_clean_command_reports_bad_input_and_unknown_models(tmp_path, capsys):
     good.write_text("frame,time,left,right\n0,0,1,2\n")
     assert main(["clean", str(good), "-o", str(tmp_path / "o.csv"), "--model", "nope"]) == 1
     assert "no model 'nope'" in capsys.readouterr().err
+
+
+def test_stream_level_cleaning_of_an_empty_stream(model):
+    out, rejected = clean_stream(model, AngleStream.from_angles(np.zeros(0), np.zeros(0), 30.0))
+    assert len(out) == 0 and rejected == {"left": 0, "right": 0}

@@ -1,0 +1,93 @@
+"""How `mocapfilter clean` brings a file at another rate than 30 fps through the 30-fps networks:
+the ways measured on real CMU takes at their own rate (120 and 60 fps), clean and with jitter added.
+
+    .venv/bin/python bench/native_rates.py [--cmu ../shared/data/cmu] [--model default]
+
+For each way and input it prints the RMS difference from the take as recorded (clean input: how
+much cleaning changed it; noisy input: the error left), the largest, the error on each take's last
+frame, and the roughness (second-difference RMS at the source rate) relative to the recorded take's.
+The last row, an identity model (one that changes nothing), shows what a way adds by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+from mocapfilter.models.cleanfile import back_to_rate, clean30, clean_native  # noqa: E402
+from mocapfilter.models.inference import load_model  # noqa: E402
+from mocapfilter.skeleton.resample import resample  # noqa: E402
+from mocapfilter.skeleton.sources import native_stream  # noqa: E402
+
+
+class Identity:
+    """A model that changes nothing (the `.clean(raw30)` interface): what a way adds itself."""
+
+    name = "identity"
+
+    def clean(self, raw: np.ndarray) -> np.ndarray:
+        return np.asarray(raw, dtype=float)
+
+
+def round_trip(model, src: np.ndarray, fps: float) -> np.ndarray:
+    """The way before: clean on the 30-fps grid, that curve resampled back, the tail held."""
+    return back_to_rate(clean30(model, resample(src, fps)), fps, len(src))
+
+
+WAYS = {
+    "not cleaned (the input itself)": lambda m, s, f: s,
+    "30-fps curve back, tail held (before)": round_trip,
+    "30-fps correction added to the source": lambda m, s, f: clean_native(m, s, f, k=1),
+    "k phases of ~30 fps, each cleaned (chosen)": clean_native,
+}
+
+
+def roughness(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2)))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cmu", type=Path, default=ROOT.parent / "shared" / "data" / "cmu")
+    parser.add_argument("--model", default="default")
+    parser.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.5, 2.0])
+    args = parser.parse_args()
+    files = sorted(args.cmu.glob("*/*.amc"))
+    if not files:
+        print(f"no AMC files under {args.cmu}", file=sys.stderr)
+        return 1
+    takes = [native_stream(p) for p in files]
+    by_rate: dict[float, list] = {}
+    for take in takes:
+        by_rate.setdefault(take.fps, []).append(np.column_stack([take.left, take.right]))
+    models = [load_model(args.model), Identity()]
+    print("| source rate | takes | model | input jitter (deg) | way | RMS vs recorded | max | "
+          "last frame RMS | roughness / recorded |")
+    print("|---:|---:|---|---:|---|---:|---:|---:|---:|")
+    rng = np.random.default_rng(0)
+    for fps, truths in sorted(by_rate.items(), reverse=True):
+        for model in models:
+            for sigma in args.sigmas if model.name != "identity" else [0.0]:
+                inputs = [t + rng.normal(0.0, sigma, t.shape) if sigma else t for t in truths]
+                for way, run in WAYS.items():
+                    sq = n = 0.0
+                    worst, last, rough = 0.0, [], []
+                    for truth, src in zip(truths, inputs, strict=True):
+                        d = run(model, src, fps) - truth
+                        sq, n = sq + float(np.sum(d ** 2)), n + d.size
+                        worst = max(worst, float(np.abs(d).max()))
+                        last.append(d[-1])
+                        rough.append(roughness(truth + d) / roughness(truth))
+                    print(f"| {fps:g} | {len(truths)} | {model.name} | {sigma:g} | {way} | "
+                          f"{np.sqrt(sq / n):.3f} | {worst:.2f} | "
+                          f"{np.sqrt(np.mean(np.square(last))):.3f} | {np.mean(rough):.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
