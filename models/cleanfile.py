@@ -87,9 +87,11 @@ def clean_native(model: CleaningModel, values: np.ndarray, fps: float, k: int | 
     """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps`` (see the module
     docstring); ``k`` phases (default: :func:`phases`; bench/native_rates.py compares others)."""
     values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
-    out = np.empty_like(values)
     k = k or phases(fps)
     rate = fps / k
+    if k == 1 and rate == PIPELINE_FPS:
+        return clean30(model, values)
+    out = np.empty_like(values)
     for p in range(k):
         phase = values[p::k]
         if rate == PIPELINE_FPS:
@@ -113,14 +115,16 @@ def clean_stream(model: CleaningModel, stream: AngleStream) -> tuple[AngleStream
     rejected = {}
     for k, side in enumerate(SIDES):
         values[:, k], rejected[side] = drop_implausible(getattr(stream, side))
+    index = stream.frame - stream.frame[0] if n else stream.frame
     if n == 0:
         cleaned = values.copy()
+    elif index[-1] == n - 1:  # no dropped frames: the rows are the grid
+        cleaned = clean_native(model, values, stream.fps)
     else:
-        index = stream.frame - stream.frame[0]
         grid = np.full((int(index[-1]) + 1, 2), np.nan)
         grid[index] = values
         cleaned = clean_native(model, grid, stream.fps)[index]
-        cleaned = np.where(np.isnan(cleaned), values, cleaned)  # nothing estimated: the input
+    np.copyto(cleaned, values, where=np.isnan(cleaned))  # nothing estimated: the input stays
     filled = np.isnan(values) & np.isfinite(cleaned)
     out = AngleStream(stream.frame, stream.time, cleaned[:, 0], cleaned[:, 1], stream.fps,
                       left_filled=filled[:, 0], right_filled=filled[:, 1])
@@ -147,7 +151,7 @@ def clean_file(model: CleaningModel, source: str | Path, output: str | Path,
     report = CleanReport(source, output, model.name, cleaned, rejected)
     if kind in ("angles", "kinect"):
         write_angle_csv(cleaned, output)
-        written = np.column_stack([cleaned.left, cleaned.right])
+        written = (cleaned.left, cleaned.right)
     elif kind == "amc":
         written = _write_amc(source, output, asf, stream.fps, cleaned)
     else:
@@ -155,8 +159,8 @@ def clean_file(model: CleaningModel, source: str | Path, output: str | Path,
     for k, side in enumerate(SIDES):
         missing = np.isnan(drop_implausible(getattr(stream, side))[0])
         report.missing[side] = int(missing.sum())
-        report.filled[side] = int((missing & np.isfinite(written[:, k])).sum())
-        report.still_missing[side] = int((missing & ~np.isfinite(written[:, k])).sum())
+        report.filled[side] = int((missing & np.isfinite(written[k])).sum())
+        report.still_missing[side] = report.missing[side] - report.filled[side]
     return report
 
 
@@ -221,7 +225,7 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
-               cleaned: AngleStream) -> np.ndarray:
+               cleaned: AngleStream) -> tuple[np.ndarray, np.ndarray]:
     """The AMC with only the elbows' ``rx`` text changed; returns the elbow values the copy holds
     (deg, NaN where the frame lists no such bone)."""
     from mocapfilter.skeleton.amc import read_amc
@@ -259,10 +263,11 @@ def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
     s = np.concatenate(starts)[order] if starts else order
     e = np.concatenate(ends)[order] if ends else order
     _write_text(output, replace_spans(text, s, e, [tokens[i] for i in order.tolist()]))
-    return written
+    return written[:, 0], written[:, 1]
 
 
-def _write_bvh(source: Path, output: Path, cleaned: AngleStream, arms: Arms | None) -> np.ndarray:
+def _write_bvh(source: Path, output: Path, cleaned: AngleStream, arms: Arms | None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """The BVH with only the elbow joints' rotation values changed (their text, where a value
     changed); returns the elbow flexion the copy holds (deg)."""
     from mocapfilter.skeleton.bvh import elbows_from_bvh, read_bvh, resolve_arms
@@ -293,4 +298,4 @@ def _write_bvh(source: Path, output: Path, cleaned: AngleStream, arms: Arms | No
     tokens = [repr(v) for v in bvh.motion[rows][:, changed][differs].tolist()]
     _write_text(output, replace_spans(text, a[differs], b[differs], tokens))
     elbows = elbows_from_bvh(bvh, found)
-    return np.column_stack([elbows[side] for side in SIDES])
+    return elbows["left"], elbows["right"]

@@ -12,20 +12,20 @@ arm); an empty field is a missing sample. The two confidence columns are optiona
 two filled columns are optional, 0 or 1: 1 = this value was not measured but filled in by the
 cleaner. Angles are written with ``repr``, so a write -> read round trip is lossless; times to 1 ns.
 
-Reading and writing go a block of rows at a time through numpy (a well-formed file is parsed in one
-vectorised pass per block); a block the fast path cannot prove well-formed is read line by line,
-which names the exact bad line. Both give the same values.
+Reading and writing go a block of rows at a time through numpy and orjson (a well-formed block is
+parsed in one vectorised pass); a block the fast path cannot prove well-formed is read line by
+line, which names the exact bad line. Both give the same values.
 """
 
 from __future__ import annotations
 
-import itertools
-import warnings
+import io
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import BinaryIO
 
 import numpy as np
+import orjson
 
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.numbers import parse_float, parse_int
@@ -38,7 +38,7 @@ HEADERS = (COLUMNS, COLUMNS + CONFIDENCE_COLUMNS, COLUMNS + FILLED_COLUMNS,
            COLUMNS + CONFIDENCE_COLUMNS + FILLED_COLUMNS)
 MAX_FRAME = 2**53  # |frame| below this: exact as a float64 and as an int64
 _BLOCK_ROWS = 65536  # rows per vectorised block (reading and writing): memory stays flat
-_BLOCK_BYTES = 4 << 20
+_BLOCK_BYTES = 1 << 20
 _NUMBER_BYTES = np.zeros(256, dtype=bool)  # bytes a well-formed data line may hold
 _NUMBER_BYTES[list(b"0123456789+-.eE,\r\n")] = True
 
@@ -96,43 +96,71 @@ def _header(stream: AngleStream) -> tuple[str, ...]:
             + (FILLED_COLUMNS if stream.has_filled else ()))
 
 
-def _reprs(values: np.ndarray) -> list[str]:
-    """``repr`` of every value, '' for NaN (a missing sample)."""
-    out = list(map(repr, values.tolist()))
-    for i in np.flatnonzero(np.isnan(values)).tolist():
-        out[i] = ""
+def _tokens(values: np.ndarray) -> list[bytes]:
+    """The text of every value as ``repr`` writes it, b'' for NaN (a missing sample).
+
+    orjson writes the same shortest round-trip digits as ``repr`` 30x faster; only its form for
+    0 < |x| < 1e-4 differs (``0.00001`` for ``1e-05``), and those few go through ``repr``."""
+    values = np.ascontiguousarray(values)
+    text = orjson.dumps(values, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1]
+    tokens = text.replace(b"null", b"").split(b",") if len(values) else []
+    if values.dtype.kind == "f":
+        with np.errstate(invalid="ignore"):
+            tiny = np.flatnonzero((np.abs(values) < 1e-4) & (values != 0))
+        for i in tiny.tolist():
+            tokens[i] = repr(float(values[i])).encode()
+    return tokens
+
+
+def round_ns(time: np.ndarray) -> np.ndarray:
+    """``round(t, 9)`` of every time, as Python rounds (the decimal nearest to t's exact value).
+
+    k / 1e9 with k = rint(t * 1e9) is that value whenever t * 1e9 is not within a few ulps of a
+    half (the product and the division are each correctly rounded); the rest go through round."""
+    t = np.asarray(time, dtype=np.float64)
+    y = t * 1e9
+    with np.errstate(invalid="ignore"):
+        safe = (np.abs(y) < 2.0**52) & (np.abs(y - np.floor(y) - 0.5) > 4 * np.abs(np.spacing(y)))
+    out = np.rint(y) / 1e9
+    for i in np.flatnonzero(~safe).tolist():
+        out[i] = round(float(t[i]), 9)
     return out
 
 
-def _rows(stream: AngleStream, a: int, b: int) -> str:
+def _rows(stream: AngleStream, a: int, b: int) -> bytes:
     """CSV text of rows a .. b-1 (each line ends in a newline)."""
-    times = np.asarray(stream.time[a:b], dtype=float)
-    cols = [list(map(str, stream.frame[a:b].tolist())),
-            _reprs(np.fromiter(map(round, times.tolist(), itertools.repeat(9)), float, b - a)),
-            _reprs(stream.left[a:b]), _reprs(stream.right[a:b])]
+    if b <= a:
+        return b""
+    cols = [_tokens(np.asarray(stream.frame[a:b], dtype=np.int64)),
+            _tokens(round_ns(stream.time[a:b])),
+            _tokens(np.asarray(stream.left[a:b], dtype=np.float64)),
+            _tokens(np.asarray(stream.right[a:b], dtype=np.float64))]
     if stream.has_confidence:
-        cols += [_reprs(stream.left_confidence[a:b]), _reprs(stream.right_confidence[a:b])]
+        cols += [_tokens(np.asarray(c[a:b], dtype=np.float64))
+                 for c in (stream.left_confidence, stream.right_confidence)]
     if stream.has_filled:
-        cols += [np.where(stream.left_filled[a:b], "1", "0").tolist(),
-                 np.where(stream.right_filled[a:b], "1", "0").tolist()]
-    return "\n".join(map(",".join, zip(*cols, strict=True))) + "\n" if b > a else ""
+        cols += [_tokens(np.asarray(f[a:b], dtype=np.int8))
+                 for f in (stream.left_filled, stream.right_filled)]
+    return b"\n".join(map(b",".join, zip(*cols, strict=True))) + b"\n"
 
 
-def write_angle_stream(stream: AngleStream, handle: TextIO) -> None:
-    """Write ``stream`` as angle-stream CSV text to ``handle``, a block of rows at a time."""
-    handle.write(",".join(_header(stream)) + "\n")
+def write_angle_stream(stream: AngleStream, handle: BinaryIO) -> None:
+    """Write ``stream`` as angle-stream CSV bytes to ``handle``, a block of rows at a time."""
+    handle.write((",".join(_header(stream)) + "\n").encode())
     for a in range(0, len(stream), _BLOCK_ROWS):
         handle.write(_rows(stream, a, min(a + _BLOCK_ROWS, len(stream))))
 
 
 def format_angle_csv(stream: AngleStream) -> str:
     """CSV text of ``stream`` (see the module docstring)."""
-    return ",".join(_header(stream)) + "\n" + _rows(stream, 0, len(stream))
+    out = io.BytesIO()
+    write_angle_stream(stream, out)
+    return out.getvalue().decode()
 
 
 def write_angle_csv(stream: AngleStream, path: str | Path) -> None:
     """Write ``stream`` as an angle-stream CSV."""
-    with open(path, "w", encoding="utf-8", newline="\n") as handle:
+    with open(path, "wb") as handle:
         write_angle_stream(stream, handle)
 
 
@@ -140,9 +168,12 @@ def write_angle_csv(stream: AngleStream, path: str | Path) -> None:
 
 
 def read_angle_csv(path: str | Path) -> AngleStream:
-    """Read an angle-stream CSV; bad input raises :class:`MocapFormatError` (with ``partial``)."""
+    """Read an angle-stream CSV; bad input raises :class:`MocapFormatError` (with ``partial``).
+
+    The file is read a block at a time: memory holds the values, not the text."""
     path = Path(path)
-    return parse_angle_bytes(path.read_bytes(), path)
+    with open(path, "rb") as handle:
+        return _parse(handle, path)
 
 
 def parse_angle_csv(text: str, path: str | Path | None = None) -> AngleStream:
@@ -152,9 +183,11 @@ def parse_angle_csv(text: str, path: str | Path | None = None) -> AngleStream:
 
 def parse_angle_bytes(data: bytes, path: str | Path | None = None) -> AngleStream:
     """Parse the bytes of an angle-stream CSV (see :func:`read_angle_csv`)."""
-    data = data.removeprefix(b"\xef\xbb\xbf")
-    end = data.find(b"\n")
-    first = data if end < 0 else data[:end]
+    return _parse(io.BytesIO(data), path)
+
+
+def _parse(handle: BinaryIO, path: str | Path | None) -> AngleStream:
+    first = handle.readline().removeprefix(b"\xef\xbb\xbf").rstrip(b"\n")
     try:
         header_text = first.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -166,10 +199,9 @@ def parse_angle_bytes(data: bytes, path: str | Path | None = None) -> AngleStrea
         raise MocapFormatError(path, 1, f"expected the header {','.join(COLUMNS)} (optionally "
                                f"followed by {','.join(CONFIDENCE_COLUMNS)} and/or "
                                f"{','.join(FILLED_COLUMNS)}), got {header_text[:80]!r}")
-    body = b"" if end < 0 else data[end + 1:]
     table = _Table(header)
     line = 2
-    for block in _blocks(body.rstrip(b" \t\r\n")):
+    for block in _blocks(handle):
         values = _fast_block(block, header)
         if values is None:
             values, lines = _slow_block(block, line, header, path, table)
@@ -180,14 +212,21 @@ def parse_angle_bytes(data: bytes, path: str | Path | None = None) -> AngleStrea
     return table.stream(path)
 
 
-def _blocks(body: bytes):
-    """``body`` in pieces of about _BLOCK_BYTES that end at a line end (the last one at the end)."""
-    start = 0
-    while start < len(body):
-        stop = body.find(b"\n", start + _BLOCK_BYTES)
-        stop = len(body) if stop < 0 else stop + 1
-        yield body[start:stop]
-        start = stop
+def _blocks(handle: BinaryIO):
+    """The rest of ``handle`` in pieces of about _BLOCK_BYTES that end at a line end; blank
+    lines and blanks at the very end are dropped."""
+    ready: bytes | None = None
+    rest = b""
+    for chunk in iter(lambda: handle.read(_BLOCK_BYTES), b""):
+        rest += chunk
+        cut = rest.rfind(b"\n") + 1
+        if cut:
+            if ready is not None:
+                yield ready
+            ready, rest = rest[:cut], rest[cut:]
+    tail = ((ready or b"") + rest).rstrip(b" \t\r\n")
+    if tail:
+        yield tail
 
 
 def _fast_block(block: bytes, header: tuple[str, ...]) -> np.ndarray | None:
@@ -230,17 +269,19 @@ def _fast_block(block: bytes, header: tuple[str, ...]) -> np.ndarray | None:
     in_frame = np.cumsum(edges[:-1], dtype=np.int8).astype(bool)
     if np.any(in_frame & ((buf == 46) | (buf == 101) | (buf == 69))):
         return None
-    text = np.where(newline | cr | (buf == 44), np.uint8(32), buf)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        try:
-            numbers = np.fromstring(text.tobytes(), dtype=float, sep=" ")
-        except (ValueError, DeprecationWarning):
-            return None
-    if numbers.size != int((~empty).sum()) or not np.all(np.isfinite(numbers)):
+    # One JSON array of every field (a 0 put in each empty one): orjson parses numbers exactly as
+    # float() does, 2x faster than np.fromstring, and refuses what JSON does not allow (then the
+    # line parser, which takes '+1', '.5', '007', names the line of anything wrong).
+    flat = np.insert(np.where(newline, np.uint8(44), np.where(cr, np.uint8(32), buf)),
+                     field_start[empty], np.uint8(48))
+    try:
+        numbers = np.array(orjson.loads(b"[" + flat.tobytes().rstrip(b", ") + b"]"), dtype=float)
+    except (orjson.JSONDecodeError, TypeError, ValueError, OverflowError):
         return None
-    values = np.full((rows, width), np.nan)
-    values[~empty] = numbers
+    if numbers.shape != (rows * width,) or not np.all(np.isfinite(numbers)):
+        return None
+    numbers = numbers.reshape(rows, width)
+    values = np.where(empty, np.nan, numbers)
     if np.any(np.abs(values[:, 0]) >= MAX_FRAME):
         return None
     if CONFIDENCE_COLUMNS[0] in header:
@@ -258,41 +299,45 @@ def _fast_block(block: bytes, header: tuple[str, ...]) -> np.ndarray | None:
 
 
 class _Table:
-    """Rows gathered block by block, with the file line of each row (for later checks)."""
+    """Rows gathered block by block, column by column, with the file line of each row (for the
+    checks that span rows); assembled one column at a time, so the peak is the values once."""
 
     def __init__(self, header: tuple[str, ...]) -> None:
         self.header = header
-        self.parts: list[np.ndarray] = []
+        self.columns: list[list[np.ndarray]] = [[] for _ in header]
         self.lines: list[np.ndarray] = []
 
     def add(self, values: np.ndarray, lines: np.ndarray) -> None:
-        self.parts.append(values)
+        for k, column in enumerate(self.columns):
+            column.append(values[:, k].copy())
         self.lines.append(np.asarray(lines, dtype=np.int64))
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        width = len(self.header)
-        values = np.concatenate(self.parts) if self.parts else np.zeros((0, width))
+    def arrays(self) -> tuple[list[np.ndarray], np.ndarray]:
+        """Each column as one array (the blocks are let go as they are joined), and the lines."""
+        out = []
+        for column in self.columns:
+            out.append(np.concatenate(column) if column else np.zeros(0))
+            column.clear()
+        self.columns = [[c] for c in out]
         lines = np.concatenate(self.lines) if self.lines else np.zeros(0, dtype=np.int64)
-        return values.reshape(-1, width), lines
+        return out, lines
 
-    def stream(self, path, extra: list[np.ndarray] | None = None) -> AngleStream:
+    def stream(self, path) -> AngleStream:
         """The stream of every row so far, after the checks that span rows (order, jumps, rate)."""
-        values, lines = self.arrays()
-        if extra:
-            values = np.concatenate([values, *extra])
-        stream = _assemble(values, self.header)
+        columns, lines = self.arrays()
+        stream = _assemble(columns, self.header)
         _check_order(stream, lines, path)
         return stream
 
 
-def _assemble(values: np.ndarray, header: tuple[str, ...]) -> AngleStream:
-    frame, time = values[:, 0].astype(np.int64), values[:, 1]
-    column = {name: values[:, k] for k, name in enumerate(header)}
+def _assemble(columns: list[np.ndarray], header: tuple[str, ...]) -> AngleStream:
+    column = dict(zip(header, columns, strict=True))
+    frame, time = column["frame"].astype(np.int64), column["time"]
     conf = ((column["left_confidence"], column["right_confidence"]) if "left_confidence" in column
             else (None, None))
     filled = ((column["left_filled"] == 1, column["right_filled"] == 1)
               if "left_filled" in column else (None, None))
-    return AngleStream(frame, time, values[:, 2], values[:, 3], _estimate_fps(frame, time),
+    return AngleStream(frame, time, column["left"], column["right"], _estimate_fps(frame, time),
                        *conf, *filled)
 
 
@@ -346,10 +391,11 @@ def _with_partial(err: MocapFormatError, table: _Table, rows: list[list[float]],
     """``err`` with the rows before it as ``partial``; an earlier bad row (order, jumps) wins."""
     width = len(table.header)
     before = np.asarray(rows, dtype=float).reshape(-1, width)
-    values, lines = table.arrays()
+    columns, lines = table.arrays()
     table_lines = np.concatenate([lines, np.full(len(before), err.line or 0)])
     try:
-        stream = _assemble(np.concatenate([values, before]), table.header)
+        stream = _assemble([np.concatenate([c, before[:, k]]) for k, c in enumerate(columns)],
+                           table.header)
         _check_order(stream, table_lines, path)
     except MocapFormatError as earlier:
         if earlier.line is not None and err.line is not None and earlier.line < err.line:

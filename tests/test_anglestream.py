@@ -216,3 +216,20 @@ def test_a_big_file_reads_in_blocks_like_a_small_one(tmp_path):
     with pytest.raises(MocapFormatError) as info:
         read_angle_csv(tmp_path / "bad.csv")
     assert info.value.line == 150_002 and len(info.value.partial) == 150_000
+
+
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=False), max_size=50))
+def test_values_are_written_as_repr_writes_them(values):
+    from mocapfilter.skeleton.anglestream import _tokens
+
+    expected = [b"" if np.isnan(v) else repr(v).encode() for v in values]
+    assert _tokens(np.array(values, dtype=float)) == expected
+
+
+@given(st.lists(st.one_of(st.floats(-1e7, 1e7), st.integers(-10**15, 10**15).map(lambda k: k / 2e9),
+                          st.integers(0, 10**12).map(lambda k: (k + 0.5) / 1e9)), max_size=50))
+def test_times_are_rounded_to_the_ns_as_python_rounds(times):
+    from mocapfilter.skeleton.anglestream import round_ns
+
+    got = round_ns(np.array(times, dtype=float)).tolist()
+    assert got == [round(t, 9) for t in times]

@@ -421,3 +421,42 @@ def test_clean_command_reports_bad_input_and_unknown_models(tmp_path, capsys):
 def test_stream_level_cleaning_of_an_empty_stream(model):
     out, rejected = clean_stream(model, AngleStream.from_angles(np.zeros(0), np.zeros(0), 30.0))
     assert len(out) == 0 and rejected == {"left": 0, "right": 0}
+
+
+def test_clean_live_of_a_30_fps_csv_is_what_the_daemon_publishes_bit_for_bit(cmu, tmp_path):
+    import threading
+    import time
+
+    import zmq
+
+    from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT
+    from mocapfilter.replay.source import ReplaySource
+    from tests.daemonkit import Collector, Running, config_for
+
+    take = cmu_angles(cmu, "79_01")
+    left, right = take.left[::2].copy(), take.right[::2].copy()  # 60 -> 30 fps
+    left[100:130] = np.nan
+    right[200:204] = np.nan
+    src = tmp_path / "take.csv"
+    write_angle_csv(AngleStream.from_angles(left, right, 30.0), src)
+    assert main(["clean", str(src), "-o", str(tmp_path / "live.csv"), "--live"]) == 0
+    live = read_angle_csv(tmp_path / "live.csv")
+    config = config_for(src)
+    gate = threading.Event()
+    context = zmq.Context()
+    try:
+        with Running(config, load_model(config["filter"]["model"]),
+                     lambda: ReplaySource(src, fast=True, gate=gate)) as daemon:
+            sub = Collector(context, daemon.pub_endpoint)
+            time.sleep(0.3)  # let the subscription reach the publisher
+            gate.set()
+            assert sub.wait_for(lambda c: len(c.of(TOPIC_CLEAN)) == len(left)
+                                and any(p["event"] == "source.ended" for p in c.of(TOPIC_EVENT)))
+            sub.close()
+    finally:
+        context.destroy(linger=0)
+    clean = sub.of(TOPIC_CLEAN)
+    published = np.array([[p["left"]["angle"], p["right"]["angle"]] for p in clean], dtype=float)
+    np.testing.assert_array_equal(np.column_stack([live.left, live.right]), published)
+    filled = np.array([[p["left"]["filled"], p["right"]["filled"]] for p in clean])
+    np.testing.assert_array_equal(np.column_stack([live.left_filled, live.right_filled]), filled)
