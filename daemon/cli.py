@@ -103,15 +103,89 @@ def cmd_angles(args: argparse.Namespace, config: dict) -> int:
     return 0
 
 
+CLEAN_SUFFIXES = (".csv", ".txt", ".amc", ".bvh")  # what a folder given to `clean` is read for
+
+
+def _clean_jobs(inputs: list[str], output: str) -> list[tuple[Path, Path]] | None:
+    """(input, output) pairs of a batch (several inputs, a folder, or an output folder), or None
+    for one file into one file. Refuses a batch that would write a file twice or over its input."""
+    paths = [Path(p) for p in inputs]
+    folder = Path(output)
+    batch = (len(paths) > 1 or any(p.is_dir() for p in paths) or folder.is_dir()
+             or output.endswith(("/", os.sep)))
+    if not batch:
+        return None
+    files: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            found = sorted(f for f in path.iterdir() if f.is_file()
+                           and f.suffix.lower() in CLEAN_SUFFIXES)
+            if not found:
+                raise MocapFormatError(path, None, "no .csv, .amc or .bvh file in this folder")
+            files += found
+        else:
+            files.append(path)
+    jobs = [(f, folder / f.name) for f in files]
+    seen: dict[Path, Path] = {}
+    for src, dst in jobs:
+        if dst in seen:
+            raise MocapFormatError(dst, None, f"{seen[dst]} and {src} would both be written here")
+        if dst.resolve() == src.resolve():
+            raise MocapFormatError(dst, None, "the output would overwrite its input: give another "
+                                   "folder with -o")
+        seen[dst] = src
+    return jobs
+
+
+def _pair(counts: dict[str, int]) -> str:
+    return f"{counts['left']}/{counts['right']}"
+
+
+def _batch_table(rows: list[tuple[Path, object]]) -> str:
+    """One line per file of a batch: what was cleaned, filled and left missing, or the error."""
+    lines = [f"{'file':<28} {'frames':>8} {'fps':>6} {'filled L/R':>13} {'unfilled L/R':>13} "
+             f"{'rejected L/R':>13}  result"]
+    for src, result in rows:
+        name = src.name if len(src.name) <= 28 else src.name[:25] + "..."
+        if isinstance(result, Exception):
+            lines.append(f"{name:<28} {'-':>8} {'-':>6} {'-':>13} {'-':>13} {'-':>13}  "
+                         f"FAILED: {result}")
+            continue
+        report = result
+        lines.append(f"{name:<28} {len(report.cleaned):>8} {report.cleaned.fps:>6g} "
+                     f"{_pair(report.filled):>13} {_pair(report.still_missing):>13} "
+                     f"{_pair(report.rejected):>13}  wrote {report.output}")
+    return "\n".join(lines)
+
+
 def cmd_clean(args: argparse.Namespace, config: dict) -> int:
     from mocapfilter.models.cleanfile import CLEAN_MODEL, clean_file
     from mocapfilter.models.inference import load_model
 
+    jobs = _clean_jobs(args.input, args.output)
     model = load_model(config["filter"]["model"] if args.live else args.model or CLEAN_MODEL)
-    report = clean_file(model, args.input, args.output, asf=args.asf, fps=args.fps,
-                        kind=args.kind, arms=args.arms)
-    print(_clean_summary(report), file=sys.stderr)
-    return 0
+    options = dict(asf=args.asf, fps=args.fps, kind=args.kind, arms=args.arms)
+    if jobs is None:
+        report = clean_file(model, args.input[0], args.output, **options)
+        print(_clean_summary(report), file=sys.stderr)
+        return 0
+    from tqdm import tqdm
+
+    Path(args.output).mkdir(parents=True, exist_ok=True)
+    rows: list[tuple[Path, object]] = []
+    # one bar on a terminal; nothing when stderr is a file or a pipe (disable=None)
+    for src, dst in tqdm(jobs, desc=f"clean (model {model.name})", unit="file", disable=None,
+                         file=sys.stderr):
+        try:
+            rows.append((src, clean_file(model, src, dst, **options)))
+        except (MocapFormatError, OSError) as exc:
+            rows.append((src, exc))
+    print(_batch_table(rows), file=sys.stderr)
+    failed = sum(isinstance(r, Exception) for _, r in rows)
+    if failed:
+        print(f"mocapfilter clean: {failed} of {len(rows)} files failed (the others were "
+              "written)", file=sys.stderr)
+    return 1 if failed else 0
 
 
 # Intel MKL (torch's CPU BLAS) may pick code paths by memory alignment and thread count, so the
@@ -270,8 +344,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "the input's own frames: an angle-stream CSV with the same rows, frame numbers "
                     "and times (and left_filled/right_filled columns), or a copy of the AMC/BVH in "
                     "which only the text of the elbow values changed.")
-    clean.add_argument("input", help="angle-stream CSV, Kinect v2 CSV, AMC or BVH")
-    clean.add_argument("-o", "--output", required=True, help="output file (same format as input)")
+    clean.add_argument("input", nargs="+", help="angle-stream CSV, Kinect v2 CSV, AMC or BVH; "
+                       "several, or a folder of them, to clean each into the folder -o names")
+    clean.add_argument("-o", "--output", required=True,
+                       help="output file (same format as input), or a folder for several inputs")
     which = clean.add_mutually_exclusive_group()
     which.add_argument("--model", help="shipped model name (default, paper) or a model folder "
                        "(default: the one `clean` ships with)")

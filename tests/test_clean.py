@@ -460,3 +460,63 @@ def test_clean_live_of_a_30_fps_csv_is_what_the_daemon_publishes_bit_for_bit(cmu
     np.testing.assert_array_equal(np.column_stack([live.left, live.right]), published)
     filled = np.array([[p["left"]["filled"], p["right"]["filled"]] for p in clean])
     np.testing.assert_array_equal(np.column_stack([live.left_filled, live.right_filled]), filled)
+
+
+def test_many_files_into_a_folder_go_on_past_a_bad_one_and_exit_non_zero(cmu, tmp_path, capsys):
+    skeleton = read_asf(cmu / "07" / "07.asf")
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for trial in ("07_01", "07_02"):
+        bvh = amc_to_bvh(skeleton, read_amc(cmu / "07" / f"{trial}.amc", skeleton), 120.0)
+        (inputs / f"{trial}.bvh").write_text(format_bvh(bvh))
+    (inputs / "broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    write_angle_csv(AngleStream.from_angles(np.linspace(0, 90, 50), np.full(50, 30.0), 30.0),
+                    inputs / "take.csv")
+    out = tmp_path / "out"
+    assert main(["clean", str(inputs), "-o", str(out) + "/"]) == 1
+    err = capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["07_01.bvh", "07_02.bvh", "take.csv"]
+    assert "broken.bvh" in err and "FAILED" in err and "1 of 4 files failed" in err
+    assert "\r" not in err  # no progress bar when stderr is not a terminal
+    for trial in ("07_01", "07_02"):
+        assert changed_tokens((inputs / f"{trial}.bvh").read_text(),
+                              (out / f"{trial}.bvh").read_text())
+    assert main(["clean", str(inputs / "07_01.bvh"), str(inputs / "take.csv"), "-o", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().err
+    assert main(["clean", str(inputs / "take.csv"), str(inputs / "take.csv"), "-o", str(out)]) == 1
+    assert "would both be written" in capsys.readouterr().err
+    assert main(["clean", str(inputs / "take.csv"), "-o", str(inputs) + "/"]) == 1
+    assert "overwrite its input" in capsys.readouterr().err
+
+
+def test_many_files_show_one_progress_bar_on_a_terminal(tmp_path):
+    import fcntl
+    import os
+    import pty
+    import struct
+    import subprocess
+    import sys
+    import termios
+
+    for name in ("a.csv", "b.csv"):
+        write_angle_csv(AngleStream.from_angles(np.linspace(0, 90, 40), np.full(40, 30.0), 30.0),
+                        tmp_path / name)
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))  # a real size
+    proc = subprocess.run([sys.executable, "-m", "mocapfilter.daemon.cli", "clean",
+                           str(tmp_path / "a.csv"), str(tmp_path / "b.csv"), "-o",
+                           str(tmp_path / "out")], stderr=slave, stdout=subprocess.DEVNULL,
+                          timeout=120, check=False)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:
+            break
+        if not chunk:
+            break
+        seen += chunk
+    os.close(master)
+    assert proc.returncode == 0
+    assert b"\r" in seen and b"2/2" in seen and b"clean (model default)" in seen
