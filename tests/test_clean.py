@@ -520,3 +520,41 @@ def test_many_files_show_one_progress_bar_on_a_terminal(tmp_path):
     os.close(master)
     assert proc.returncode == 0
     assert b"\r" in seen and b"2/2" in seen and b"clean (model default)" in seen
+
+
+@pytest.mark.parametrize("kind", ["amc", "bvh"])
+def test_random_truncations_and_bit_flips_clean_or_fail_cleanly(model, cmu, tmp_path, kind):
+    """Damaged real files through `clean`: a written copy that differs only in elbow values, or a
+    MocapFormatError naming the file; never another exception."""
+    skeleton = read_asf(cmu / "07" / "07.asf")
+    if kind == "amc":
+        text = (cmu / "07" / "07_01.amc").read_bytes()
+        text = b"\n".join(text.split(b"\n")[: 3 + 30 * 40])  # the header and 40 frames
+    else:
+        bvh = amc_to_bvh(skeleton, read_amc(cmu / "07" / "07_01.amc", skeleton), 120.0)
+        lines = format_bvh(bvh).split("\n")
+        body = lines.index("MOTION") + 3
+        text = "\n".join(lines[:body - 3] + ["MOTION", "Frames: 40", lines[body - 1]]
+                         + lines[body:body + 40]).encode() + b"\n"
+    rng = np.random.default_rng(5)
+    src, out = tmp_path / f"t.{kind}", tmp_path / f"o.{kind}"
+    outcomes = {"written": 0, "refused": 0}
+    for trial in range(60):
+        data = bytearray(text[: rng.integers(1, len(text))] if trial % 2 else text)
+        for _ in range(rng.integers(0, 3) if trial % 2 else rng.integers(1, 4)):
+            at = int(rng.integers(0, len(data)))
+            data[at] ^= 1 << int(rng.integers(0, 8))
+        src.write_bytes(bytes(data))
+        out.unlink(missing_ok=True)
+        try:
+            clean_file(model, src, out, asf=cmu / "07" / "07.asf", fps=120.0)
+        except MocapFormatError as err:
+            assert str(src) in str(err)
+            outcomes["refused"] += 1
+            continue
+        outcomes["written"] += 1
+        before, after = bytes(data).decode(), out.read_bytes().decode()
+        for line, _ in changed_tokens(before, after):
+            first = before.split("\n")[line].split()[0]
+            assert first in ("lradius", "rradius") if kind == "amc" else line > 3
+    assert outcomes["written"] and outcomes["refused"]

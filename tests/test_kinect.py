@@ -181,7 +181,7 @@ def test_malformed_line_names_file_and_line(joints_12s, tmp_path, name):
     _check_error(target, BAD_LINE, read_kinect_csv(joints_12s))
 
 
-@pytest.mark.parametrize("offset", [0, -1, -330_000])
+@pytest.mark.parametrize("offset", [0, -1, -330_000, 6_000_000_001, 10**17])
 def test_non_increasing_timestamp(joints_12s, tmp_path, offset):
     lines = joints_12s.read_text().splitlines()
     previous = int(lines[BAD_LINE - 2].split(",")[0])
