@@ -226,8 +226,8 @@ def _write_text(path: Path, text: str) -> None:
 
 def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
                cleaned: AngleStream) -> tuple[np.ndarray, np.ndarray]:
-    """The AMC with only the elbows' ``rx`` text changed; returns the elbow values the copy holds
-    (deg, NaN where the frame lists no such bone)."""
+    """The AMC with only the elbows' ``rx`` text changed; returns the cleaned values the copy took
+    per arm (deg; NaN where the frame lists no such bone, or the cleaner gave none)."""
     from mocapfilter.skeleton.amc import read_amc
     from mocapfilter.skeleton.angles import ELBOW_BONE
     from mocapfilter.skeleton.asf import read_asf
@@ -252,9 +252,7 @@ def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
                                    "frames that list it (a layout this writer does not know)")
         new = np.array(getattr(cleaned, side), dtype=float)
         new_units = np.radians(new) if motion.angle_unit == "rad" else new
-        degrees = np.degrees(column) if motion.angle_unit == "rad" else column
-        written[:, k] = np.where(np.isfinite(new), new, degrees)
-        written[np.isnan(column), k] = np.nan
+        written[present, k] = new[present]
         change = np.isfinite(new_units[present]) & (new_units[present] != column[present])
         starts.append(a[change])
         ends.append(b[change])
@@ -269,8 +267,8 @@ def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
 def _write_bvh(source: Path, output: Path, cleaned: AngleStream, arms: Arms | None
                ) -> tuple[np.ndarray, np.ndarray]:
     """The BVH with only the elbow joints' rotation values changed (their text, where a value
-    changed); returns the elbow flexion the copy holds (deg)."""
-    from mocapfilter.skeleton.bvh import elbows_from_bvh, read_bvh, resolve_arms
+    changed); returns the cleaned flexion the copy took per arm (deg; NaN where it took none)."""
+    from mocapfilter.skeleton.bvh import read_bvh, resolve_arms
     from mocapfilter.skeleton.elbow_edit import set_elbow
     from mocapfilter.skeleton.textedit import line_starts, line_token_spans, replace_spans
 
@@ -297,5 +295,6 @@ def _write_bvh(source: Path, output: Path, cleaned: AngleStream, arms: Arms | No
     differs = bvh.motion[rows][:, changed] != before[rows][:, changed]
     tokens = [repr(v) for v in bvh.motion[rows][:, changed][differs].tolist()]
     _write_text(output, replace_spans(text, a[differs], b[differs], tokens))
-    elbows = elbows_from_bvh(bvh, found)
-    return elbows["left"], elbows["right"]
+    left, right = (np.asarray(getattr(cleaned, side)) if found[side] else np.full(len(bvh), np.nan)
+                   for side in SIDES)
+    return left, right

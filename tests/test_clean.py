@@ -558,3 +558,19 @@ def test_random_truncations_and_bit_flips_clean_or_fail_cleanly(model, cmu, tmp_
             first = before.split("\n")[line].split()[0]
             assert first in ("lradius", "rradius") if kind == "amc" else line > 3
     assert outcomes["written"] and outcomes["refused"]
+
+
+def test_an_implausible_amc_value_is_replaced_and_counted_or_kept_when_nothing_is_known(
+        shipped, cmu, tmp_path):
+    lines = (cmu / "07" / "07_01.amc").read_text().split("\n")
+    at = next(i for i, line in enumerate(lines) if line.startswith("lradius"))
+    lines[at] = "lradius 1000"
+    src = tmp_path / "07_01.amc"
+    src.write_text("\n".join(lines))
+    asf = cmu / "07" / "07.asf"
+    report = clean_file(shipped, src, tmp_path / "a.amc", asf=asf, fps=120.0)
+    assert report.rejected["left"] == 1 and report.filled["left"] == 1
+    assert (tmp_path / "a.amc").read_text().split("\n")[at] != "lradius 1000"
+    report = clean_file(Unknowable(), src, tmp_path / "b.amc", asf=asf, fps=120.0)
+    assert report.filled["left"] == 0 and report.still_missing["left"] == 1
+    assert (tmp_path / "b.amc").read_text() == src.read_text()  # the file's value is kept
