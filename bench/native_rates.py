@@ -5,7 +5,8 @@ the ways measured on real CMU takes at their own rate (120 and 60 fps), clean an
 
 For each way and input it prints the RMS difference from the take as recorded (clean input: how
 much cleaning changed it; noisy input: the error left), the largest, the error on each take's last
-frame, and the roughness (second-difference RMS at the source rate) relative to the recorded take's.
+frame, and the roughness (second-difference RMS at the source rate) relative to the recorded take's
+(mean and largest over every take's arms).
 The last row, an identity model (one that changes nothing), shows what a way adds by itself.
 """
 
@@ -19,7 +20,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from mocapfilter.models.cleanfile import back_to_rate, clean30, clean_native  # noqa: E402
+from mocapfilter.models.cleanfile import (  # noqa: E402
+    back_to_rate,
+    clean30,
+    clean_native,
+    clean_phases,
+    phases,
+    roughness,
+)
 from mocapfilter.models.inference import load_model  # noqa: E402
 from mocapfilter.skeleton.resample import resample  # noqa: E402
 from mocapfilter.skeleton.sources import native_stream  # noqa: E402
@@ -42,13 +50,10 @@ def round_trip(model, src: np.ndarray, fps: float) -> np.ndarray:
 WAYS = {
     "not cleaned (the input itself)": lambda m, s, f: s,
     "30-fps curve back, tail held (before)": round_trip,
-    "30-fps correction added to the source": lambda m, s, f: clean_native(m, s, f, k=1),
-    "k phases of ~30 fps, each cleaned (chosen)": clean_native,
+    "30-fps correction added to the source": lambda m, s, f: clean_phases(m, s, f, 1),
+    "k phases of ~30 fps, each cleaned": lambda m, s, f: clean_phases(m, s, f, phases(f)),
+    "phases, the correction alone where smoother (chosen)": clean_native,
 }
-
-
-def roughness(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2)))
 
 
 def main() -> int:
@@ -67,8 +72,8 @@ def main() -> int:
         by_rate.setdefault(take.fps, []).append(np.column_stack([take.left, take.right]))
     models = [load_model(args.model), Identity()]
     print("| source rate | takes | model | input jitter (deg) | way | RMS vs recorded | max | "
-          "last frame RMS | roughness / recorded |")
-    print("|---:|---:|---|---:|---|---:|---:|---:|---:|")
+          "last frame RMS | roughness / recorded, mean | max (a take's arm) |")
+    print("|---:|---:|---|---:|---|---:|---:|---:|---:|---:|")
     rng = np.random.default_rng(0)
     for fps, truths in sorted(by_rate.items(), reverse=True):
         for model in models:
@@ -82,10 +87,12 @@ def main() -> int:
                         sq, n = sq + float(np.sum(d ** 2)), n + d.size
                         worst = max(worst, float(np.abs(d).max()))
                         last.append(d[-1])
-                        rough.append(roughness(truth + d) / roughness(truth))
+                        rough += [roughness(truth[:, k] + d[:, k]) / roughness(truth[:, k])
+                                  for k in range(2)]
                     print(f"| {fps:g} | {len(truths)} | {model.name} | {sigma:g} | {way} | "
                           f"{np.sqrt(sq / n):.3f} | {worst:.2f} | "
-                          f"{np.sqrt(np.mean(np.square(last))):.3f} | {np.mean(rough):.3f} |")
+                          f"{np.sqrt(np.mean(np.square(last))):.3f} | {np.mean(rough):.3f} | "
+                          f"{np.max(rough):.3f} |")
     return 0
 
 

@@ -10,7 +10,9 @@ values. So every frame is cleaned by a network that saw it, nothing is held at t
 input the model leaves alone comes out exactly as it went in. bench/native_rates.py measures this
 against reading back the 30-fps curve (before) and adding the 30-fps correction alone (k = 1),
 which keeps a clean take closer but leaves jitter between the grid frames (on real takes with
-jitter added it is worse than not cleaning).
+jitter added it is worse than not cleaning). The phases' cleaned values can disagree by more than
+a clean take's own detail; an arm they would leave rougher than it came in takes the 30-fps
+correction alone where that is smoother.
 
 Values outside skeleton.angles.PLAUSIBLE_RANGE are rejected (missing samples, counted). A value
 the cleaner filled in where the input had none is marked as filled; where the model returns NaN
@@ -82,12 +84,11 @@ def phases(fps: float) -> int:
     return max(1, int(fps / PIPELINE_FPS + 0.5))
 
 
-def clean_native(model: CleaningModel, values: np.ndarray, fps: float, k: int | None = None
-                 ) -> np.ndarray:
-    """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps`` (see the module
-    docstring); ``k`` phases (default: :func:`phases`; bench/native_rates.py compares others)."""
+def clean_phases(model: CleaningModel, values: np.ndarray, fps: float, k: int) -> np.ndarray:
+    """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps``, as ``k`` interleaved
+    phases (frames p, p + k, ...) each cleaned at 30 fps, or through the 30-fps grid with only the
+    correction read back where a phase is at another rate (see the module docstring)."""
     values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
-    k = k or phases(fps)
     rate = fps / k
     if k == 1 and rate == PIPELINE_FPS:
         return clean30(model, values)
@@ -103,6 +104,28 @@ def clean_native(model: CleaningModel, values: np.ndarray, fps: float, k: int | 
         residual = phase - at_positions(grid, where)  # 0 on a grid frame; NaN: nothing to add
         base = at_positions(cleaned, where)
         out[p::k] = np.where(np.isfinite(residual), base + residual, base)
+    return out
+
+
+def roughness(x: np.ndarray) -> float:
+    """Second-difference RMS of a curve (NaN-aware), the measure of jitter the guard keeps."""
+    d2 = np.diff(np.asarray(x, dtype=np.float64), 2)
+    d2 = d2[np.isfinite(d2)]
+    return float(np.sqrt(np.mean(d2 ** 2))) if d2.size else np.nan
+
+
+def clean_native(model: CleaningModel, values: np.ndarray, fps: float) -> np.ndarray:
+    """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps``: :func:`phases`
+    phases; an arm the phases would leave rougher than it came in, where the 30-fps correction
+    alone would not, takes that instead (on the 114 CMU takes: one arm of one take, 09_06)."""
+    k = phases(fps)
+    out = clean_phases(model, values, fps, k)
+    if k == 1:
+        return out
+    single = clean_phases(model, values, fps, 1)
+    for arm in range(2):
+        if roughness(out[:, arm]) > max(roughness(values[:, arm]), roughness(single[:, arm])):
+            out[:, arm] = single[:, arm]
     return out
 
 

@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from mocapfilter.daemon.cli import main
-from mocapfilter.models.cleanfile import clean30, clean_file, clean_native, clean_stream, phases
+from mocapfilter.models.cleanfile import (
+    clean30,
+    clean_file,
+    clean_native,
+    clean_phases,
+    clean_stream,
+    phases,
+)
 from mocapfilter.models.inference import load_model
 from mocapfilter.skeleton.amc import read_amc
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
@@ -118,7 +125,7 @@ def test_a_model_that_changes_nothing_gives_the_input_back_exactly(fps):
     values = 40 + 30 * np.sin(np.arange(997)[:, None] / fps * np.array([5.0, 7.0]))
     values += rng.normal(0, 1, values.shape)
     np.testing.assert_array_equal(clean_native(Identity(), values, fps), values)
-    np.testing.assert_array_equal(clean_native(Identity(), values, fps, k=1), values)
+    np.testing.assert_array_equal(clean_phases(Identity(), values, fps, 1), values)
 
 
 def test_phases_cover_each_rate_with_streams_of_about_30_fps():
@@ -132,7 +139,7 @@ def test_clean_120_fps_cmu_takes_change_no_more_than_the_model_does_and_no_rough
     """What `clean` adds to the model's own change at 30 fps is little: the change on a clean
     120-fps take is within 5 % of the model's change on the take's 30-fps decimation, the last
     frames are not held (before: up to 7 deg on the last frame), and the roughness does not rise
-    but on 09_06 (1.2 s; the four phases' cleaned values differ: 1.075x), which bounds it here."""
+    (on 09_06 the phases alone would raise it 1.075x: its right arm takes the 30-fps correction)."""
     src = cmu / trial.split("_")[0] / f"{trial}.amc"
     out = tmp_path / "out.amc"
     report = clean_file(shipped, src, out)
@@ -144,7 +151,7 @@ def test_clean_120_fps_cmu_takes_change_no_more_than_the_model_does_and_no_rough
     model_change = np.sqrt(np.mean((shipped.clean(r30) - r30) ** 2))
     assert change <= model_change * 1.05
     for k in range(2):
-        assert roughness(cleaned[:, k]) <= roughness(raw[:, k]) * (1.08 if trial == "09_06" else 1)
+        assert roughness(cleaned[:, k]) <= roughness(raw[:, k]) * 1.002
     assert np.abs(cleaned[-4:] - raw[-4:]).max() < 2.0
     again = native_stream(out, asf=src.parent / f"{trial.split('_')[0]}.asf", fps=take.fps)
     np.testing.assert_allclose(again.left, report.cleaned.left, rtol=0, atol=1e-12)
