@@ -10,13 +10,15 @@ Tables (ratio first; the machine is shared, so only same-run ratios mean anythin
 2. Peak RSS of `mocapfilter clean` for each of --rss-frames (this checkout, and --base if given).
 3. The CSV reader and writer vs numpy references on the same data: np.fromstring of the same
    text (the numbers only, no checks) and a plain repr writer with byte-identical output.
-4. AMC read + both elbows for every trial of CMU subject 79 (goal: >= 50,000 frames/s).
+4. AMC read + both elbows for every trial of CMU subject 79 (goal: >= 50,000 frames/s) vs
+   np.fromstring of the same numbers alone.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -152,17 +154,26 @@ def amc_table(args) -> None:
         print(f"\n4. no AMC files under {args.cmu / '79'}: skipped")
         return
     size = sum(p.stat().st_size for p in files) / 1e6
+    # the reference: np.fromstring of the same numbers, names and keywords taken out beforehand
+    numbers = [re.sub(rb"[A-Za-z_:#][^\s]*", b" ", p.read_bytes()).decode() for p in files]
 
     def once() -> int:
         skeleton = read_asf(args.cmu / "79" / "79.asf")
         return sum(len(elbows_from_amc(read_amc(p, skeleton, fps=60.0), skeleton)["left"])
                    for p in files)
 
+    def reference() -> int:
+        return sum(np.fromstring(text, sep=" ").size for text in numbers)
+
     frames = once()
     seconds = timed(once, args.repeat)
+    ref = timed(reference, args.repeat)
     print(f"\n4. AMC read + both elbows, CMU subject 79: {len(files)} trials, {frames} frames, "
-          f"{size:.1f} MB: median {seconds:.3f} s, {frames / seconds:,.0f} frames/s, "
-          f"{size / seconds:.1f} MB/s (goal 50,000 frames/s)")
+          f"{size:.1f} MB, median of {args.repeat} (goal 50,000 frames/s)")
+    print("| ratio (reference / this) | this s | frames/s | reference: np.fromstring of the "
+          "numbers alone, s |")
+    print("|---:|---:|---:|---:|")
+    print(f"| {ref / seconds:.2f}x | {seconds:.3f} | {frames / seconds:,.0f} | {ref:.3f} |")
 
 
 def main() -> int:

@@ -87,3 +87,16 @@ def test_angles_rejects_implausible_samples_and_counts_them(tmp_path, capsys):
     np.testing.assert_array_equal(np.isnan(stream.right), [False, False, True, False])
     err = capsys.readouterr().err
     assert "left          1        1" in err and "right         1        1" in err
+
+
+@pytest.mark.parametrize("rate", ["0", "0.001", "nan", "5000"])
+def test_a_cmu_index_rate_outside_1_to_1000_fps_is_an_error(cmu, tmp_path, capsys, rate):
+    trial = tmp_path / "07"
+    trial.mkdir()
+    (trial / "07_01.amc").write_bytes((cmu / "07" / "07_01.amc").read_bytes())
+    (trial / "07.asf").write_bytes((cmu / "07" / "07.asf").read_bytes())
+    (tmp_path / "index.csv").write_text('"Subject","Trial #","Motion Description","framerate"\n'
+                                        f'7,1,"walk",{rate}\n')
+    assert main(["angles", str(trial / "07_01.amc")]) == 1
+    err = capsys.readouterr().err
+    assert "index.csv gives" in err and "1-1000 fps" in err
