@@ -202,7 +202,7 @@ def set_amc_elbows(motion, skeleton, curve: np.ndarray) -> None:
     """Write a flexion curve ``(n, 2)`` (deg) into the ``rx`` of lradius/rradius, in place.
 
     NaN entries keep the file's values; a frame where the bone was absent gets it back (at rest but
-    for the elbow). Shared by ``mocapfilter clean`` and the ``amc`` plugin.
+    for the elbow). What the ``amc`` plugin writes (``clean`` edits the file's text instead).
     """
     from mocapfilter.skeleton.angles import ELBOW_BONE
 
@@ -222,7 +222,8 @@ def set_amc_elbows(motion, skeleton, curve: np.ndarray) -> None:
 def set_bvh_elbows(bvh, curve: np.ndarray) -> None:
     """Write a flexion curve ``(n, 2)`` (deg) into a BVH's elbow joints, in place.
 
-    NaN entries keep the file's values. Shared by ``mocapfilter clean`` and the ``bvh`` plugin.
+    NaN entries keep the file's values. What the ``bvh`` plugin writes (``clean`` edits the
+    file's text instead).
     """
     from mocapfilter.skeleton.bvh import find_arm
     from mocapfilter.skeleton.elbow_edit import set_elbow
@@ -259,7 +260,7 @@ def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
     skeleton = read_asf(asf or find_asf(source))
     motion = read_amc(source, skeleton, fps)
     text = _text(source)
-    starts, ends, tokens = [], [], []
+    spans, tokens = [], []
     written = np.full((len(motion), 2), np.nan)
     for k, side in enumerate(SIDES):
         bone = ELBOW_BONE[side]
@@ -267,23 +268,21 @@ def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
             continue
         dof = skeleton.bones[bone].dof
         index = dof.index("rx") if "rx" in dof else 0
-        column = motion.channels[bone][:, index]
         present = np.flatnonzero(~np.isnan(motion.channels[bone]).all(axis=1))
         a, b = named_line_token_spans(text, bone, index + 1)
         if len(a) != len(present):
             raise MocapFormatError(source, None, f"found {len(a)} {bone} lines for {len(present)} "
                                    "frames that list it (a layout this writer does not know)")
-        new = np.array(getattr(cleaned, side), dtype=float)
-        new_units = np.radians(new) if motion.angle_unit == "rad" else new
-        written[present, k] = new[present]
-        change = np.isfinite(new_units[present]) & (new_units[present] != column[present])
-        starts.append(a[change])
-        ends.append(b[change])
-        tokens += [repr(v) for v in new_units[present][change].tolist()]
-    order = np.argsort(np.concatenate(starts)) if starts else np.zeros(0, dtype=int)
-    s = np.concatenate(starts)[order] if starts else order
-    e = np.concatenate(ends)[order] if ends else order
-    _write_text(output, replace_spans(text, s, e, [tokens[i] for i in order.tolist()]))
+        new = np.asarray(getattr(cleaned, side), dtype=float)[present]
+        written[present, k] = new
+        new = np.radians(new) if motion.angle_unit == "rad" else new
+        change = np.isfinite(new) & (new != motion.channels[bone][present, index])
+        spans.append(np.column_stack([a[change], b[change]]))
+        tokens += [repr(v) for v in new[change].tolist()]
+    spans_all = np.concatenate(spans)  # a motion with no elbow bone was refused when read
+    order = np.argsort(spans_all[:, 0], kind="stable")
+    _write_text(output, replace_spans(text, spans_all[order, 0], spans_all[order, 1],
+                                      [tokens[i] for i in order.tolist()]))
     return written[:, 0], written[:, 1]
 
 
@@ -310,13 +309,14 @@ def _write_bvh(source: Path, output: Path, cleaned: AngleStream, arms: Arms | No
         except ValueError as exc:
             raise MocapFormatError(source, None, str(exc)) from None
         bvh.motion[unknown, cols] = before[unknown, cols]
-    changed = np.flatnonzero((bvh.motion != before).any(axis=0))
+    differs = bvh.motion != before
+    columns = np.flatnonzero(differs.any(axis=0))  # the elbow joints' rotation channels
+    rows = np.flatnonzero(differs.any(axis=1))
     text = _text(source)
-    rows = np.flatnonzero((bvh.motion[:, changed] != before[:, changed]).any(axis=1))
-    assert bvh.frame_lines is not None
-    a, b = line_token_spans(text, line_starts(text)[bvh.frame_lines[rows]], changed.tolist())
-    differs = bvh.motion[rows][:, changed] != before[rows][:, changed]
-    tokens = [repr(v) for v in bvh.motion[rows][:, changed][differs].tolist()]
+    assert bvh.frame_lines is not None  # a BVH with arms has channels
+    a, b = line_token_spans(text, line_starts(text)[bvh.frame_lines[rows]], columns.tolist())
+    differs = differs[np.ix_(rows, columns)]
+    tokens = [repr(v) for v in bvh.motion[np.ix_(rows, columns)][differs].tolist()]
     _write_text(output, replace_spans(text, a[differs], b[differs], tokens))
     left, right = (np.asarray(getattr(cleaned, side)) if found[side] else np.full(len(bvh), np.nan)
                    for side in SIDES)

@@ -81,7 +81,7 @@ def native_stream(path: str | Path, asf: str | Path | None = None, fps: float | 
 
 def _amc_stream(path: Path, asf: str | Path | None, fps: float | None) -> AngleStream:
     from mocapfilter.skeleton.amc import read_amc
-    from mocapfilter.skeleton.angles import elbows_from_amc
+    from mocapfilter.skeleton.angles import ELBOW_BONE, elbows_from_amc
     from mocapfilter.skeleton.asf import read_asf
     from mocapfilter.skeleton.cmu import cmu_fps
 
@@ -97,6 +97,9 @@ def _amc_stream(path: Path, asf: str | Path | None, fps: float | None) -> AngleS
         log.info("%s: %g fps from the CMU index", path.name, fps)
     skeleton = read_asf(asf)
     motion = read_amc(path, skeleton, fps)
+    if not any(bone in motion.channels for bone in ELBOW_BONE.values()):
+        raise MocapFormatError(path, None, f"no elbow bone ({', '.join(ELBOW_BONE.values())}) in "
+                               f"the motion; its bones are: {', '.join(motion.channels)}")
     angles = elbows_from_amc(motion, skeleton)
     return AngleStream.from_angles(angles["left"], angles["right"], fps)
 

@@ -581,3 +581,14 @@ def test_an_implausible_amc_value_is_replaced_and_counted_or_kept_when_nothing_i
     report = clean_file(Unknowable(), src, tmp_path / "b.amc", asf=asf, fps=120.0)
     assert report.filled["left"] == 0 and report.still_missing["left"] == 1
     assert (tmp_path / "b.amc").read_text() == src.read_text()  # the file's value is kept
+
+
+def test_an_amc_without_elbow_bones_is_an_error_listing_its_bones(cmu, tmp_path, capsys):
+    lines = (cmu / "07" / "07_01.amc").read_text().split("\n")
+    kept = [line for line in lines if not line.startswith(("lradius", "rradius"))]
+    src = tmp_path / "07_01.amc"
+    src.write_text("\n".join(kept))
+    assert main(["clean", str(src), "-o", str(tmp_path / "o.amc"), "--asf",
+                 str(cmu / "07" / "07.asf"), "--fps", "120"]) == 1
+    err = capsys.readouterr().err
+    assert "no elbow bone (lradius, rradius)" in err and "lhumerus" in err
