@@ -1,7 +1,9 @@
-"""Shared test fixtures: where the read-only project data lives (../shared beside the repo)."""
+"""Shared test fixtures: where the read-only project data lives (../shared beside the repo), and
+the skip of tests that need the train extra (torch, onnx) where it is not installed."""
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import pytest
@@ -9,6 +11,22 @@ import pytest
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 CMU = SHARED / "data" / "cmu"
 KINECT = SHARED / "data" / "kinect" / "labanotation"
+TRAIN_EXTRA = ("torch", "onnx")
+TRAIN_SKIP = ("needs the train extra (torch, onnx), not installed here: the README's second test "
+              "step installs the CPU build of torch and runs these (pytest -m train)")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests marked ``train`` skip, saying why, when torch or onnx is missing.
+
+    A test module that imports torch at its top skips itself instead (``pytest.importorskip`` with
+    :data:`TRAIN_SKIP`), before that import can fail.
+    """
+    if all(importlib.util.find_spec(name) is not None for name in TRAIN_EXTRA):
+        return
+    for item in items:
+        if item.get_closest_marker("train") is not None:
+            item.add_marker(pytest.mark.skip(reason=TRAIN_SKIP))
 
 
 def need(path: Path) -> Path:

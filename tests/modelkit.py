@@ -1,18 +1,23 @@
-"""Test helpers: real ONNX model folders with random weights (mechanics, not accuracy)."""
+"""Test helpers: real ONNX model folders with random weights (mechanics, not accuracy).
+
+Making them needs the train extra (torch, onnx): it is imported where a model is made, so a test
+module can import these helpers where torch is missing and mark its model tests ``train``.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import torch
-
 from mocapfilter.models.inference import CleaningModel, available_models, load_model
-from mocapfilter.models.training.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
-from mocapfilter.models.training.package import save_model
 
 
 def random_models(folder: Path, seed: int = 0) -> dict[str, CleaningModel]:
     """Both model kinds exported to ONNX with seeded random weights, loaded with onnxruntime."""
+    import torch
+
+    from mocapfilter.models.training.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
+    from mocapfilter.models.training.package import save_model
+
     torch.manual_seed(seed)
     save_model(folder / "paper", "paper", "paper", PaperGapNet(), PaperNoiseNet(), 0, {})
     save_model(folder / "default", "default", "masked", MaskedGapNet(49, 32), ResidualNoiseNet(),
@@ -23,6 +28,11 @@ def random_models(folder: Path, seed: int = 0) -> dict[str, CleaningModel]:
 def bridged_model(folder: Path, seed: int = 0) -> CleaningModel:
     """A default-layout model with every option on (seen bound, fitted smoother and regression with
     random weights, linear bridges in the gap stage and curved bridges after the noise stage)."""
+    import torch
+
+    from mocapfilter.models.training.nets import MaskedGapNet, ResidualNoiseNet
+    from mocapfilter.models.training.package import save_model
+
     torch.manual_seed(seed)
     gap = MaskedGapNet(49, 32, seen_bound=2.0, smoother=True, regression=True, linear_bridges=True)
     with torch.no_grad():

@@ -20,6 +20,7 @@ def model(tmp_path_factory):
     return random_models(tmp_path_factory.mktemp("m"))["default"]
 
 
+@pytest.mark.train
 @pytest.mark.parametrize("n", [0, 1, 5, 19, 20, 21, 100])
 def test_csv_of_any_length_and_with_a_whole_arm_missing(model, tmp_path, n):
     left = np.linspace(10, 60, n)
@@ -33,6 +34,7 @@ def test_csv_of_any_length_and_with_a_whole_arm_missing(model, tmp_path, n):
     np.testing.assert_allclose(again.left, model.clean(np.column_stack([left, right]))[:, 0])
 
 
+@pytest.mark.train
 def test_amc_keeps_every_channel_but_the_elbows(model, tmp_path, cmu):
     asf = cmu / "07" / "07.asf"
     src = cmu / "07" / "07_01.amc"
@@ -50,6 +52,7 @@ def test_amc_keeps_every_channel_but_the_elbows(model, tmp_path, cmu):
     assert after.comments == before.comments
 
 
+@pytest.mark.train
 def test_bvh_keeps_every_channel_but_the_elbow_joints(model, tmp_path, cmu):
     skeleton = read_asf(cmu / "07" / "07.asf")
     bvh = amc_to_bvh(skeleton, read_amc(cmu / "07" / "07_02.amc", skeleton), 120.0)

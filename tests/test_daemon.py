@@ -42,6 +42,7 @@ def ended(c: Collector) -> bool:
     return any(p["event"] == "source.ended" for p in c.of(TOPIC_EVENT))
 
 
+@pytest.mark.train
 def test_replay_reaches_a_subscriber_complete_in_order_and_equal_to_batch_cleaning(model, context):
     config = config_for()
     gate = threading.Event()
@@ -66,6 +67,7 @@ def test_replay_reaches_a_subscriber_complete_in_order_and_equal_to_batch_cleani
         assert p["schema"] == 1
 
 
+@pytest.mark.train
 def test_a_subscriber_that_never_reads_does_not_stall_the_daemon(model, context, tmp_path):
     from mocapfilter.skeleton.anglestream import AngleStream, write_angle_csv
 
@@ -86,6 +88,7 @@ def test_a_subscriber_that_never_reads_does_not_stall_the_daemon(model, context,
     stuck.close(0)
 
 
+@pytest.mark.train
 def test_control_socket_answers_and_malformed_requests_get_errors(model, context):
     config = config_for()
     with Running(config, model) as daemon:
@@ -103,6 +106,7 @@ def test_control_socket_answers_and_malformed_requests_get_errors(model, context
         assert "status" in request(context, ep, {"cmd": "help"})["commands"]
 
 
+@pytest.mark.train
 def test_daemon_survives_its_source_ending_and_keeps_serving(model, context):
     config = config_for()
     with Running(config, model) as daemon:
@@ -115,6 +119,7 @@ def test_daemon_survives_its_source_ending_and_keeps_serving(model, context):
         assert status["source"]["state"] == "ended" and status["frames_out"] == 600
 
 
+@pytest.mark.train
 def test_malformed_recording_is_an_event_naming_the_line_and_the_daemon_keeps_serving(
         model, context, tmp_path):
     good = SAMPLE_SESSION.read_text().splitlines()[:50]
@@ -134,6 +139,7 @@ def test_malformed_recording_is_an_event_naming_the_line_and_the_daemon_keeps_se
         sub.close()
 
 
+@pytest.mark.train
 def test_recording_the_raw_stream_through_the_control_socket(model, context, tmp_path):
     config = config_for(fast=False)
     with Running(config, model) as daemon:
@@ -149,6 +155,7 @@ def test_recording_the_raw_stream_through_the_control_socket(model, context, tmp
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
 
 
+@pytest.mark.train
 def test_sigterm_mid_stream_loses_no_received_frame(context, tmp_path):
     from tests.modelkit import random_models as make
 
@@ -185,6 +192,7 @@ def test_bad_config_is_a_clear_error(tmp_path):
     assert "[network].sndhwm" in proc.stderr and "bad.toml" in proc.stderr
 
 
+@pytest.mark.train
 def test_curve_daemon_serves_authorised_clients_and_nobody_else(model, context, tmp_path):
     from mocapfilter.daemon.client import Subscriber, load_curve_keys
     from mocapfilter.daemon.security import create_keys
@@ -207,6 +215,7 @@ def test_curve_daemon_serves_authorised_clients_and_nobody_else(model, context, 
             s.close()
 
 
+@pytest.mark.train
 def test_camera_source_without_a_device_is_an_event_and_the_daemon_keeps_serving(model, context):
     import depthai as dai
 
@@ -241,6 +250,7 @@ class _FlakySource:
             yield RawFrame(i, i / 30, 40.0, 50.0)
 
 
+@pytest.mark.train
 def test_source_events_are_published_in_line_with_the_frames(model, context):
     gate = threading.Event()
     with Running(config_for(), model, lambda: _FlakySource(gate)) as daemon:
@@ -309,6 +319,7 @@ def test_raw_frame_is_still_a_frozen_dataclass():
         frame.seq = 5
 
 
+@pytest.mark.train
 def test_pipeline_blocks_are_the_clean_frames_fields(model):
     """feed_block / flush_block (what the daemon publishes from) carry exactly feed_many's frames."""
     import dataclasses
@@ -362,6 +373,7 @@ class _SlowSource:
             yield RawFrame(i, i / 30, 40.0, 50.0)
 
 
+@pytest.mark.train
 def test_an_idle_loop_still_publishes_each_frame_at_once_and_answers_requests(model, context):
     """Between frames the loop waits up to IDLE_WAIT_S for the next one: a frame wakes it at
     once, a control request is answered within that wait."""

@@ -53,6 +53,7 @@ def test_other_rates_are_resampled_like_the_batch_resampler():
         assert len(want) - len(got) <= 1
 
 
+@pytest.mark.train
 def test_pipeline_emits_every_grid_frame_once_in_order_equal_to_batch(model):
     rng = np.random.default_rng(3)
     seqs = [s for s in range(200) if rng.uniform() > 0.1]  # 10 % of frames dropped by the source

@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import re
 
-from mocapfilter.models.training.evaluate import kinect_report
-from tests.conftest import KINECT, need
+import pytest
+
+from tests.conftest import KINECT, TRAIN_SKIP, need
 from tests.modelkit import random_models
+
+pytest.importorskip("torch", reason=TRAIN_SKIP)
+pytestmark = pytest.mark.train
+
+from mocapfilter.models.training.evaluate import kinect_report  # noqa: E402
 
 
 def test_kinect_report_has_a_row_per_file_and_model_and_writes_plots(tmp_path):

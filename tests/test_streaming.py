@@ -9,10 +9,15 @@ from hypothesis import strategies as st
 
 from mocapfilter.models.inference import FLEXION_RANGE, ModelError, load_model
 from mocapfilter.models.streaming import StreamingCleaner
-from mocapfilter.models.training.nets import MaskedGapNet, ResidualNoiseNet
-from mocapfilter.models.training.package import save_model
 from mocapfilter.models.windows import LATENCY, bridge_gaps
+from tests.conftest import TRAIN_SKIP
 from tests.modelkit import bridged_model, random_models, shipped_models
+
+pytest.importorskip("torch", reason=TRAIN_SKIP)
+pytestmark = pytest.mark.train
+
+from mocapfilter.models.training.nets import MaskedGapNet, ResidualNoiseNet  # noqa: E402
+from mocapfilter.models.training.package import save_model  # noqa: E402
 
 
 @pytest.fixture(scope="module")

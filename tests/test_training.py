@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
+from tests.conftest import TRAIN_SKIP
+
+torch = pytest.importorskip("torch", reason=TRAIN_SKIP)
+pytestmark = pytest.mark.train
 
 from mocapfilter.models.inference import load_model  # noqa: E402
 from mocapfilter.models.training.data import load_takes  # noqa: E402
