@@ -9,11 +9,15 @@ from pathlib import Path
 
 import zmq
 
+from mocapfilter.daemon.client import Subscriber
 from mocapfilter.daemon.config import defaults
-from mocapfilter.daemon.protocol import decode
+from mocapfilter.daemon.listener import listen, topics_of
+from mocapfilter.daemon.plugins import Plugin
+from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_STATUS, decode
 from mocapfilter.daemon.runner import source_factory
 from mocapfilter.daemon.service import Daemon
-from mocapfilter.models.inference import CleaningModel
+from mocapfilter.models.inference import CleaningModel, load_model
+from mocapfilter.replay.source import ReplaySource
 
 
 def config_for(recording: Path | None = None, fast: bool = True, **sections) -> dict:
@@ -96,3 +100,39 @@ def request(context: zmq.Context, endpoint: str, payload, timeout_ms: int = 3000
         return json.loads(sock.recv())
     finally:
         sock.close()
+
+
+class Keep(Plugin):
+    """A plugin that keeps every cleaned payload it is handed (what the other plugins were given)."""
+
+    name = "keep"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.frames: list[dict] = []
+
+    def handle(self, topic: str, payload: dict) -> None:
+        if topic == TOPIC_CLEAN:
+            self.frames.append(payload)
+
+
+def replay_to_plugins(plugins: list[Plugin], recording: Path | None = None) -> list[dict]:
+    """Replay ``recording`` (default: the bundled sample session) fast through a real daemon with
+    the shipped default model, into ``plugins`` by the listener as ``mocapfilter listen
+    --until-end`` runs them; returns the cleaned payloads they were handed (all of them: asserted)."""
+    keep = Keep()
+    gate = threading.Event()  # the replay starts once the subscription has reached the daemon
+    config = config_for(recording)
+    with Running(config, load_model("default"), lambda: ReplaySource(recording, fast=True, gate=gate)
+                 ) as daemon:
+        with Subscriber(daemon.pub_endpoint, {TOPIC_STATUS} | topics_of([*plugins, keep], True)
+                        ) as subscriber:
+            deadline = time.monotonic() + 10
+            while (got := subscriber.recv(0.1)) is None or got[0] != TOPIC_STATUS:
+                assert time.monotonic() < deadline, "no heartbeat from the daemon"
+            gate.set()
+            listen(subscriber, [*plugins, keep], daemon.info(), until_end=True)
+            assert subscriber.lost == 0
+        assert len(keep.frames) == daemon.stats.frames_out > 0
+    assert [p["seq"] for p in keep.frames] == list(range(len(keep.frames)))
+    return keep.frames

@@ -17,10 +17,15 @@ import numpy as np
 import pytest
 import zmq
 import zmq.auth
+from pythonosc.dispatcher import Dispatcher
+from pythonosc.osc_bundle import OscBundle
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_server import BlockingOSCUDPServer
 
 from mocapfilter.daemon.client import Subscriber, load_curve_keys
 from mocapfilter.daemon.plugins import available_plugins, load_plugin, parse_options
 from mocapfilter.daemon.plugins.base import PluginError
+from mocapfilter.daemon.plugins.osc import frame_messages
 from mocapfilter.daemon.protocol import (
     TOPIC_CLEAN,
     TOPIC_EVENT,
@@ -42,6 +47,7 @@ from mocapfilter.skeleton.asf import read_asf
 from mocapfilter.skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
 from mocapfilter.skeleton.convert import amc_to_bvh
 from mocapfilter.skeleton.sources import native_stream, to_rate
+from tests.daemonkit import replay_to_plugins
 
 CMU07 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu" / "07"
 EXAMPLE = Path(__file__).resolve().parent / "plugin_example"
@@ -332,7 +338,6 @@ def test_bvh_writes_the_source_with_cleaned_elbows(cmu07, tmp_path):
 
 
 def test_osc_sends_the_documented_addresses():
-    from pythonosc.dispatcher import Dispatcher
     from pythonosc.osc_server import ThreadingOSCUDPServer
 
     got: list[tuple[str, tuple]] = []
@@ -356,6 +361,54 @@ def test_osc_sends_the_documented_addresses():
     assert received == {"/mocap/elbow/left": (30.5,), "/mocap/elbow/left/filled": (1,),
                         "/mocap/elbow/right": (45.25,), "/mocap/elbow/right/raw": (45.0,),
                         "/mocap/elbow/right/filled": (0,), "/mocap/seq": (7,)}
+
+
+class _Bundles(Dispatcher):
+    """A python-osc dispatcher that also keeps each packet as python-osc decodes it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.packets: list[OscBundle | OscMessage] = []
+        self.set_default_handler(lambda address, *args: None)
+
+    def call_handlers_for_packet(self, data: bytes, client_address: tuple[str, int]) -> list:
+        self.packets.append(OscBundle(data) if OscBundle.dgram_is_bundle(data) else OscMessage(data))
+        return super().call_handlers_for_packet(data, client_address)
+
+
+def test_osc_bundles_carry_a_replays_every_frame_with_its_time_tag():
+    """bundle=1: one bundle per frame of a real replay, the documented messages inside, the frame's
+    arrival time (publish_time - latency) as its time tag; a real python-osc server receives them."""
+    dispatcher = _Bundles()
+    server = BlockingOSCUDPServer(("127.0.0.1", 0), dispatcher)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        plugin = load_plugin("osc", port=str(server.server_address[1]), bundle="1")
+        frames = replay_to_plugins([plugin])
+        deadline = time.monotonic() + 10.0
+        while len(dispatcher.packets) < len(frames) and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert len(frames) == 600 and len(dispatcher.packets) == len(frames)  # the 20-s sample session
+    assert all(isinstance(packet, OscBundle) for packet in dispatcher.packets)
+    filled = 0
+    for bundle, payload in zip(dispatcher.packets, frames, strict=True):
+        got = [(m.address, *m.params) for m in bundle]
+        as_sent = [(f"/mocap{address}", float(np.float32(v)) if isinstance(v, float) else v)
+                   for address, v in frame_messages(payload)]  # OSC floats are 32-bit
+        assert got == as_sent
+        assert got[-1] == ("/mocap/seq", payload["seq"])
+        assert bundle.timestamp == pytest.approx(payload["publish_time"] - payload["latency"],
+                                                 abs=1e-5)
+        filled += ("/mocap/elbow/left/filled", 1) in got
+    assert filled > 0  # the sample session has gaps: filled flags travel too
+    times = [bundle.timestamp for bundle in dispatcher.packets]
+    assert times == sorted(times)
+    with pytest.raises(PluginError, match="bundle"):
+        load_plugin("osc", bundle="yes")
 
 
 def test_plot_writes_a_png(tmp_path):
