@@ -17,7 +17,7 @@ from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_STATUS, decode
 from mocapfilter.daemon.runner import source_factory
 from mocapfilter.daemon.service import Daemon
 from mocapfilter.models.inference import CleaningModel, load_model
-from mocapfilter.replay.source import ReplaySource
+from mocapfilter.replay.source import SAMPLE_SESSION, ReplaySource
 
 
 def config_for(recording: Path | None = None, fast: bool = True, **sections) -> dict:
@@ -116,15 +116,24 @@ class Keep(Plugin):
             self.frames.append(payload)
 
 
-def replay_to_plugins(plugins: list[Plugin], recording: Path | None = None) -> list[dict]:
-    """Replay ``recording`` (default: the bundled sample session) fast through a real daemon with
-    the shipped default model, into ``plugins`` by the listener as ``mocapfilter listen
-    --until-end`` runs them; returns the cleaned payloads they were handed (all of them: asserted)."""
+def short_session(folder: Path, frames: int = 120) -> Path:
+    """The first ``frames`` of the bundled sample session (4 s by default; gaps from frame 16 on)
+    as a raw capture in ``folder``: a take short enough to replay at its real rate in a test."""
+    path = folder / "short_session.jsonl"
+    lines = SAMPLE_SESSION.read_text(encoding="utf-8").splitlines(keepends=True)
+    path.write_text("".join(lines[:frames]), encoding="utf-8")
+    return path
+
+
+def replay_to_plugins(plugins: list[Plugin], recording: Path, fast: bool = False) -> list[dict]:
+    """Replay ``recording`` through a real daemon with the shipped default model, paced at its real
+    rate as a live source is (``fast``: as fast as it goes), into ``plugins`` by the listener as
+    ``mocapfilter listen --until-end`` runs them; returns the cleaned payloads they were handed,
+    every frame the daemon published (asserted)."""
     keep = Keep()
     gate = threading.Event()  # the replay starts once the subscription has reached the daemon
-    config = config_for(recording)
-    with Running(config, load_model("default"), lambda: ReplaySource(recording, fast=True, gate=gate)
-                 ) as daemon:
+    with Running(config_for(recording, fast=fast), load_model("default"),
+                 lambda: ReplaySource(recording, fast=fast, gate=gate)) as daemon:
         with Subscriber(daemon.pub_endpoint, {TOPIC_STATUS} | topics_of([*plugins, keep], True)
                         ) as subscriber:
             deadline = time.monotonic() + 10

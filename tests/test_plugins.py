@@ -47,7 +47,7 @@ from mocapfilter.skeleton.asf import read_asf
 from mocapfilter.skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
 from mocapfilter.skeleton.convert import amc_to_bvh
 from mocapfilter.skeleton.sources import native_stream, to_rate
-from tests.daemonkit import replay_to_plugins
+from tests.daemonkit import replay_to_plugins, short_session
 
 CMU07 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu" / "07"
 EXAMPLE = Path(__file__).resolve().parent / "plugin_example"
@@ -376,23 +376,26 @@ class _Bundles(Dispatcher):
         return super().call_handlers_for_packet(data, client_address)
 
 
-def test_osc_bundles_carry_a_replays_every_frame_with_its_time_tag():
+def test_osc_bundles_carry_a_replays_every_frame_with_its_time_tag(tmp_path):
     """bundle=1: one bundle per frame of a real replay, the documented messages inside, the frame's
-    arrival time (publish_time - latency) as its time tag; a real python-osc server receives them."""
+    arrival time (publish_time - latency) as its time tag; a real python-osc server receives them.
+
+    Paced at the take's real rate as a camera is: UDP drops what a receiver cannot take in time
+    (a fast replay's burst of bundles can overflow its socket buffer)."""
     dispatcher = _Bundles()
     server = BlockingOSCUDPServer(("127.0.0.1", 0), dispatcher)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
         plugin = load_plugin("osc", port=str(server.server_address[1]), bundle="1")
-        frames = replay_to_plugins([plugin])
+        frames = replay_to_plugins([plugin], short_session(tmp_path))
         deadline = time.monotonic() + 10.0
         while len(dispatcher.packets) < len(frames) and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
         server.shutdown()
         server.server_close()
-    assert len(frames) == 600 and len(dispatcher.packets) == len(frames)  # the 20-s sample session
+    assert len(frames) == 120 and len(dispatcher.packets) == len(frames)
     assert all(isinstance(packet, OscBundle) for packet in dispatcher.packets)
     filled = 0
     for bundle, payload in zip(dispatcher.packets, frames, strict=True):
