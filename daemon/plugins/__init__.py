@@ -26,6 +26,7 @@ BUILTINS = {
     "amc": "mocapfilter.daemon.plugins.amc:AmcPlugin",
     "bvh": "mocapfilter.daemon.plugins.bvh:BvhPlugin",
     "osc": "mocapfilter.daemon.plugins.osc:OscPlugin",
+    "lsl": "mocapfilter.daemon.plugins.lsl:LslPlugin",
     "plot": "mocapfilter.daemon.plugins.plot:PlotPlugin",
 }
 
