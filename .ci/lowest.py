@@ -1,4 +1,5 @@
-"""Print a pip constraints file pinning each runtime dependency of pyproject.toml to its lower bound.
+"""Print a pip constraints file pinning each runtime dependency of pyproject.toml, and those of the
+plugin extras (every extra but train and dev), to its lower bound.
 
 ``pip install -c <this output> -e '.[dev]'`` then installs the oldest versions the project says
 it works with, so CI can check that the bounds are true (pip has no "lowest" resolution of its own).
@@ -12,6 +13,7 @@ import tomllib
 from pathlib import Path
 
 PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+NOT_RUNTIME = ("train", "dev")  # extras whose lowest versions this does not check
 
 
 def lowest(requirements: list[str]) -> list[str]:
@@ -27,4 +29,6 @@ def lowest(requirements: list[str]) -> list[str]:
 
 if __name__ == "__main__":
     project = tomllib.loads(PYPROJECT.read_text())["project"]
-    sys.stdout.write("\n".join(lowest(project["dependencies"])) + "\n")
+    extras = [r for name, group in project["optional-dependencies"].items()
+              if name not in NOT_RUNTIME for r in group]
+    sys.stdout.write("\n".join(lowest(project["dependencies"] + extras)) + "\n")
