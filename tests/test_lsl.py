@@ -19,7 +19,7 @@ import pytest
 pylsl = pytest.importorskip("pylsl", reason="the lsl extra (pylsl) is not installed")
 
 from mocapfilter.daemon.plugins import PluginError, load_plugin  # noqa: E402
-from mocapfilter.daemon.plugins.lsl import CHANNELS, lsl_offset, sample  # noqa: E402
+from mocapfilter.daemon.plugins.lsl import CHANNELS, sample  # noqa: E402
 from tests.daemonkit import replay_to_plugins, short_session  # noqa: E402
 
 LOOPBACK_CONFIG = """\
@@ -102,10 +102,7 @@ def test_an_inlet_in_another_process_receives_every_frame_of_a_replay(tmp_path):
     assert abs(stamps[0] - (first["publish_time"] - first["latency"] + offset_wall_to_lsl)) < 1e-3
 
 
-def test_the_offset_takes_the_arrival_to_the_lsl_clock():
-    payload = {"capture_time": 2.0, "publish_time": 1000.7, "latency": 0.7}
-    # arrival on the wall clock 1000.0, which is 5 s ago; the LSL clock reads 50 now
-    assert lsl_offset(payload, wall_now=1005.0, lsl_now=50.0) == pytest.approx(50.0 - 5.0 - 2.0)
+def test_a_sample_is_six_channels_with_nan_for_a_missing_raw_angle():
     missing = {"seq": 0, "capture_time": 0.0, "publish_time": 1.0, "latency": 0.5,
                "left": {"angle": 10.0, "raw": None, "filled": True},
                "right": {"angle": 20.0, "raw": 19.5, "filled": False}}

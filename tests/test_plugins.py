@@ -25,6 +25,7 @@ from pythonosc.osc_server import BlockingOSCUDPServer
 from mocapfilter.daemon.client import Subscriber, load_curve_keys
 from mocapfilter.daemon.plugins import available_plugins, load_plugin, parse_options
 from mocapfilter.daemon.plugins.base import PluginError
+from mocapfilter.daemon.plugins.clock import CaptureClock, clock_offset
 from mocapfilter.daemon.plugins.osc import frame_messages
 from mocapfilter.daemon.protocol import (
     TOPIC_CLEAN,
@@ -414,6 +415,25 @@ def test_osc_bundles_carry_a_replays_every_frame_with_its_time_tag(tmp_path):
         load_plugin("osc", bundle="yes")
 
 
+def test_capture_times_move_to_the_target_clock_by_the_first_arrival():
+    payload = {"capture_time": 2.0, "publish_time": 1000.7, "latency": 0.7}
+    # arrival on the wall clock 1000.0, which is 5 s ago; the target clock reads 50 now
+    assert clock_offset(payload, wall_now=1005.0, clock_now=50.0) == pytest.approx(50.0 - 5.0 - 2.0)
+    now = time.time()
+    clock = CaptureClock(lambda: time.time() - now + 100.0)  # a clock 100 s in from "now"
+    first = clock.stamp({"capture_time": 10.0, "publish_time": now, "latency": 0.5})
+    assert first == pytest.approx(100.0 - 0.5, abs=1e-3)  # the arrival, on that clock
+    later = clock.stamp({"capture_time": 10.5, "publish_time": now + 9.0, "latency": 3.0})
+    assert later - first == 0.5  # the capture spacing, whatever the latency or publish time
+    again = clock.stamp({"capture_time": 0.0, "publish_time": now, "latency": 0.5})
+    assert again == pytest.approx(first, abs=1e-3)  # a restarted source: anchored afresh
+    wall = CaptureClock()
+    ns = [wall.stamp_ns({"capture_time": k / 30, "publish_time": now, "latency": 0.1})
+          for k in range(90)]
+    assert [b - a for a, b in zip(ns, ns[1:], strict=False)] == [
+        round((k + 1) / 30 * 1e9) - round(k / 30 * 1e9) for k in range(89)]
+
+
 def test_plot_writes_a_png(tmp_path):
     path = tmp_path / "take.png"
     plugin = load_plugin("plot", path=str(path), width="800")
@@ -430,9 +450,10 @@ def test_plot_writes_a_png(tmp_path):
 def test_unknown_plugin_lists_the_known_ones():
     with pytest.raises(PluginError) as err:
         load_plugin("nope")
-    for name in ("amc", "bvh", "csv", "jsonl", "osc", "plot", "print"):
+    builtins = {"amc", "bvh", "csv", "foxglove", "jsonl", "lsl", "osc", "plot", "print"}
+    for name in builtins:
         assert name in str(err.value)
-    assert set(available_plugins()) >= {"amc", "bvh", "csv", "jsonl", "osc", "plot", "print"}
+    assert set(available_plugins()) >= builtins
     with pytest.raises(PluginError, match="cannot import"):
         load_plugin("no_such_module_here:Thing")
     with pytest.raises(PluginError, match="not a plugin class"):

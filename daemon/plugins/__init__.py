@@ -27,6 +27,7 @@ BUILTINS = {
     "bvh": "mocapfilter.daemon.plugins.bvh:BvhPlugin",
     "osc": "mocapfilter.daemon.plugins.osc:OscPlugin",
     "lsl": "mocapfilter.daemon.plugins.lsl:LslPlugin",
+    "foxglove": "mocapfilter.daemon.plugins.foxglove:FoxglovePlugin",
     "plot": "mocapfilter.daemon.plugins.plot:PlotPlugin",
 }
 

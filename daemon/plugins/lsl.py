@@ -6,12 +6,9 @@ cleaner filled a missing sample. Nominal rate 30 Hz, content type ``MoCap``, cha
 and units in the stream's ``desc`` as XDF describes them, so a LabRecorder recording says what each
 column is.
 
-Time stamps are the frames' capture times on the LSL clock (``pylsl.local_clock``): the first frame
-fixes the offset from the source's clock (its arrival at the daemon, ``publish_time - latency``,
-moved from the wall clock to the LSL clock), after which every stamp is ``capture_time + offset``, so
-the 30-fps spacing of the source is kept exactly and the cleaning latency does not shift the samples
-against the other streams of a recording. A capture time that goes back (a restarted source) fixes
-the offset afresh.
+Time stamps are the frames' capture times on the LSL clock (``pylsl.local_clock``), as
+:class:`~mocapfilter.daemon.plugins.clock.CaptureClock` maps them: the source's exact 30-fps
+spacing, not shifted against the other streams of a recording by the cleaning latency.
 
 Options: ``stream`` (the stream's name, default ``mocapfilter``), ``source_id`` (default
 ``mocapfilter``: LabRecorder picks a restarted stream up again by it). Needs pylsl, which brings
@@ -27,6 +24,7 @@ from importlib.metadata import version
 from typing import Any
 
 from mocapfilter.daemon.plugins.base import Plugin, PluginError
+from mocapfilter.daemon.plugins.clock import CaptureClock
 from mocapfilter.daemon.protocol import SIDES, TOPIC_CLEAN
 from mocapfilter.skeleton.resample import PIPELINE_FPS
 
@@ -56,13 +54,6 @@ def sample(payload: dict[str, Any]) -> list[float]:
             + [float(bool(payload[side]["filled"])) for side in SIDES])
 
 
-def lsl_offset(payload: dict[str, Any], wall_now: float, lsl_now: float) -> float:
-    """LSL time minus capture time for this frame: its arrival at the daemon (wall clock,
-    ``publish_time - latency``) moved to the LSL clock, less its capture time."""
-    arrival_wall = float(payload["publish_time"]) - float(payload.get("latency") or 0.0)
-    return lsl_now - (wall_now - arrival_wall) - float(payload["capture_time"])
-
-
 class LslPlugin(Plugin):
     name = "lsl"
 
@@ -78,7 +69,7 @@ class LslPlugin(Plugin):
             raise PluginError(f"the lsl plugin cannot load liblsl: {exc}") from None
         if not stream:
             raise PluginError("option stream= must not be empty (LabRecorder lists streams by it)")
-        self._clock = pylsl.local_clock
+        self.clock = CaptureClock(pylsl.local_clock)
         info = pylsl.StreamInfo(stream, CONTENT_TYPE, len(CHANNELS), PIPELINE_FPS,
                                 pylsl.cf_float32, source_id)
         desc = info.desc()
@@ -93,18 +84,11 @@ class LslPlugin(Plugin):
             channel.append_child_value("unit", unit)
         self.outlet = pylsl.StreamOutlet(info)
         self.pushed = 0
-        self._offset: float | None = None
-        self._last_capture = -math.inf
 
     def handle(self, topic: str, payload: dict[str, Any]) -> None:
-        if topic != TOPIC_CLEAN:
-            return
-        capture = float(payload["capture_time"])
-        if self._offset is None or capture < self._last_capture:
-            self._offset = lsl_offset(payload, time.time(), self._clock())
-        self._last_capture = capture
-        self.outlet.push_sample(sample(payload), capture + self._offset)
-        self.pushed += 1
+        if topic == TOPIC_CLEAN:
+            self.outlet.push_sample(sample(payload), self.clock.stamp(payload))
+            self.pushed += 1
 
     def close(self) -> None:
         if self.outlet.have_consumers():
