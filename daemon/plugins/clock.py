@@ -17,11 +17,15 @@ from collections.abc import Callable
 from typing import Any
 
 
+def arrival_time(payload: dict[str, Any]) -> float:
+    """When the frame arrived at the daemon, on its wall clock (Unix seconds)."""
+    return float(payload["publish_time"]) - float(payload.get("latency") or 0.0)
+
+
 def clock_offset(payload: dict[str, Any], wall_now: float, clock_now: float) -> float:
-    """Target clock minus capture time for this frame: its arrival at the daemon (wall clock,
-    ``publish_time - latency``) moved to the target clock, less its capture time."""
-    arrival_wall = float(payload["publish_time"]) - float(payload.get("latency") or 0.0)
-    return clock_now - (wall_now - arrival_wall) - float(payload["capture_time"])
+    """Target clock minus capture time for this frame: its :func:`arrival_time` moved to the target
+    clock, less its capture time."""
+    return clock_now - (wall_now - arrival_time(payload)) - float(payload["capture_time"])
 
 
 class CaptureClock:

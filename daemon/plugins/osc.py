@@ -33,6 +33,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 from pythonosc.udp_client import SimpleUDPClient
 
 from mocapfilter.daemon.plugins.base import Plugin, PluginError, int_option
+from mocapfilter.daemon.plugins.clock import arrival_time
 from mocapfilter.daemon.protocol import SIDES, TOPIC_CLEAN
 
 log = logging.getLogger(__name__)
@@ -50,11 +51,6 @@ def frame_messages(payload: dict[str, Any]) -> list[tuple[str, float | int]]:
         out.append((f"/elbow/{side}/filled", int(bool(values["filled"]))))
     out.append(("/seq", int(payload["seq"])))
     return out
-
-
-def frame_time(payload: dict[str, Any]) -> float:
-    """The frame's arrival at the daemon on its wall clock (Unix seconds): the bundle's time tag."""
-    return float(payload["publish_time"]) - float(payload.get("latency") or 0.0)
 
 
 class OscPlugin(Plugin):
@@ -97,7 +93,7 @@ class OscPlugin(Plugin):
 
     def handle(self, topic: str, payload: dict[str, Any]) -> None:
         if topic == TOPIC_CLEAN:
-            self._send(frame_messages(payload), frame_time(payload))
+            self._send(frame_messages(payload), arrival_time(payload))
 
     def close(self) -> None:
         close = getattr(self.client, "close", None)  # python-osc >= 1.9 has it
