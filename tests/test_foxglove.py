@@ -28,7 +28,7 @@ from mocapfilter.daemon.plugins.foxglove import (  # noqa: E402
 )
 from tests.daemonkit import replay_to_plugins, short_session  # noqa: E402
 
-SUBPROTOCOL = "foxglove.sdk.v1"
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]  # the SDK's, and the older name
 MESSAGE_DATA = 0x01  # binary opcode: subscription id (u32), log time (u64 ns), payload
 
 
@@ -65,7 +65,7 @@ class Client:
 
     async def _run(self) -> None:
         async with websockets.connect(f"ws://127.0.0.1:{self.port}",
-                                      subprotocols=[SUBPROTOCOL]) as ws:
+                                      subprotocols=SUBPROTOCOLS) as ws:
             decoders = {}
             while not self.stop.is_set():
                 try:
