@@ -17,10 +17,16 @@ import numpy as np
 import pytest
 import zmq
 import zmq.auth
+from pythonosc.dispatcher import Dispatcher
+from pythonosc.osc_bundle import OscBundle
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_server import BlockingOSCUDPServer
 
 from mocapfilter.daemon.client import Subscriber, load_curve_keys
 from mocapfilter.daemon.plugins import available_plugins, load_plugin, parse_options
 from mocapfilter.daemon.plugins.base import PluginError
+from mocapfilter.daemon.plugins.clock import CaptureClock, clock_offset
+from mocapfilter.daemon.plugins.osc import frame_messages
 from mocapfilter.daemon.protocol import (
     TOPIC_CLEAN,
     TOPIC_EVENT,
@@ -42,6 +48,7 @@ from mocapfilter.skeleton.asf import read_asf
 from mocapfilter.skeleton.bvh import elbows_from_bvh, find_arm, read_bvh, write_bvh
 from mocapfilter.skeleton.convert import amc_to_bvh
 from mocapfilter.skeleton.sources import native_stream, to_rate
+from tests.daemonkit import replay_to_plugins, short_session
 
 CMU07 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu" / "07"
 EXAMPLE = Path(__file__).resolve().parent / "plugin_example"
@@ -332,7 +339,6 @@ def test_bvh_writes_the_source_with_cleaned_elbows(cmu07, tmp_path):
 
 
 def test_osc_sends_the_documented_addresses():
-    from pythonosc.dispatcher import Dispatcher
     from pythonosc.osc_server import ThreadingOSCUDPServer
 
     got: list[tuple[str, tuple]] = []
@@ -358,6 +364,76 @@ def test_osc_sends_the_documented_addresses():
                         "/mocap/elbow/right/filled": (0,), "/mocap/seq": (7,)}
 
 
+class _Bundles(Dispatcher):
+    """A python-osc dispatcher that also keeps each packet as python-osc decodes it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.packets: list[OscBundle | OscMessage] = []
+        self.set_default_handler(lambda address, *args: None)
+
+    def call_handlers_for_packet(self, data: bytes, client_address: tuple[str, int]) -> list:
+        self.packets.append(OscBundle(data) if OscBundle.dgram_is_bundle(data) else OscMessage(data))
+        return super().call_handlers_for_packet(data, client_address)
+
+
+def test_osc_bundles_carry_a_replays_every_frame_with_its_time_tag(tmp_path):
+    """bundle=1: one bundle per frame of a real replay, the documented messages inside, the frame's
+    arrival time (publish_time - latency) as its time tag; a real python-osc server receives them.
+
+    Paced at the take's real rate as a camera is: UDP drops what a receiver cannot take in time
+    (a fast replay's burst of bundles can overflow its socket buffer)."""
+    dispatcher = _Bundles()
+    server = BlockingOSCUDPServer(("127.0.0.1", 0), dispatcher)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        plugin = load_plugin("osc", port=str(server.server_address[1]), bundle="1")
+        frames = replay_to_plugins([plugin], short_session(tmp_path))
+        deadline = time.monotonic() + 10.0
+        while len(dispatcher.packets) < len(frames) and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert len(frames) == 120 and len(dispatcher.packets) == len(frames)
+    assert all(isinstance(packet, OscBundle) for packet in dispatcher.packets)
+    filled = 0
+    for bundle, payload in zip(dispatcher.packets, frames, strict=True):
+        got = [(m.address, *m.params) for m in bundle]
+        as_sent = [(f"/mocap{address}", float(np.float32(v)) if isinstance(v, float) else v)
+                   for address, v in frame_messages(payload)]  # OSC floats are 32-bit
+        assert got == as_sent
+        assert got[-1] == ("/mocap/seq", payload["seq"])
+        assert bundle.timestamp == pytest.approx(payload["publish_time"] - payload["latency"],
+                                                 abs=1e-5)
+        filled += ("/mocap/elbow/left/filled", 1) in got
+    assert filled > 0  # the sample session has gaps: filled flags travel too
+    times = [bundle.timestamp for bundle in dispatcher.packets]
+    assert times == sorted(times)
+    with pytest.raises(PluginError, match="bundle"):
+        load_plugin("osc", bundle="yes")
+
+
+def test_capture_times_move_to_the_target_clock_by_the_first_arrival():
+    payload = {"capture_time": 2.0, "publish_time": 1000.7, "latency": 0.7}
+    # arrival on the wall clock 1000.0, which is 5 s ago; the target clock reads 50 now
+    assert clock_offset(payload, wall_now=1005.0, clock_now=50.0) == pytest.approx(50.0 - 5.0 - 2.0)
+    now = time.time()
+    clock = CaptureClock(lambda: time.time() - now + 100.0)  # a clock 100 s in from "now"
+    first = clock.stamp({"capture_time": 10.0, "publish_time": now, "latency": 0.5})
+    assert first == pytest.approx(100.0 - 0.5, abs=1e-3)  # the arrival, on that clock
+    later = clock.stamp({"capture_time": 10.5, "publish_time": now + 9.0, "latency": 3.0})
+    assert later - first == 0.5  # the capture spacing, whatever the latency or publish time
+    again = clock.stamp({"capture_time": 0.0, "publish_time": now, "latency": 0.5})
+    assert again == pytest.approx(first, abs=1e-3)  # a restarted source: anchored afresh
+    wall = CaptureClock()
+    ns = [wall.stamp_ns({"capture_time": k / 30, "publish_time": now, "latency": 0.1})
+          for k in range(90)]
+    assert [b - a for a, b in zip(ns, ns[1:], strict=False)] == [
+        round((k + 1) / 30 * 1e9) - round(k / 30 * 1e9) for k in range(89)]
+
+
 def test_plot_writes_a_png(tmp_path):
     path = tmp_path / "take.png"
     plugin = load_plugin("plot", path=str(path), width="800")
@@ -374,9 +450,10 @@ def test_plot_writes_a_png(tmp_path):
 def test_unknown_plugin_lists_the_known_ones():
     with pytest.raises(PluginError) as err:
         load_plugin("nope")
-    for name in ("amc", "bvh", "csv", "jsonl", "osc", "plot", "print"):
+    builtins = {"amc", "bvh", "csv", "foxglove", "jsonl", "lsl", "osc", "plot", "print"}
+    for name in builtins:
         assert name in str(err.value)
-    assert set(available_plugins()) >= {"amc", "bvh", "csv", "jsonl", "osc", "plot", "print"}
+    assert set(available_plugins()) >= builtins
     with pytest.raises(PluginError, match="cannot import"):
         load_plugin("no_such_module_here:Thing")
     with pytest.raises(PluginError, match="not a plugin class"):
