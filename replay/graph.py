@@ -73,10 +73,9 @@ def _check_pair(rgb_bgr: np.ndarray, depth_u16: np.ndarray) -> None:
 
 def angles_from_pose(pose: Any, depth_u16: np.ndarray, depth_scale_m: float, intrinsics: Intrinsics,
                      lifter: ArmLifter | None, threshold: float) -> FrameAngles:
-    """The second half of the per-frame step: lift a pose (or None) with the registered depth."""
-    depth_m = depth_u16.astype(np.float32) * np.float32(depth_scale_m)
-    depth_m[depth_u16 == 0] = np.nan
-    out = arm_angles(pose, depth_m, intrinsics, threshold, lifter)
+    """The second half of the per-frame step: lift a pose (or None) with the registered depth
+    (only the pixels the lift samples are converted to metres; 0 = no measurement)."""
+    out = arm_angles(pose, depth_u16, intrinsics, threshold, lifter, depth_scale_m)
     (left, lconf), (right, rconf) = out["left"], out["right"]
 
     def clean(angle: float, conf: float) -> tuple[float, float]:

@@ -81,6 +81,12 @@ def _window(r: int) -> tuple[np.ndarray, np.ndarray]:
     return du.ravel().astype(float), dv.ravel().astype(float)
 
 
+@lru_cache(maxsize=256)
+def _steps(n: int, along: float) -> np.ndarray:
+    """``n`` evenly spaced fractions 0..along of a segment (np.linspace, cached: one per length)."""
+    return np.linspace(0, along, n)
+
+
 def sample_pixels(point: np.ndarray, neighbours: list[np.ndarray], shape: tuple[int, int],
                   cfg: DepthSampling) -> tuple[np.ndarray, np.ndarray]:
     """Integer pixel rows/cols (inside the image) around ``point`` and along the first ``cfg.along``
@@ -88,42 +94,58 @@ def sample_pixels(point: np.ndarray, neighbours: list[np.ndarray], shape: tuple[
     h, w = shape
     u0, v0 = float(point[0]), float(point[1])
     du, dv = _window(cfg.window)
-    us = [np.round(u0) + du]
-    vs = [np.round(v0) + dv]
+    us = [round(u0) + du]  # round() and np.rint both round half to even
+    vs = [round(v0) + dv]
     for nb in neighbours:
-        if nb is None or not np.all(np.isfinite(nb)):
+        if nb is None:
             continue
         d0, d1 = float(nb[0]) - u0, float(nb[1]) - v0
         length = math.hypot(d0, d1)
-        if length < 1:
+        if not 1 <= length < math.inf:  # also NaN: a neighbour that was not found
             continue
-        t = np.linspace(0, cfg.along, max(2, int(cfg.along * length) + 1))
-        us.append(np.round(u0 + t * d0 + _STRIP * (-d1 / length)).ravel())
-        vs.append(np.round(v0 + t * d1 + _STRIP * (d0 / length)).ravel())
-    u = np.concatenate(us).astype(int)
-    v = np.concatenate(vs).astype(int)
+        t = _steps(max(2, int(cfg.along * length) + 1), cfg.along)
+        us.append(np.rint(u0 + t * d0 + _STRIP * (-d1 / length)).ravel())
+        vs.append(np.rint(v0 + t * d1 + _STRIP * (d0 / length)).ravel())
+    u = np.concatenate(us).astype(np.int64)
+    v = np.concatenate(vs).astype(np.int64)
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     flat = np.unique(v[inside] * w + u[inside])
     return flat // w, flat % w
 
 
-def joint_depth(depth_m: np.ndarray, point: np.ndarray, neighbours: list[np.ndarray],
-                mask: np.ndarray | None, cfg: DepthSampling = DepthSampling()) -> tuple[float, float]:
-    """Robust depth (m) at a keypoint and its quality in [0, 1]; (NaN, 0) when it cannot be measured."""
-    if not np.all(np.isfinite(point)):
-        return float("nan"), 0.0
-    h, w = depth_m.shape
-    if not (0 <= point[0] < w and 0 <= point[1] < h):
+def percentile(values: np.ndarray, q: float) -> float:
+    """np.percentile(values, q) (linear method, same arithmetic) for a 1-D float64 array: a sort
+    and one interpolation instead of numpy's general machinery (~10x faster for ~100 values)."""
+    a = np.sort(values)
+    k = q / 100.0 * (len(a) - 1)
+    lo = math.floor(k)
+    hi = min(lo + 1, len(a) - 1)
+    t = k - lo
+    low, high = float(a[lo]), float(a[hi])
+    diff = high - low
+    return high - diff * (1.0 - t) if t >= 0.5 else low + diff * t
+
+
+def joint_depth(depth: np.ndarray, point: np.ndarray, neighbours: list[np.ndarray],
+                mask: np.ndarray | None, cfg: DepthSampling = DepthSampling(),
+                scale: float = 1.0) -> tuple[float, float]:
+    """Robust depth (m) at a keypoint and its quality in [0, 1]; (NaN, 0) when it cannot be measured.
+
+    ``depth`` times ``scale`` is metres: the camera's raw uint16 image (0 = no measurement falls
+    below ``min_depth``) or metres with NaN holes. Only the sampled pixels are converted."""
+    u, v = float(point[0]), float(point[1])
+    h, w = depth.shape
+    if not (0 <= u < w and 0 <= v < h):  # also NaN
         return float("nan"), 0.0
     rows, cols = sample_pixels(point, neighbours, (h, w), cfg)
-    z = depth_m[rows, cols]
-    keep = np.isfinite(z) & (z > cfg.min_depth) & (z < cfg.max_depth)
+    z = depth[rows, cols] * scale
+    keep = (z > cfg.min_depth) & (z < cfg.max_depth)  # NaN compares False
     if mask is not None:
         keep &= mask[rows, cols] >= cfg.mask_threshold
-    if keep.sum() < cfg.min_samples:
+    n = int(np.count_nonzero(keep))
+    if n < cfg.min_samples:
         return float("nan"), 0.0
-    quality = min(1.0, float(keep.sum()) / cfg.full_samples)
-    return float(np.percentile(z[keep], cfg.percentile)), quality
+    return percentile(z[keep].astype(np.float64), cfg.percentile), min(1.0, n / cfg.full_samples)
 
 
 @dataclass
@@ -159,26 +181,29 @@ class ArmLifter:
         return abs(length - median) <= cfg.tolerance * median
 
     def lift(self, landmarks: np.ndarray, visibility: np.ndarray, mask: np.ndarray | None,
-             depth_m: np.ndarray) -> dict[str, ArmLift]:
-        """Both arms from one frame's 2D landmarks (39, 2) px, visibilities and depth image (metres)."""
-        out = {}
+             depth: np.ndarray, depth_scale: float = 1.0) -> dict[str, ArmLift]:
+        """Both arms from one frame's 2D landmarks (39, 2) px, visibilities and depth image
+        (``depth * depth_scale`` = metres; see :func:`joint_depth`)."""
+        lifted = {}
         for side in SIDES:
             idx = ARM_LANDMARKS[side]
-            uv = [np.asarray(landmarks[i], dtype=float) for i in idx]
-            neighbours = [[uv[1]], [uv[0], uv[2]], [uv[1]]]
-            depth_q = [joint_depth(depth_m, uv[j], neighbours[j], mask, self.sampling) for j in range(3)]
-            z = np.array([d for d, _ in depth_q])
-            pts = self.intrinsics.backproject(np.array(uv), z)
+            uv = np.asarray(landmarks, dtype=float)[list(idx)]
+            neighbours = ([uv[1]], [uv[0], uv[2]], [uv[1]])
+            depth_q = [joint_depth(depth, uv[j], neighbours[j], mask, self.sampling, depth_scale)
+                       for j in range(3)]
+            pts = self.intrinsics.backproject(uv, np.array([d for d, _ in depth_q]))
             conf = np.array([float(visibility[i]) * q for i, (_, q) in zip(idx, depth_q, strict=True)])
             rejected = self._check_bones(side, pts)
-            for j in rejected:
-                pts[j] = np.nan
-                conf[j] = 0.0
-            missing = ~np.all(np.isfinite(pts), axis=1)
-            conf[missing] = 0.0
-            angle = float(flexion_from_positions(pts[0], pts[1], pts[2]))
-            confidence = float(np.clip(conf.min(), 0.0, 1.0)) if np.isfinite(angle) else 0.0
-            names = tuple(("shoulder", "elbow", "wrist")[j] for j in rejected)
+            pts[rejected] = np.nan
+            conf[rejected] = 0.0
+            conf[~np.all(np.isfinite(pts), axis=1)] = 0.0
+            lifted[side] = (pts, conf, tuple(("shoulder", "elbow", "wrist")[j] for j in rejected))
+        both = np.stack([pts for pts, _, _ in lifted.values()])  # one angle call for both arms
+        angles = flexion_from_positions(both[:, 0], both[:, 1], both[:, 2])
+        out = {}
+        for (side, (pts, conf, names)), angle in zip(lifted.items(), angles, strict=True):
+            angle = float(angle)
+            confidence = float(np.clip(conf.min(), 0.0, 1.0)) if math.isfinite(angle) else 0.0
             out[side] = ArmLift(angle, confidence, pts, names)
         return out
 
@@ -201,16 +226,17 @@ class ArmLifter:
         return []
 
 
-def arm_angles(pose, depth_m: np.ndarray, intrinsics: Intrinsics, threshold: float,
-               lifter: ArmLifter | None = None) -> dict[str, tuple[float, float]]:
+def arm_angles(pose, depth: np.ndarray, intrinsics: Intrinsics, threshold: float,
+               lifter: ArmLifter | None = None, depth_scale: float = 1.0) -> dict[str, tuple[float, float]]:
     """Side -> (elbow flexion deg, confidence) for a ``PoseResult`` (or None: both arms missing).
 
-    Confidence below ``threshold`` makes the angle NaN. Pass a persistent ``lifter`` to get the
-    running-median bone check; without one only the absolute bone-length limits apply.
+    ``depth * depth_scale`` is metres. Confidence below ``threshold`` makes the angle NaN. Pass a
+    persistent ``lifter`` to get the running-median bone check; without one only the absolute
+    bone-length limits apply.
     """
     if pose is None:
         return {side: (float("nan"), 0.0) for side in SIDES}
     lifter = lifter if lifter is not None else ArmLifter(intrinsics)
-    arms = lifter.lift(pose.landmarks, pose.visibility, pose.mask, depth_m)
+    arms = lifter.lift(pose.landmarks, pose.visibility, pose.mask, depth, depth_scale)
     return {side: (arm.angle if arm.confidence >= threshold else float("nan"), arm.confidence)
             for side, arm in arms.items()}

@@ -5,8 +5,17 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from mocapfilter.skeleton.lift import ArmLifter, DepthSampling, Intrinsics, arm_angles, joint_depth
+from mocapfilter.skeleton.lift import (
+    ArmLifter,
+    DepthSampling,
+    Intrinsics,
+    arm_angles,
+    joint_depth,
+    percentile,
+)
 from mocapfilter.skeleton.pose import PoseResult
 from tests.test_pose import bonn_frames, tracker
 
@@ -72,6 +81,25 @@ def test_l_shaped_arm_is_90_degrees() -> None:
     arms = ArmLifter(K).lift(pose_of(uv, mask).landmarks, np.ones(39), mask, depth)
     assert arms["left"].angle == pytest.approx(90.0, abs=3.0)
     assert np.allclose(arms["left"].points, tilted, atol=0.03)
+
+
+@given(st.lists(st.floats(0.3, 8.0), min_size=1, max_size=300), st.floats(0.0, 100.0))
+def test_percentile_is_numpys(values: list[float], q: float) -> None:
+    a = np.array(values)
+    assert percentile(a, q) == np.percentile(a, q)
+
+
+def test_raw_camera_depth_with_scale_lifts_as_metres_with_holes() -> None:
+    depth, mask, uv = render_arm(L_ARM)
+    raw = np.round(depth * 5000).astype(np.uint16)  # a Kinect-style uint16 image, 0 = no measurement
+    cv2.circle(raw, tuple(int(round(c)) for c in uv[2]), 25, 0, -1)  # a hole at the wrist
+    metres = raw / 5000.0
+    metres[raw == 0] = np.nan
+    lifted = [ArmLifter(K).lift(pose_of(uv, mask).landmarks, np.ones(39), mask, d, scale)["left"]
+              for d, scale in ((raw, 1 / 5000), (metres, 1.0))]
+    assert np.isfinite(lifted[0].points[:2]).all() and np.isnan(lifted[0].points[2]).all()
+    np.testing.assert_allclose(lifted[0].points, lifted[1].points, rtol=1e-12)
+    assert np.isnan(lifted[0].angle) and lifted[0].confidence == lifted[1].confidence == 0.0
 
 
 def test_depth_hole_at_elbow_gives_nan_not_zero() -> None:
