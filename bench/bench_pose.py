@@ -82,10 +82,9 @@ def main() -> None:
             stages["landmark"].append(tracker.timings["landmark"])
             stages["lift"].append((t3 - t2) * 1000)
             stages["total"].append((t3 - t0) * 1000)
-    rgb_frames = [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p, _ in pairs]
-    for rgb in rgb_frames:
+    for bgr in [cv2.imread(str(p)) for p, _ in pairs]:
         t0 = time.perf_counter()
-        tracker.detect(rgb)
+        tracker.detect(bgr)
         det_every.append((time.perf_counter() - t0) * 1000)
 
     n = len(pairs) * args.repeat

@@ -10,6 +10,10 @@ pre/post-processing and deviations (plain resize, zero border on the crop) cost 
   presence, segmentation; landmarks 33/34 give the next frame's ROI, so the detector only runs
   when tracking is lost.
 
+The product runs the landmark model with its segmentation head's last stage at 128 px
+(``pose_landmark_full_seg128.onnx``, derived by tools/convert_blazepose.py: same landmarks bit for
+bit, 1.3x faster); either file works here, the mask's size comes from the model's output.
+
 The math (anchors, decoding, NMS, ROI, affine transforms) is kept in pure functions for testing.
 """
 
@@ -24,7 +28,8 @@ import cv2
 import numpy as np
 
 DETECTOR_FILE = "pose_detection.onnx"
-LANDMARK_FILE = "pose_landmark_full.onnx"
+LANDMARK_FILE = "pose_landmark_full_seg128.onnx"  # what the product runs
+FULL_LANDMARK_FILE = "pose_landmark_full.onnx"  # the plain conversion: the benchmarks' reference
 DET_SIZE = 224
 LMK_SIZE = 256
 NUM_LANDMARKS = 39
@@ -53,9 +58,11 @@ def find_model_dir(allow_shared: bool = False) -> Path:
 # ---------------------------------------------------------------------------------------- pure math
 
 
-def sigmoid(x: np.ndarray) -> np.ndarray:
-    """Logistic function, clipped like MediaPipe (|x| <= 100) so exp never overflows."""
-    return 1.0 / (1.0 + np.exp(-np.clip(np.asarray(x, dtype=np.float64), -100, 100)))
+def sigmoid(x: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+    """Logistic function, clipped like MediaPipe (|x| <= 100). In float32 exp(100) overflows to
+    inf, which gives the right limit, 0."""
+    with np.errstate(over="ignore"):
+        return 1.0 / (1.0 + np.exp(-np.clip(np.asarray(x, dtype=dtype), -100, 100)))
 
 
 def ssd_anchors(size: int = DET_SIZE, strides: tuple[int, ...] = (8, 16, 32, 32, 32),
@@ -245,6 +252,7 @@ class PoseTracker:
 
     model_dir: Path | str | None = None
     threads: int = 2
+    landmark_file: str = LANDMARK_FILE
     with_mask: bool = True
     refine: bool = True
     timings: dict[str, float] = field(default_factory=dict)
@@ -262,7 +270,7 @@ class PoseTracker:
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         providers = ["CPUExecutionProvider"]
         self._det = ort.InferenceSession(str(directory / DETECTOR_FILE), opts, providers=providers)
-        self._lmk = ort.InferenceSession(str(directory / LANDMARK_FILE), opts, providers=providers)
+        self._lmk = ort.InferenceSession(str(directory / self.landmark_file), opts, providers=providers)
         self._anchors = ssd_anchors()
         self._roi: Roi | None = None
 
@@ -270,11 +278,11 @@ class PoseTracker:
         """Forget the tracked ROI (e.g. after a scene cut) so the next frame runs the detector."""
         self._roi = None
 
-    def detect(self, rgb: np.ndarray) -> tuple[Roi, float] | None:
+    def detect(self, bgr: np.ndarray) -> tuple[Roi, float] | None:
         """Best person's ROI in image pixels and its score, or None."""
-        h, w = rgb.shape[:2]
-        patch, matrix = crop(rgb, letterbox_roi(w, h), DET_SIZE, cv2.BORDER_CONSTANT)
-        x = (patch.astype(np.float32) * (2.0 / 255.0) - 1.0)[None]
+        h, w = bgr.shape[:2]
+        patch, matrix = crop(bgr, letterbox_roi(w, h), DET_SIZE, cv2.BORDER_CONSTANT)
+        x = (cv2.cvtColor(patch, cv2.COLOR_BGR2RGB).astype(np.float32) * (2.0 / 255.0) - 1.0)[None]
         raw_boxes, raw_scores = self._det.run(["Identity", "Identity_1"], {"input_1": x})
         dets, scores = decode_detections(raw_boxes, raw_scores, self._anchors)
         if not len(scores):
@@ -284,10 +292,12 @@ class PoseTracker:
         roi = roi_from_points(keypoints[0], keypoints[1])
         return (roi, float(scores[0])) if roi.size >= MIN_ROI_PX else None
 
-    def landmarks(self, rgb: np.ndarray, roi: Roi) -> tuple[np.ndarray, np.ndarray, float, np.ndarray | None]:
-        """Landmarks (39, 2) image px, visibility (39,), presence, image-space mask for one ROI."""
-        patch, matrix = crop(rgb, roi, LMK_SIZE, cv2.BORDER_REPLICATE)
-        x = (patch.astype(np.float32) * (1.0 / 255.0))[None]
+    def landmarks(self, bgr: np.ndarray, roi: Roi) -> tuple[np.ndarray, np.ndarray, float, np.ndarray | None]:
+        """Landmarks (39, 2) image px, visibility (39,), presence, image-space mask for one ROI.
+
+        The crop is cut from the BGR frame and turned to RGB at 256x256, not the whole frame."""
+        patch, matrix = crop(bgr, roi, LMK_SIZE, cv2.BORDER_REPLICATE)
+        x = (cv2.cvtColor(patch, cv2.COLOR_BGR2RGB).astype(np.float32) * np.float32(1.0 / 255.0))[None]
         names = ["Identity", "Identity_1", "Identity_2"] + (["Identity_3"] if self.refine else [])
         outs = self._lmk.run(names, {"input_1": x})
         raw = outs[0].reshape(NUM_LANDMARKS, 5)
@@ -299,10 +309,10 @@ class PoseTracker:
         presence = float(np.asarray(outs[1]).reshape(-1)[0])
         mask = None
         if self.with_mask:
-            h, w = rgb.shape[:2]
-            seg = sigmoid(outs[2][0, :, :, 0]).astype(np.float32)
-            mask = cv2.warpAffine(seg, matrix, (w, h), flags=cv2.INTER_LINEAR,
-                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            h, w = bgr.shape[:2]
+            seg = sigmoid(outs[2][0, :, :, 0], np.float32)  # 256 or 128 px: the model says
+            mask = cv2.warpAffine(seg, crop_to_image_matrix(roi, seg.shape[0]), (w, h),
+                                  flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         return points, visibility, presence, mask
 
     def track(self, bgr_image: np.ndarray) -> PoseResult | None:
@@ -312,7 +322,6 @@ class PoseTracker:
         same frame rather than the next, so a lost track costs one detector call, not a dropped frame.
         """
         t0 = time.perf_counter()
-        rgb = cv2.cvtColor(bgr_image, cv2.COLOR_BGR2RGB)
         timings = {"detector": 0.0, "landmark": 0.0}
         detected = False
         result = None
@@ -322,7 +331,7 @@ class PoseTracker:
                 if detected:
                     break
                 t1 = time.perf_counter()
-                found = self.detect(rgb)
+                found = self.detect(bgr_image)
                 timings["detector"] += (time.perf_counter() - t1) * 1000
                 self.detector_runs += 1
                 detected = True
@@ -330,7 +339,7 @@ class PoseTracker:
                 if roi is None:
                     break
             t2 = time.perf_counter()
-            points, vis, presence, mask = self.landmarks(rgb, roi)
+            points, vis, presence, mask = self.landmarks(bgr_image, roi)
             timings["landmark"] += (time.perf_counter() - t2) * 1000
             if presence >= PRESENCE_THRESHOLD:
                 result = PoseResult(points, vis, presence, mask, detected, roi)

@@ -151,3 +151,38 @@ def test_bonn_people_found_and_tracking_spares_the_detector() -> None:
         # shoulders lie inside the image for these whole-body views
         assert ((r.landmarks[[11, 12]] > -50) & (r.landmarks[[11, 12]] < 700)).all()
     assert set(t.timings) == {"detector", "landmark", "total"}
+
+
+def test_shipped_landmark_model_is_the_full_one_with_a_half_resolution_mask() -> None:
+    """Same landmarks bit for bit as the plain conversion, a 128-px mask that agrees with its
+    256-px one in image space (IoU at 0.5), on real frames through the whole tracker."""
+    frames = bonn_frames(40)[::4]
+    fast, full = tracker(), tracker(landmark_file=pose.FULL_LANDMARK_FILE)
+    ious = []
+    for rgb, _ in frames:
+        image = cv2.imread(str(rgb))
+        a, b = fast.track(image), full.track(image)
+        assert (a is None) == (b is None)
+        if a is None:
+            continue
+        assert np.array_equal(a.landmarks, b.landmarks) and np.array_equal(a.visibility, b.visibility)
+        assert a.mask.shape == b.mask.shape == image.shape[:2]
+        ma, mb = a.mask >= 0.5, b.mask >= 0.5
+        ious.append((ma & mb).sum() / (ma | mb).sum())
+    assert len(ious) >= 8 and min(ious) >= 0.85
+
+
+def test_the_tool_derives_the_shipped_file_byte_for_byte(tmp_path: Path) -> None:
+    onnx = pytest.importorskip("onnx")
+    import importlib.util
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "convert_blazepose.py"
+    spec = importlib.util.spec_from_file_location("convert_blazepose", tool)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    shipped = pose.REPO_MODEL_DIR / pose.LANDMARK_FILE
+    derived = module.half_resolution_segmentation(onnx.load(pose.REPO_MODEL_DIR / pose.FULL_LANDMARK_FILE))
+    onnx.save(derived, tmp_path / "derived.onnx")
+    assert (tmp_path / "derived.onnx").read_bytes() == shipped.read_bytes()
+    seg = next(o for o in derived.graph.output if o.name == "Identity_2")
+    assert [d.dim_value for d in seg.type.tensor_type.shape.dim] == [1, 128, 128, 1]

@@ -19,7 +19,10 @@ Steps:
     to fp32 (lossless: every such value is checked to round-trip exactly), halving the files;
  6. check numerically: tflite interpreter vs onnxruntime on real frames and random inputs,
     and against reference ONNX files if given;
- 7. write models/pose/*.onnx, the licence and MODEL_CARD.md.
+ 7. derive pose_landmark_full_seg128.onnx, the landmark model the product runs: the last stage
+    of its segmentation head at 128 instead of 256 px (half_resolution_segmentation; alone,
+    without TensorFlow: --derive-only);
+ 8. write models/pose/*.onnx, the licence and MODEL_CARD.md.
 """
 from __future__ import annotations
 
@@ -177,21 +180,24 @@ def fp16_storage(model):
     return model, n
 
 
+def content_name(init) -> str:
+    """An initializer's name after its content (dtype, shape, bytes): ``const_<sha256[:20]>``."""
+    from onnx import numpy_helper
+
+    arr = numpy_helper.to_array(init)
+    key = hashlib.sha256(f"{init.data_type}|{list(init.dims)}|".encode()
+                         + np.ascontiguousarray(arr).tobytes()).hexdigest()[:20]
+    return f"const_{key}"
+
+
 def canonical_names(model):
     """Make the file byte-reproducible: tf2onnx names folded constants in an order that
     varies from run to run, so name every initializer after its content (dtype, shape,
     bytes; identical constants are merged) and sort them."""
-    import hashlib as _h
-
-    from onnx import numpy_helper
-
     g = model.graph
     rename, keep = {}, {}
     for init in g.initializer:
-        arr = numpy_helper.to_array(init)
-        key = _h.sha256(f"{init.data_type}|{list(init.dims)}|".encode()
-                        + np.ascontiguousarray(arr).tobytes()).hexdigest()[:20]
-        new = f"const_{key}"
+        new = content_name(init)
         rename[init.name] = new
         if new not in keep:
             init.name = new
@@ -265,6 +271,108 @@ def canonical_names(model):
         node.name = name
     del g.value_info[:]
     return model
+
+
+HALF_SEG = "pose_landmark_full_seg128"  # the landmark model the product runs (see below)
+SEG_OUTPUT = "Identity_2"
+
+
+def half_resolution_segmentation(model):
+    """The landmark model with the last stage of its segmentation head at 128 instead of 256 px.
+
+    That stage (a bilinear 2x Resize, two residual depthwise blocks and the 3x3 logit conv, all
+    on 8 channels at 256x256) costs a quarter to a third of the whole model on a CPU, for a mask
+    that only steers depth sampling. Removing its Resize runs the same layers with the same
+    weights on the 128x128 map they would have upsampled; the output becomes a 128x128 logit map
+    (the product scales it into the image). Every other output is computed by the same nodes as
+    before and comes out bit for bit equal.
+    """
+    import onnx
+    from onnx import numpy_helper
+
+    g = model.graph
+    producer = {o: n for n in g.node for o in n.output}
+    reshape = producer[SEG_OUTPUT]
+    resize, name = None, reshape.input[0]
+    while resize is None:  # walk up the head's first inputs to its last Resize
+        node = producer[name]
+        resize = node if node.op_type == "Resize" else None
+        name = node.input[0]
+    for node in g.node:
+        node.input[:] = [resize.input[0] if x == resize.output[0] else x for x in node.input]
+    g.node.remove(resize)
+    shape = numpy_helper.from_array(np.array([1, 128, 128, 1], np.int64))
+    shape.name = content_name(shape)
+    g.initializer.append(shape)
+    reshape.input[1] = shape.name
+    used = {x for n in g.node for x in n.input}
+    inits = sorted((i for i in g.initializer if i.name in used), key=lambda i: i.name)
+    del g.initializer[:]
+    g.initializer.extend(inits)
+    out = next(o for o in g.output if o.name == SEG_OUTPUT)
+    out.type.tensor_type.shape.dim[1].dim_value = 128
+    out.type.tensor_type.shape.dim[2].dim_value = 128
+    onnx.checker.check_model(model)
+    return model
+
+
+def derive_half_seg(full_path: str, out_path: str, inputs: list[tuple[str, np.ndarray]]) -> dict:
+    """Write the half-resolution-segmentation model next to the full one and check it: the
+    non-segmentation outputs must equal the full model's exactly; the masks are compared by
+    IoU at probability 0.5 (the full mask downsampled 2x by area)."""
+    import cv2
+    import onnx
+
+    onnx.save(half_resolution_segmentation(onnx.load(full_path)), out_path)
+    full, half = ort_session(full_path), ort_session(out_path)
+    same, ious = 0.0, []
+    for name, x in inputs:
+        a, b = run_ort(full, x), run_ort(half, x)
+        same = max(same, max(float(np.max(np.abs(a[k] - b[k]))) for k in a if k != SEG_OUTPUT))
+        if name.startswith("random"):
+            continue  # noise has no person to segment
+        big = cv2.resize(a[SEG_OUTPUT][0, :, :, 0], (128, 128), interpolation=cv2.INTER_AREA) >= 0
+        small = b[SEG_OUTPUT][0, :, :, 0] >= 0
+        ious.append(float((big & small).sum() / max(1, (big | small).sum())))
+    print(HALF_SEG, "other outputs vs full:", same, "mask IoU:", [round(i, 3) for i in ious])
+    return {"sha256": sha256(out_path), "bytes": os.path.getsize(out_path), "same": same,
+            "iou_median": float(np.median(ious)), "iou_min": float(np.min(ious)),
+            "n": len(inputs), "n_iou": len(ious), "inputs": ", ".join(n for n, _ in inputs)}
+
+
+def half_seg_section(d: dict) -> str:
+    return "\n".join([
+        "## The landmark model the product runs: `pose_landmark_full_seg128.onnx`\n",
+        "Derived from `pose_landmark_full.onnx` by `half_resolution_segmentation` in "
+        "`tools/convert_blazepose.py` (also alone: `--derive-only`, which needs only `onnx` and "
+        "`onnxruntime`): the last Resize of the segmentation head (128 -> 256) is removed, so that "
+        "head's last stage (two residual depthwise blocks and the logit conv, 8 channels) runs with "
+        "the same weights at 128x128 and `Identity_2` becomes [1, 128, 128, 1]. That stage was a "
+        "quarter to a third of the model's CPU time (onnxruntime's profile: the 256x256 convolutions, "
+        "the Resize and their layout reorders); the mask only steers depth sampling, and the "
+        "landmarks do not depend on it.",
+        f"- Checked on {d['n']} inputs ({d['inputs']}): every other output equal to the full "
+        f"model's (max abs diff {d['same']}); masks (probability >= 0.5) of the {d['n_iou']} "
+        "real frames against the full model's downsampled by area: IoU median "
+        f"{d['iou_median']:.3f}, min {d['iou_min']:.3f}.",
+        f"- `{HALF_SEG}.onnx`: {d['bytes']:,} bytes, sha256 `{d['sha256']}`",
+        "- Accuracy on the Bonn excerpt through the product's own pipeline (rotated ROI crops, "
+        "lifting): `bench/bench_pose.py --accuracy`, figures in docs/benchmarks.md.\n"])
+
+
+def write_half_seg_section(card: str, section: str) -> None:
+    """Put ``section`` into the card in place of an earlier one (or at its end)."""
+    with open(card) as f:
+        text = f.read()
+    head = section.split("\n", 1)[0]
+    if head in text:
+        start = text.index(head)
+        nxt = text.find("\n## ", start + 1)
+        text = text[:start] + section + (text[nxt + 1:] if nxt >= 0 else "")
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    with open(card, "w") as f:
+        f.write(text)
 
 
 def ort_session(model_bytes_or_path):
@@ -345,9 +453,10 @@ def check_inputs(frames_glob: str, n_frames: int, n_random: int, det_it):
         img = cv2.cvtColor(cv2.imread(f, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         lb, _ = letterbox(img, 224)
         det.append(("frame " + os.path.basename(f), (lb.astype(np.float32) / 127.5 - 1.0)[None]))
-        crop, p = roi_crop(img, det_it)
-        lmk.append((f"roi {os.path.basename(f)} (det p={p:.2f})",
-                    (crop.astype(np.float32) / 255.0)[None]))
+        if det_it is not None:  # None: no TensorFlow here (--derive-only), no detector crops
+            crop, p = roi_crop(img, det_it)
+            lmk.append((f"roi {os.path.basename(f)} (det p={p:.2f})",
+                        (crop.astype(np.float32) / 255.0)[None]))
         lb256, _ = letterbox(img, 256)
         lmk.append(("frame " + os.path.basename(f), (lb256.astype(np.float32) / 255.0)[None]))
     for k in range(n_random):
@@ -378,11 +487,12 @@ def write_card(path, info):
     L = []
     a = L.append
     a("# Model card: BlazePose (MediaPipe) pose detector + full landmark model, ONNX\n")
-    a("Files: `pose_detection.onnx`, `pose_landmark_full.onnx` (this folder). Licence: "
+    a("Files: `pose_detection.onnx`, `pose_landmark_full.onnx` (this folder), and "
+      f"`{HALF_SEG}.onnx` derived from the latter (last section). Licence: "
       "**Apache-2.0**, copyright Google LLC / The MediaPipe Authors; the licence text shipped "
       f"in the source wheel is `LICENSE-mediapipe-Apache-2.0.txt` (sha256 `{info['license_sha']}`). "
       "The models were converted from TensorFlow Lite to ONNX; weights and architecture are "
-      "unchanged.\n")
+      "unchanged, but for the derived file's segmentation head (its section says what changed).\n")
     a("**Users never need TensorFlow or MediaPipe**: the product runs these files with "
       "onnxruntime. TensorFlow is used only by the developer-only script "
       "`tools/convert_blazepose.py`, in a separate environment pinned by "
@@ -459,8 +569,19 @@ def main(argv=None):
     ap.add_argument("--reference-dir", default=os.path.join(REPO, "..", "shared", "models", "pose"),
                     help="folder with reference ONNX conversions to compare against (optional)")
     ap.add_argument("--workdir", help="keep intermediate files here (default: a temp dir)")
+    ap.add_argument("--derive-only", action="store_true",
+                    help=f"only derive {HALF_SEG}.onnx from the pose_landmark_full.onnx in --out-dir "
+                         "and update its section of MODEL_CARD.md (needs onnx and onnxruntime, no "
+                         "TensorFlow; checked on letterboxed frames and random inputs)")
     args = ap.parse_args(argv)
     t0 = time.time()
+    if args.derive_only:
+        lmk = check_inputs(args.frames, args.n_frames, args.n_random, None)["pose_landmark_full"]
+        d = derive_half_seg(os.path.join(args.out_dir, "pose_landmark_full.onnx"),
+                            os.path.join(args.out_dir, HALF_SEG + ".onnx"), lmk)
+        write_half_seg_section(os.path.join(args.out_dir, "MODEL_CARD.md"), half_seg_section(d))
+        print(f"done in {time.time() - t0:.1f} s")
+        return
     import onnx
 
     work = args.workdir or tempfile.mkdtemp(prefix="blazepose_")
@@ -541,7 +662,12 @@ def main(argv=None):
         print(k, "fp16-storage vs fp32 onnx:", d1632, "->", out, info["onnx_sha"][k])
 
     info["densify_check"] = max(info["densify_checks"].values())
-    write_card(os.path.join(args.out_dir, "MODEL_CARD.md"), info)
+    info["half_seg"] = derive_half_seg(os.path.join(args.out_dir, "pose_landmark_full.onnx"),
+                                       os.path.join(args.out_dir, HALF_SEG + ".onnx"),
+                                       inputs["pose_landmark_full"])
+    card = os.path.join(args.out_dir, "MODEL_CARD.md")
+    write_card(card, info)
+    write_half_seg_section(card, half_seg_section(info["half_seg"]))
     with open(os.path.join(work, "conversion.json"), "w") as f:
         json.dump(info, f, indent=1, default=str)
     print(json.dumps(info["checks"], indent=1))
