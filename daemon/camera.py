@@ -23,6 +23,7 @@ from mocapfilter.replay.graph import (  # first: it turns depthai telemetry off
     FrameTap,
     Graph,
     GraphSource,
+    NewestFrames,
 )
 
 # isort: split
@@ -82,7 +83,8 @@ def _open_pipeline() -> dai.Pipeline:
 
 
 class DeviceGraph:
-    """The live OAK camera: the device graph started, intrinsics read from its calibration."""
+    """The live OAK camera: the device graph started, intrinsics read from its calibration; read
+    newest first (:class:`~mocapfilter.replay.graph.NewestFrames`)."""
 
     name = "oak"
 
@@ -90,7 +92,8 @@ class DeviceGraph:
                  align: str = "auto") -> None:
         self.pipeline = _open_pipeline()
         try:
-            self.queue = build_camera_pipeline(self.pipeline, fps, width, height, depth_preset, align)
+            self.frames = NewestFrames(build_camera_pipeline(self.pipeline, fps, width, height,
+                                                             depth_preset, align))
             calib = self.pipeline.getDefaultDevice().readCalibration()
             k = calib.getCameraIntrinsics(dai.CameraBoardSocket.CAM_A, width, height)
             self.intrinsics = Intrinsics.from_matrix(np.asarray(k))
@@ -100,11 +103,15 @@ class DeviceGraph:
             self.close()
             raise CameraError(f"the OAK camera could not be started: {exc}") from None
 
+    @property
+    def skipped(self) -> int:
+        return self.frames.skipped
+
     def next_group(self, timeout: timedelta) -> Any:
         if not self.pipeline.isRunning():
             raise CameraLost("the camera pipeline stopped (device disconnected?)")
         try:
-            return self.queue.get(timeout)
+            return self.frames.get(timeout)
         except RuntimeError as exc:  # depthai raises on a queue whose device went away
             raise CameraLost(f"the camera stopped sending ({exc})") from None
 

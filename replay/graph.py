@@ -40,6 +40,7 @@ DEPTH = "depth"
 OAK_DEPTH_SCALE_M = 0.001  # StereoDepth's depth output is uint16 millimetres
 QUEUE_POLL = timedelta(milliseconds=200)  # how often the frame loop looks at the stop event
 RECONNECT_BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)  # waits between reopen attempts; the last repeats
+BEHIND_REPORT_S = 1.0  # while frames are being skipped, one source.behind event per this many seconds
 END = object()  # Graph.next_group: the recording is over (a device never ends by itself)
 NAN = float("nan")
 
@@ -233,11 +234,15 @@ _DONE = object()
 
 class Graph(Protocol):
     """An open producer of synced colour + depth ``MessageGroup``s: the OAK device, or a recorded
-    session played through a host-side ``Sync`` (replay/session_source.py)."""
+    session played through a host-side ``Sync`` (replay/session_source.py).
+
+    When the consumer is slower than the frames come, a graph hands out the newest frame and
+    passes over the older ones; ``skipped`` counts those (they become missing samples)."""
 
     name: str
     intrinsics: Intrinsics
     depth_scale_m: float
+    skipped: int
 
     def next_group(self, timeout: timedelta) -> Any:
         """A MessageGroup, None when nothing came within ``timeout``, or :data:`END`.
@@ -275,6 +280,71 @@ class ContinuousClock:
         return out
 
 
+def _group_seq(group: Any) -> int | None:
+    try:
+        return int(group[RGB].getSequenceNum())
+    except Exception:  # noqa: BLE001 - an unreadable group counts nothing; PairConsumer reports it
+        return None
+
+
+class NewestFrames:
+    """A device's output queue read newest first: each read takes the newest synced group there and
+    passes over the older ones, so a host slower than the camera works on fresh frames at a steady
+    latency instead of an ever older backlog. ``skipped`` counts every colour sequence number that
+    never came out (passed over here, or dropped by the device's non-blocking queue)."""
+
+    def __init__(self, queue: Any) -> None:
+        self.queue, self.skipped = queue, 0
+        self._last: int | None = None
+
+    def get(self, timeout: timedelta) -> Any:
+        """The newest group, or None when nothing came within ``timeout``."""
+        group = self.queue.get(timeout)
+        if group is None:
+            return None
+        if self._last is None:
+            first = _group_seq(group)
+            self._last = None if first is None else first - 1
+        newer = self.queue.tryGetAll()
+        if newer:
+            group = newer[-1]
+        seq = _group_seq(group)
+        if seq is not None:
+            if self._last is not None:
+                self.skipped += max(0, seq - self._last - 1)
+            self._last = seq
+        return group
+
+
+@dataclass
+class BehindReport:
+    """Turns a graph's ``skipped`` count into ``source.behind`` events: the first skip at once, then
+    at most one per :data:`BEHIND_REPORT_S` while skipping goes on, each with its count."""
+
+    name: str
+    total: int = 0
+    _seen: int = 0  # the graph's count at the last look
+    _unreported: int = 0
+    _reported_at: float = -math.inf
+
+    def watch(self, graph: Graph) -> None:
+        """A newly opened graph (its count starts again)."""
+        self._seen = graph.skipped
+
+    def update(self, graph: Graph, now: float) -> SourceEvent | None:
+        new = graph.skipped - self._seen
+        self._seen = graph.skipped
+        self.total += new
+        self._unreported += new
+        if not self._unreported or now - self._reported_at < BEHIND_REPORT_S:
+            return None
+        detail = (f"{self.name}: {self._unreported} frame(s) skipped ({self.total} in all): pose and "
+                  "lifting are slower than the frames come; the newest frame is taken, the skipped "
+                  "ones are missing samples")
+        self._unreported, self._reported_at = 0, now
+        return SourceEvent("source.behind", detail)
+
+
 FrameTap = Callable[[RawFrame, "np.ndarray | None", "np.ndarray | None", Graph], None]
 """Called with each frame, its colour and depth images (None when unreadable) and the open graph."""
 
@@ -285,7 +355,9 @@ class GraphSource:
     The same loop serves the live OAK camera and recorded sessions. A device that goes away is a
     ``source.lost`` event, reopened with backoff (:data:`RECONNECT_BACKOFF_S`) until it is back
     (``source.reconnected``); the frames it missed become missing samples. ``tap`` sees every frame
-    with its images (the recorder); ``loop`` replays a recording again and again as one take.
+    with its images (the recorder); ``loop`` replays a recording again and again as one take. Frames
+    the graph skipped because this loop was slower than the camera are reported as ``source.behind``
+    (:class:`BehindReport`).
     """
 
     fast = False  # hand each frame to the daemon as it comes (pose sets the pace, not chunking)
@@ -321,9 +393,11 @@ class GraphSource:
         graph: Graph | None = self.open_graph()
         tracker = PoseTracker(model_dir=self.model_dir)
         clock = ContinuousClock(self.source_fps)
+        behind = BehindReport(self.name)
         posed: Iterator[Posed] | None = None
         try:
             while graph is not None and not stop.is_set():
+                behind.watch(graph)
                 consumer = PairConsumer(graph.intrinsics, tracker, threshold=self.threshold,
                                         depth_scale_m=graph.depth_scale_m)
                 posed = _posed(graph, consumer, stop)
@@ -337,6 +411,9 @@ class GraphSource:
                         if self.tap is not None:
                             self.tap(frame, item.rgb, item.depth, graph)
                         yield frame
+                        event = behind.update(graph, time.monotonic())
+                        if event is not None:
+                            yield event
                     if stop.is_set():
                         return
                 except CameraLost as exc:

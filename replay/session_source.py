@@ -51,13 +51,20 @@ class SessionGraph:
     """A session played into a host ``Sync``: the :class:`~mocapfilter.replay.graph.Graph` of a recording.
 
     Paced at the recorded timestamps, or as fast as the consumer takes the groups with ``fast``.
+    A paced replay hands out every frame, late when the consumer is slower than the recording;
+    with ``drop_late`` it behaves as the live camera does instead (``NewestFrames``): a frame whose
+    successor is already due is passed over (counted in ``skipped``), so the replay keeps the
+    recording's clock. That is how the camera path's behaviour when it cannot keep up is measured
+    and tested without a camera.
     """
 
-    def __init__(self, path: str | Path, fast: bool = False) -> None:
+    def __init__(self, path: str | Path, fast: bool = False, drop_late: bool = False) -> None:
         self.reader = SessionReader(path)
         info = self.reader.info
         self.name = session_name(path)
         self.intrinsics, self.depth_scale_m, self.fast = info.intrinsics, info.depth_scale_m, fast
+        self.skipped, self.drop_late = 0, drop_late and not fast
+        self._period = 1.0 / info.fps
         # decoding (3 ms for JPEG colour, ~15 ms for the PNG of a lossless import) overlaps with pose
         self._frames = RunAhead(self.reader.frames(), depth=PREFETCH, name="session-decode")
         self._pending: SessionFrame | None = None
@@ -85,6 +92,12 @@ class SessionGraph:
             if self._pending is None:
                 return END
         wait = self._due_in(self._pending)
+        while self.drop_late and wait < -self._period:  # behind: the next frame is due already
+            newer = next(self._frames, None)
+            if newer is None:
+                break
+            self._pending, wait = newer, self._due_in(newer)
+            self.skipped += 1
         if wait > timeout.total_seconds():
             time.sleep(timeout.total_seconds())
             return None

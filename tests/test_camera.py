@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -18,7 +19,10 @@ import pytest
 
 from mocapfilter.daemon import camera
 from mocapfilter.daemon.camera import CameraError, CameraSource
-from mocapfilter.replay.graph import DEPTH, RGB, PairConsumer, angles_from_pair
+from mocapfilter.replay.frames import SourceEvent
+from mocapfilter.replay.graph import DEPTH, RGB, GraphSource, NewestFrames, PairConsumer, angles_from_pair
+from mocapfilter.replay.rgbd_import import import_rgbd
+from mocapfilter.replay.session_source import SessionGraph
 from mocapfilter.skeleton import pose
 from mocapfilter.skeleton.lift import ArmLifter, Intrinsics
 
@@ -209,3 +213,66 @@ def test_bad_depth_preset_or_alignment_is_refused_before_any_device_search() -> 
         CameraSource(depth_preset="SHARP")
     with pytest.raises(ValueError, match="align one of"):
         CameraSource(align="magic")
+
+
+def test_newest_frames_takes_the_newest_group_and_counts_what_it_passed_over(bonn_pairs) -> None:
+    """A real host Sync's output queue, filled faster than it is read, as a slow host finds the
+    device's: each read gives the newest group; every sequence number not handed out is counted."""
+    _, rgb, depth = bonn_pairs[0]
+    with dai.Pipeline(createImplicitDevice=False) as p:
+        sync = p.create(dai.node.Sync)
+        sync.setRunOnHost(True)
+        q_rgb = sync.inputs[RGB].createInputQueue(blocking=True)
+        q_depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
+        frames = NewestFrames(sync.out.createOutputQueue(maxSize=16, blocking=True))
+        p.start()
+
+        def send(seqs: list[int]) -> None:
+            for seq in seqs:
+                stamp = timedelta(seconds=1 + seq / 30)
+                q_rgb.send(img_frame(rgb, dai.ImgFrame.Type.BGR888i, seq, stamp))
+                q_depth.send(img_frame(depth, dai.ImgFrame.Type.RAW16, seq, stamp))
+            deadline = time.monotonic() + 5
+            while frames.queue.getSize() < len(seqs) and time.monotonic() < deadline:
+                time.sleep(0.01)
+
+        read = []
+        for batch in ([0, 1, 2, 3, 4], [5, 6], [9], [10]):  # 7 and 8 never came (the device dropped them)
+            send(batch)
+            group = frames.get(timedelta(seconds=5))
+            read.append((group[RGB].getSequenceNum(), frames.skipped))
+        assert frames.get(timedelta(milliseconds=50)) is None
+        p.stop()
+        p.wait()
+    assert read == [(4, 4), (6, 5), (9, 7), (10, 7)]
+
+
+def test_a_path_slower_than_the_frames_skips_to_the_newest_and_says_so(tmp_path) -> None:
+    """The Bonn excerpt replayed at its recorded 30 fps as the camera would deliver it, read by a
+    consumer that takes 100 ms per frame: frames are skipped (seq jumps: missing samples) and
+    source.behind events say how many in all."""
+    if not (BONN / "associations.txt").exists():
+        pytest.skip(f"{BONN} is absent: the shared data folder is not beside this clone")
+    try:
+        model_dir = str(pose.find_model_dir(allow_shared=True))
+    except FileNotFoundError:
+        pytest.skip("no pose models in models/pose or ../shared/models/pose")
+    session = tmp_path / "bonn.mcap"
+    import_rgbd(BONN, session, BONN_INTRINSICS)
+    source = GraphSource(lambda: SessionGraph(session, drop_late=True), "bonn", 30.0, model_dir=model_dir)
+    stop = threading.Event()
+    frames, events = [], []
+    for item in source.frames(stop):
+        (events if isinstance(item, SourceEvent) else frames).append(item)
+        if isinstance(item, SourceEvent):
+            continue
+        time.sleep(0.1)
+        if len(frames) >= 12:
+            stop.set()
+    seqs = [f.seq for f in frames]
+    gaps = sum(b - a - 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    assert seqs == sorted(set(seqs)) and gaps >= 12  # at 100 ms a frame, about 2 of 3 are skipped
+    assert events and {e.name for e in events} == {"source.behind"}
+    total = int(re.search(r"\((\d+) in all\)", events[-1].detail).group(1))
+    assert 0 < total <= gaps + 3  # the skips so far (the pose thread may be a frame or two ahead)
+    assert "the newest frame is taken, the skipped ones are missing samples" in events[-1].detail
