@@ -331,12 +331,13 @@ class BehindReport:
         """A newly opened graph (its count starts again)."""
         self._seen = graph.skipped
 
-    def update(self, graph: Graph, now: float) -> SourceEvent | None:
+    def update(self, graph: Graph, now: float, last: bool = False) -> SourceEvent | None:
+        """The event due after a frame (``last``: after the graph's last one, whatever is unsaid)."""
         new = graph.skipped - self._seen
         self._seen = graph.skipped
         self.total += new
         self._unreported += new
-        if not self._unreported or now - self._reported_at < BEHIND_REPORT_S:
+        if not self._unreported or (now - self._reported_at < BEHIND_REPORT_S and not last):
             return None
         detail = (f"{self.name}: {self._unreported} frame(s) skipped ({self.total} in all): pose and "
                   "lifting are slower than the frames come; the newest frame is taken, the skipped "
@@ -414,6 +415,9 @@ class GraphSource:
                         event = behind.update(graph, time.monotonic())
                         if event is not None:
                             yield event
+                    event = behind.update(graph, time.monotonic(), last=True)
+                    if event is not None:
+                        yield event
                     if stop.is_set():
                         return
                 except CameraLost as exc:

@@ -23,6 +23,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,6 +38,7 @@ SCORE_THRESHOLD = 0.5
 NMS_IOU = 0.3
 ROI_SCALE = 1.25
 PRESENCE_THRESHOLD = 0.5
+THREADS = 2  # onnxruntime intra-op threads of the live tracker
 MIN_ROI_PX = 16.0  # a smaller tracked ROI cannot hold a person; the detector takes over
 
 REPO_MODEL_DIR = Path(__file__).resolve().parents[1] / "models" / "pose"
@@ -231,6 +233,19 @@ def refine_with_heatmap(xy_crop: np.ndarray, heatmap: np.ndarray, crop_size: int
 # ------------------------------------------------------------------------------------------ runtime
 
 
+def onnx_session(path: Path, threads: int) -> Any:
+    """An onnxruntime CPU session as the tracker runs its models (the benchmarks' reference too)."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    # no busy-waiting between operators: the decode and lift threads need the other core
+    # (33 vs 39-49 ms per frame with a decoding thread beside it, equal without)
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
 @dataclass
 class PoseResult:
     """One person's pose in image pixels. ``detected`` says whether the detector ran for this frame."""
@@ -251,7 +266,7 @@ class PoseTracker:
     """
 
     model_dir: Path | str | None = None
-    threads: int = 2
+    threads: int = THREADS
     landmark_file: str = LANDMARK_FILE
     with_mask: bool = True
     refine: bool = True
@@ -259,18 +274,9 @@ class PoseTracker:
     detector_runs: int = 0
 
     def __post_init__(self) -> None:
-        import onnxruntime as ort
-
         directory = Path(self.model_dir) if self.model_dir is not None else find_model_dir()
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = self.threads
-        opts.inter_op_num_threads = 1
-        # no busy-waiting between operators: the decode and lift threads need the other core
-        # (33 vs 39-49 ms per frame with a decoding thread beside it, equal without)
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        providers = ["CPUExecutionProvider"]
-        self._det = ort.InferenceSession(str(directory / DETECTOR_FILE), opts, providers=providers)
-        self._lmk = ort.InferenceSession(str(directory / self.landmark_file), opts, providers=providers)
+        self._det = onnx_session(directory / DETECTOR_FILE, self.threads)
+        self._lmk = onnx_session(directory / self.landmark_file, self.threads)
         self._anchors = ssd_anchors()
         self._roi: Roi | None = None
 

@@ -274,5 +274,5 @@ def test_a_path_slower_than_the_frames_skips_to_the_newest_and_says_so(tmp_path)
     assert seqs == sorted(set(seqs)) and gaps >= 12  # at 100 ms a frame, about 2 of 3 are skipped
     assert events and {e.name for e in events} == {"source.behind"}
     total = int(re.search(r"\((\d+) in all\)", events[-1].detail).group(1))
-    assert 0 < total <= gaps + 3  # the skips so far (the pose thread may be a frame or two ahead)
+    assert total == gaps  # stopped: the last event says what was not said yet
     assert "the newest frame is taken, the skipped ones are missing samples" in events[-1].detail
