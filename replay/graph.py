@@ -242,7 +242,11 @@ class Graph(Protocol):
     name: str
     intrinsics: Intrinsics
     depth_scale_m: float
-    skipped: int
+
+    @property
+    def skipped(self) -> int:
+        """Frames passed over so far (the newest frame taken instead)."""
+        ...
 
     def next_group(self, timeout: timedelta) -> Any:
         """A MessageGroup, None when nothing came within ``timeout``, or :data:`END`.
