@@ -131,9 +131,9 @@ def end_to_end(session: Path, repeat: int) -> tuple[int, float, float]:
     config = defaults()
     config["network"].update(pub="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*")
     config["source"].update(path=str(session), fast=True, loop=repeat > 1)
-    gate = threading.Event()
+    config["daemon"]["paused"] = True
     daemon = Daemon(config, load_model("default"), lambda: session_source(session, fast=True,
-                                                                          loop=repeat > 1, gate=gate))
+                                                                          loop=repeat > 1))
     ctx = zmq.Context()
     sub = ctx.socket(zmq.SUB)
     sub.setsockopt(zmq.SUBSCRIBE, b"angles.")
@@ -141,7 +141,7 @@ def end_to_end(session: Path, repeat: int) -> tuple[int, float, float]:
     thread = threading.Thread(target=daemon.run, daemon=True)
     thread.start()
     time.sleep(0.3)
-    gate.set()
+    daemon.start()
     wanted, clean, first = 150 * repeat, 0, None
     while clean < wanted:
         if not sub.poll(30_000):

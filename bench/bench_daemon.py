@@ -84,9 +84,9 @@ def throughput(n: int, folder: Path, subscriber: str = "thread") -> dict[str, fl
     config = defaults()
     config["network"].update(pub="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*",
                              sndhwm=200_000)
-    gate = threading.Event()
+    config["daemon"]["paused"] = True
     recording = long_take(folder / "long.csv", n)
-    clock = FirstFrameClock(ReplaySource(recording, fast=True, gate=gate))
+    clock = FirstFrameClock(ReplaySource(recording, fast=True))
     daemon = Daemon(config, load_model("default"), lambda: clock)
     thread = threading.Thread(target=daemon.run, daemon=True)
     thread.start()
@@ -97,7 +97,7 @@ def throughput(n: int, folder: Path, subscriber: str = "thread") -> dict[str, fl
         assert child.stdout.readline().strip() == "ready"
         time.sleep(0.3)
         start = time.monotonic()
-        gate.set()
+        daemon.start()
         count, end = child.stdout.readline().split()
         received, end = int(count), float(end)
         child.wait(10)
@@ -109,7 +109,7 @@ def throughput(n: int, folder: Path, subscriber: str = "thread") -> dict[str, fl
         time.sleep(0.3)
         received = 0
         start = time.monotonic()
-        gate.set()
+        daemon.start()
         while received < n and sub.poll(10_000):
             sub.recv_multipart()
             received += 1

@@ -123,6 +123,8 @@ class CameraSource(GraphSource):
     a camera lost later is reopened with backoff.
     """
 
+    live = True  # the daemon never waits for a slow subscriber
+
     def __init__(self, fps: float = 30.0, width: int = 640, height: int = 480, threshold: float = 0.5,
                  device_timeout_ms: int = DEVICE_TIMEOUT_MS, model_dir: str | None = None,
                  tap: FrameTap | None = None, depth_preset: str = "DEFAULT", align: str = "auto") -> None:

@@ -120,6 +120,10 @@ def cmd_replay(args: argparse.Namespace, config: dict) -> int:
     config["source"].update(kind="replay", path=args.recording or "", fast=args.fast,
                             loop=args.loop, asf=args.asf or "", source_fps=args.fps or 0.0)
     config["daemon"]["exit_on_source_end"] = not args.keep_running
+    if args.wait_for_subscribers is not None:
+        config["daemon"]["wait_for_subscribers"] = args.wait_for_subscribers
+    if args.paused:
+        config["daemon"]["paused"] = True
     serve(build_daemon(config))
     return 0
 
@@ -274,6 +278,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--fps", type=float, help="rate of an AMC recording")
     rp.add_argument("--keep-running", action="store_true",
                     help="keep serving the control socket after the recording ends")
+    start = rp.add_mutually_exclusive_group()
+    start.add_argument("--wait-for-subscribers", type=int, metavar="N",
+                       help="start once N subscribers have connected, so they miss nothing "
+                            "(default: [daemon].wait_for_subscribers, 0 = at once)")
+    start.add_argument("--paused", action="store_true",
+                       help='start only at a {"cmd": "start"} control request')
     rp.set_defaults(func=cmd_replay)
 
     ls = sub.add_parser(

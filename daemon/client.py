@@ -10,9 +10,11 @@
 
 Messages are multipart ``[topic, JSON]`` (see :mod:`mocapfilter.daemon.protocol` and docs/protocol.md);
 ``topics`` are prefixes, as with any ZeroMQ SUB socket (``""`` is everything). ZeroMQ drops messages
-for a subscriber that falls behind by more than its high-water mark rather than slow the daemon
-down, so :attr:`Subscriber.lost` counts the sequence numbers missing on ``angles.clean``, whose
-``seq`` is contiguous. Beyond loopback the daemon can require CurveZMQ: pass
+for a subscriber that falls behind by more than its high-water mark (its own ``rcvhwm`` here, the
+daemon's ``sndhwm`` live), so :attr:`Subscriber.lost` counts the sequence numbers missing on
+``angles.clean``, whose ``seq`` is contiguous, and :attr:`Subscriber.lost_messages` the messages
+missing per topic (gaps in ``topic_seq``); a new ``session`` is a restarted daemon
+(:attr:`Subscriber.restarts`), not loss. Beyond loopback the daemon can require CurveZMQ: pass
 ``curve=load_curve_keys("server.key", "me.key_secret")``.
 """
 
@@ -73,9 +75,13 @@ class Subscriber:
         self.endpoint = endpoint
         self.topics = tuple(topics)
         self.lost = 0  # seq numbers missing on angles.clean since we joined
+        self.lost_messages: dict[str, int] = {}  # topic -> topic_seq numbers missing on it
         self.received = 0  # messages returned by recv
         self.invalid = 0  # messages skipped because they were not protocol messages
+        self.session: str | None = None  # the daemon's session id, once a message said it
+        self.restarts = 0  # times the session id changed (the daemon restarted)
         self.last_seq: dict[str, int] = {}  # topic -> last seq seen on it
+        self.last_topic_seq: dict[str, int] = {}  # topic -> last topic_seq seen on it
         self._socket = (context or zmq.Context.instance()).socket(zmq.SUB)
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.RCVHWM, rcvhwm)
@@ -110,6 +116,20 @@ class Subscriber:
             return topic, payload
 
     def _track(self, topic: str, payload: dict[str, Any]) -> None:
+        session = payload.get("session")
+        if isinstance(session, str) and session != self.session:
+            if self.session is not None:  # a restarted daemon: counting starts afresh
+                self.restarts += 1
+                log.warning("the daemon restarted (session %s -> %s)", self.session, session)
+                self.last_seq.clear()
+                self.last_topic_seq.clear()
+            self.session = session
+        k = payload.get("topic_seq")
+        if isinstance(k, int):
+            last = self.last_topic_seq.get(topic)
+            if last is not None and k > last + 1:
+                self.lost_messages[topic] = self.lost_messages.get(topic, 0) + k - last - 1
+            self.last_topic_seq[topic] = k
         seq = payload.get("seq")
         if not isinstance(seq, int):
             return

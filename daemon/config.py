@@ -69,7 +69,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "network": {
         "pub": Key(str, "tcp://127.0.0.1:5560", "PUB endpoint (loopback only by default)"),
         "control": Key(str, "tcp://127.0.0.1:5561", "REQ/REP control endpoint"),
-        "sndhwm": Key(int, 1000, "messages queued per subscriber before ZeroMQ drops", 1, 1_000_000),
+        "sndhwm": Key(int, 1000, "messages queued per subscriber: a replay waits for a subscriber "
+                                 "this far behind, live drops for it alone", 1, 1_000_000),
+        "stall_s": Key(float, 2.0, "replay: seconds a subscriber may take nothing before the "
+                                   "replay stops waiting for it", 0.1, 60.0),
         "heartbeat_s": Key(float, 1.0, "seconds between status messages", 0.05, 60.0),
         "curve": Key(bool, False, "CurveZMQ authentication and encryption on both sockets"),
         "server_secret_key": Key(str, "", "curve: the daemon's secret key file (zmq.auth format)"),
@@ -79,6 +82,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "exit_on_source_end": Key(bool, False, "exit once the source ends (replay) instead of "
                                                "serving the control socket until stopped"),
         "queue_frames": Key(int, 600, "frames buffered between source and pipeline", 1, 100_000),
+        "wait_for_subscribers": Key(int, 0, "start the source once this many subscribers have "
+                                            "connected (0: at once)", 0, 1000),
+        "paused": Key(bool, False, "start the source only at a start control request"),
     },
     "logging": {
         "level": Key(str, "INFO", "standard logging level", choices=LOG_LEVELS),

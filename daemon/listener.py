@@ -20,7 +20,6 @@ from mocapfilter.models.inference import load_model
 from mocapfilter.replay.source import ReplaySource
 
 log = logging.getLogger(__name__)
-SUBSCRIBE_SETTLE_S = 0.3  # time for a new subscription to reach the publisher (slow joiner)
 END_EVENTS = ("source.ended", "source.failed")
 
 
@@ -89,16 +88,14 @@ def demo(plot: Path, fast: bool = False, model: str = "default") -> int:
     and show the cleaned stream to a subscriber (a live table, and a plot at the end)."""
     config = defaults()
     config["network"].update(pub="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*")
-    gate = threading.Event()
-    daemon = Daemon(config, load_model(model), lambda: ReplaySource(fast=fast, gate=gate))
+    config["daemon"]["wait_for_subscribers"] = 1  # the replay starts when our subscriber is in
+    daemon = Daemon(config, load_model(model), lambda: ReplaySource(fast=fast))
     thread = threading.Thread(target=daemon.run, name="mocapfilter-daemon", daemon=True)
     thread.start()
     daemon.ready.wait(10)
     plugins = build_plugins([["print"], ["plot", f"path={plot}"]])
     subscriber = Subscriber(daemon.pub_endpoint, topics_of(plugins, until_end=True))
     try:
-        time.sleep(SUBSCRIBE_SETTLE_S)
-        gate.set()
         listen(subscriber, plugins, daemon.info(), until_end=True)
     finally:
         subscriber.close()

@@ -1,11 +1,14 @@
 """The ZeroMQ wire protocol: topics, message schema, and the records they carry.
 
-Every message on the PUB socket is multipart ``[topic, payload]``: ``topic`` is ASCII (subscribe by
-prefix, as with Pupil Capture's network API), ``payload`` is UTF-8 JSON with ``"schema"`` set to
-:data:`SCHEMA_VERSION`. Every angle message carries the frame's sequence number ``seq`` (contiguous
-on ``angles.clean``), its capture timestamp ``capture_time`` (source clock, seconds) and
-``publish_time`` (the daemon's wall clock, seconds since the epoch, when it was sent), so a
-subscriber can detect loss and measure latency. See docs/protocol.md.
+Every message on the data socket is multipart ``[topic, payload]``: ``topic`` is ASCII (subscribe
+by prefix, as with Pupil Capture's network API), ``payload`` is UTF-8 JSON with ``"schema"`` set
+to :data:`SCHEMA_VERSION`. Every message the daemon sends carries its ``session`` (an id drawn
+when the daemon starts: a new one means a restart) and ``topic_seq`` (its number among its
+topic's messages in that session, from 0, contiguous: a gap is loss on that topic). Every angle
+message carries the frame's sequence number ``seq`` (contiguous on ``angles.clean``), its capture
+timestamp ``capture_time`` (source clock, seconds) and ``publish_time`` (the daemon's wall clock,
+seconds since the epoch, when it was built), so a subscriber can detect loss and measure latency.
+See docs/protocol.md.
 """
 
 from __future__ import annotations
@@ -48,13 +51,18 @@ class CleanFrame:
     received_time: float  # daemon wall clock when the frame arrived (for the latency figure)
 
 
-def encode(topic: str, payload: dict[str, Any]) -> list[bytes]:
-    """``[topic, json]`` frames for a multipart send; adds the schema version.
+def encode(topic: str, payload: dict[str, Any], session: str | None = None,
+           topic_seq: int = 0) -> list[bytes]:
+    """``[topic, json]`` frames for a multipart send; adds the schema version (and, from the
+    daemon, its ``session`` and the message's ``topic_seq``).
 
     orjson: shortest round-trip floats like ``repr``, ~15x faster than the json module, which
     matters at 20,000 frames/s of replay (it writes non-finite floats as null, as the schema says).
     """
-    return [topic.encode("ascii"), orjson.dumps({"schema": SCHEMA_VERSION, **payload})]
+    head: dict[str, Any] = {"schema": SCHEMA_VERSION}
+    if session is not None:
+        head.update(session=session, topic_seq=topic_seq)
+    return [topic.encode("ascii"), orjson.dumps(head | payload)]
 
 
 def decode(frames: list[bytes]) -> tuple[str, dict[str, Any]]:
@@ -85,20 +93,21 @@ def clean_payload(frame: CleanFrame, publish_time: float | None = None) -> dict[
     }
 
 
-# The daemon's hot path: the same bytes as ``encode(topic, raw_payload(...))[1]`` (and
-# ``clean_payload``), built in one step. A plain float goes to orjson as it is (orjson writes a
-# non-finite float as null, as json_number makes it); anything else goes through json_number.
+# The daemon's hot path: the same bytes as ``encode(topic, raw_payload(...), session,
+# topic_seq)[1]`` (and ``clean_payload``), built in one step. A plain float goes to orjson as
+# it is (orjson writes a non-finite float as null, as json_number makes it); anything else goes
+# through json_number.
 _dumps = orjson.dumps
 _isnan = math.isnan
 
 
-def raw_message(frame: RawFrame, publish_time: float) -> bytes:
+def raw_message(frame: RawFrame, publish_time: float, session: str, topic_seq: int) -> bytes:
     """The ``angles.raw`` payload bytes of ``frame``, sent at ``publish_time``."""
     left, right = frame.left, frame.right
     lc, rc = frame.left_confidence, frame.right_confidence
     return _dumps({
-        "schema": SCHEMA_VERSION, "seq": frame.seq, "capture_time": frame.capture_time,
-        "publish_time": publish_time,
+        "schema": SCHEMA_VERSION, "session": session, "topic_seq": topic_seq, "seq": frame.seq,
+        "capture_time": frame.capture_time, "publish_time": publish_time,
         "left": {"angle": left if type(left) is float else json_number(left),
                  "confidence": lc if type(lc) is float else json_number(lc)},
         "right": {"angle": right if type(right) is float else json_number(right),
@@ -106,12 +115,13 @@ def raw_message(frame: RawFrame, publish_time: float) -> bytes:
 
 
 def clean_message(seq: int, capture_time: float, left: float, right: float, raw_left: float,
-                  raw_right: float, received_time: float, publish_time: float) -> bytes:
+                  raw_right: float, received_time: float, publish_time: float, session: str,
+                  topic_seq: int) -> bytes:
     """The ``angles.clean`` payload bytes of the :class:`CleanFrame` with these fields (filled
     where the raw value is NaN, as the pipeline sets it), sent at ``publish_time``."""
     return _dumps({
-        "schema": SCHEMA_VERSION, "seq": seq, "capture_time": capture_time,
-        "publish_time": publish_time, "latency": publish_time - received_time,
+        "schema": SCHEMA_VERSION, "session": session, "topic_seq": topic_seq, "seq": seq,
+        "capture_time": capture_time, "publish_time": publish_time, "latency": publish_time - received_time,
         "left": {"angle": left if type(left) is float else json_number(left),
                  "raw": raw_left if type(raw_left) is float else json_number(raw_left),
                  "filled": _isnan(raw_left)},

@@ -1,10 +1,13 @@
-"""The live service: a source thread feeds the pipeline; raw and cleaned angles go out on a PUB
-socket, a heartbeat and events too; a REP socket answers control requests.
+"""The live service: a source thread feeds the pipeline; raw and cleaned angles go out on an
+XPUB socket (daemon/outlet.py: lossless in replays, never blocked live), a heartbeat and events
+too; a REP socket answers control requests.
 
 Threads: the source runs in its own thread (it blocks on the camera or paces a replay) and hands
 frames over a bounded queue; everything else (pipeline, sockets) runs in the caller's thread, so
-ZeroMQ sockets are never shared between threads. Stopping (SIGINT/SIGTERM -> :meth:`request_stop`)
-cleans, publishes and flushes every frame already received before the sockets close.
+ZeroMQ sockets are never shared between threads. The source starts when the start gate opens (at
+once, when enough subscribers have connected, or at a ``start`` request). Stopping
+(SIGINT/SIGTERM -> :meth:`request_stop`) cleans, publishes and flushes every frame already
+received before the sockets close.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import itertools
 import logging
 import queue
+import secrets
 import statistics
 import threading
 import time
@@ -24,6 +28,7 @@ import zmq
 
 from mocapfilter.daemon import protocol
 from mocapfilter.daemon.control import RequestError, handle
+from mocapfilter.daemon.outlet import Outlet, StartGate
 from mocapfilter.daemon.pipeline import Pipeline
 from mocapfilter.daemon.protocol import RawFrame, SourceEvent
 from mocapfilter.daemon.security import make_server, start_authenticator
@@ -39,8 +44,7 @@ VERSION = "0.1.0"
 LINGER_MS = 2000  # how long closing sockets may take to get queued messages out
 _BATCH = 64  # queue items taken per turn of the loop
 _CHUNK = 256  # frames per queue item from a fast replay
-_NOBLOCK = int(zmq.NOBLOCK)
-_MORE_NOBLOCK = int(zmq.SNDMORE | zmq.NOBLOCK)
+_CONTROL_BUDGET = 8  # control requests served per turn of the loop: frames keep flowing
 _RAW_HEAD = protocol.TOPIC_RAW.encode("ascii")
 _CLEAN_HEAD = protocol.TOPIC_CLEAN.encode("ascii")
 DRAIN_S = 5.0  # at shutdown, how long to wait for a source thread that does not stop
@@ -54,7 +58,11 @@ IDLE_WAIT_S = 0.05
 
 
 class Source(Protocol):
-    """What the daemon reads: a name, a frame rate, and frames until the source ends."""
+    """What the daemon reads: a name, a frame rate, and frames until the source ends.
+
+    A source may say ``live = True`` (the camera): the daemon then never waits for a slow
+    subscriber; a replay (the default) is delivered losslessly to subscribers that keep up.
+    """
 
     name: str
     source_fps: float
@@ -68,7 +76,7 @@ class Stats:
 
     frames_in: int = 0
     frames_out: int = 0
-    send_dropped: int = 0  # messages ZeroMQ would not take (never blocks the pipeline)
+    dropped_before: int = 0  # dropped source frames of pipelines already finished
     arrivals: deque = field(default_factory=lambda: deque(maxlen=256))
     departures: deque = field(default_factory=lambda: deque(maxlen=256))
     latencies: deque = field(default_factory=lambda: deque(maxlen=256))
@@ -81,6 +89,7 @@ class Stats:
 
 _END = object()
 SOURCE_STATES = {"source.lost": "lost", "source.reconnected": "running"}  # event -> heartbeat state
+TOPIC_SEQ_START = dict.fromkeys(protocol.TOPICS, 0)
 
 
 class Daemon:
@@ -104,10 +113,15 @@ class Daemon:
         self.pipeline: Pipeline | None = None
         self.last: tuple[int, float] = (-1, 0.0)  # (seq, capture_time) of the newest frame
         self.heartbeats = 0
+        self.session = secrets.token_hex(6)  # in every message: a new one means a restart
+        self.topic_seq = dict(TOPIC_SEQ_START)  # next topic_seq per topic
         self.auth = None
-        self.pub = self.context.socket(zmq.PUB)
+        self.pub = self.context.socket(zmq.XPUB)
         self.control = self.context.socket(zmq.REP)
+        self.outlet = Outlet(self.pub, self.net["stall_s"])
         self._configure_sockets()
+        daemon_cfg = config["daemon"]
+        self.gate = StartGate(self.pub, daemon_cfg["wait_for_subscribers"], daemon_cfg["paused"])
         self.ready = threading.Event()
 
     # ------------------------------------------------------------------ sockets
@@ -127,18 +141,9 @@ class Daemon:
         self.control_endpoint = self.control.getsockopt_string(zmq.LAST_ENDPOINT)
 
     def _send(self, topic: str, payload: dict[str, Any]) -> None:
-        head, body = protocol.encode(topic, payload)
-        try:  # two plain sends with int flags: send_multipart's enum arithmetic costs ~20 % here
-            self._pub_send(head, _MORE_NOBLOCK)
-            self._pub_send(body, _NOBLOCK)
-        except zmq.Again:
-            self.stats.send_dropped += 1
-
-    @property
-    def _pub_send(self) -> Callable[[bytes, int], Any]:
-        """The PUB socket's send without pyzmq's Python wrapper (which only adds the DRAFT
-        routing_id/group arguments, then calls this): 1.1 instead of 2.2-3.4 us a message part."""
-        return super(zmq.Socket, self.pub).send
+        k = self.topic_seq[topic]
+        self.topic_seq[topic] = k + 1
+        self.outlet.post(*protocol.encode(topic, payload, self.session, k))
 
     def event(self, name: str, detail: str = "") -> None:
         log.info("event %s %s", name, detail)
@@ -153,6 +158,9 @@ class Daemon:
             source = self.source_factory()
             self.source_name = source.name
             self.frames.put(("connected", source))
+            while not self.gate.opened.wait(0.05):  # subscribers connect first
+                if self.source_stop.is_set():
+                    return
             # A fast replay hands frames over in chunks (one queue operation per chunk); a paced
             # or live source hands each frame over at once, so nothing waits for company.
             chunk = _CHUNK if getattr(source, "fast", False) else 1
@@ -200,23 +208,45 @@ class Daemon:
         self.ready.set()
         try:
             while not self.stop_event.is_set():
-                source_open = self._take_frames(timeout=IDLE_WAIT_S) and source_open
-                if not source_open and self.config["daemon"]["exit_on_source_end"]:
-                    break
-                while dict(poller.poll(0)).get(self.control):
-                    self._serve_control()
+                if self._deliver():
+                    source_open = self._take_frames(timeout=IDLE_WAIT_S) and source_open
+                    if not source_open and self.config["daemon"]["exit_on_source_end"]:
+                        break
+                else:  # a subscriber is at its high-water mark: let it catch up
+                    poller.poll(1)
+                self._serve_control(poller)
                 if time.monotonic() >= next_beat:
                     self._heartbeat()
                     next_beat = time.monotonic() + self.net["heartbeat_s"]
             self.source_stop.set()
             deadline = time.monotonic() + DRAIN_S
-            while self._take_frames(timeout=0.05) and time.monotonic() < deadline:
-                pass  # everything already received is cleaned and published
+            while time.monotonic() < deadline:  # everything already received is published
+                if not self._deliver():
+                    time.sleep(0.001)
+                elif not self._take_frames(timeout=0.05):
+                    break
             self._finish_pipeline()
             self._heartbeat()
+            while not self._deliver():
+                time.sleep(0.001)
         finally:
             reader.join(timeout=2.0)
             self.close()
+
+    def _deliver(self) -> bool:
+        """Subscriptions, the start gate and the backlog; True when nothing waits to be sent."""
+        self.outlet.drain_subscriptions()
+        self.gate.poll()
+        if self.state == "waiting" and self.gate.opened.is_set():
+            self.state = "opening"
+        stalled = self.outlet.stalled
+        done = self.outlet.flush()
+        if self.outlet.stalled and not stalled:
+            log.warning("a subscriber took nothing for %.1f s: the replay no longer waits for "
+                        "slow subscribers (they lose messages, as live)", self.net["stall_s"])
+            self.event("subscriber.stalled", f"no message taken for {self.net['stall_s']:g} s; "
+                       "from now on a subscriber that falls behind loses messages")
+        return done
 
     def _take_frames(self, timeout: float) -> bool:
         """Process what the source thread queued; False once the source has ended."""
@@ -237,8 +267,10 @@ class Daemon:
             self._on_frames(batch)
             batch = []
             if item == "connected":  # the source object exists; it counts as connected at its
-                self.state = "opening"  # first frame (a camera may still fail to open)
+                # first frame (a camera may still fail to open)
+                self.state = "opening" if self.gate.opened.is_set() else "waiting"
                 self.source = extra
+                self.outlet.wait = not getattr(extra, "live", False)
                 self.pipeline = Pipeline(self.model, self.config["stream"]["fps"], extra.source_fps)
             elif item == "event":
                 self.state = SOURCE_STATES.get(extra.name, self.state)
@@ -256,22 +288,19 @@ class Daemon:
         """Publish each frame raw as it is, then clean them all in one pass."""
         if not batch:
             return
-        if self.state == "opening":
+        if self.state in ("opening", "waiting"):
             self.state = "running"
             self.event("source.connected", self.source_name)
-        send, message, wall, recorder = self._pub_send, protocol.raw_message, time.time, self.recorder
-        dropped = 0
+        post, message, wall, recorder = self.outlet.post, protocol.raw_message, time.time, \
+            self.recorder
+        session, k = self.session, self.topic_seq[protocol.TOPIC_RAW]
         for frame, _ in batch:  # the loop of _send, inlined: this runs for every frame
-            body = message(frame, wall())
-            try:
-                send(_RAW_HEAD, _MORE_NOBLOCK)
-                send(body, _NOBLOCK)
-            except zmq.Again:
-                dropped += 1
+            post(_RAW_HEAD, message(frame, wall(), session, k))
+            k += 1
             if recorder is not None:
                 recorder.write(frame)
+        self.topic_seq[protocol.TOPIC_RAW] = k
         stats = self.stats
-        stats.send_dropped += dropped
         stats.arrivals.extend(itertools.repeat(time.monotonic(), len(batch)))
         stats.frames_in += len(batch)
         self.last = (batch[-1][0].seq, batch[-1][0].capture_time)
@@ -282,27 +311,25 @@ class Daemon:
         """Publish cleaned frames first, first + 1, ... (see :meth:`Pipeline.feed_block`)."""
         if not cleaned:
             return
-        send, message, wall, clock = self._pub_send, protocol.clean_message, time.time, \
+        post, message, wall, clock = self.outlet.post, protocol.clean_message, time.time, \
             time.monotonic
         departures, latencies = self.stats.departures, self.stats.latencies
-        dropped = 0
+        session, k = self.session, self.topic_seq[protocol.TOPIC_CLEAN]
         for seq, (left, right), (capture_time, raw_left, raw_right, received) in zip(
                 range(first, first + len(cleaned)), cleaned, grid, strict=True):
             now = wall()
-            body = message(seq, capture_time, left, right, raw_left, raw_right, received, now)
-            try:
-                send(_CLEAN_HEAD, _MORE_NOBLOCK)
-                send(body, _NOBLOCK)
-            except zmq.Again:
-                dropped += 1
+            post(_CLEAN_HEAD, message(seq, capture_time, left, right, raw_left, raw_right,
+                                      received, now, session, k))
+            k += 1
             departures.append(clock())
             latencies.append(now - received)
-        self.stats.send_dropped += dropped
+        self.topic_seq[protocol.TOPIC_CLEAN] = k
         self.stats.frames_out += len(cleaned)
 
     def _finish_pipeline(self) -> None:
         if self.pipeline is not None:
             self._publish(*self.pipeline.flush_block())
+            self.stats.dropped_before += self.pipeline.dropped
             self.pipeline = None
 
     # ------------------------------------------------------------------ status and control
@@ -312,15 +339,17 @@ class Daemon:
         lat = list(self.stats.latencies)
         seq, t = self.last
         return {
-            "seq": seq, "capture_time": t, "publish_time": time.time(),
+            "seq": seq, "capture_time": t, "publish_time": time.time(), "session": self.session,
             "source": {"name": self.source_name, "state": self.state},
             "input_fps": Stats.rate(self.stats.arrivals, now),
             "output_fps": Stats.rate(self.stats.departures, now),
             "latency": {"last": lat[-1] if lat else None,
                         "median": statistics.median(lat) if lat else None},
             "frames_in": self.stats.frames_in, "frames_out": self.stats.frames_out,
-            "dropped_frames": self.pipeline.dropped if self.pipeline else 0,
-            "send_dropped": self.stats.send_dropped,
+            "dropped_frames": self.stats.dropped_before + (self.pipeline.dropped
+                                                           if self.pipeline else 0),
+            "send_dropped": self.outlet.dropped,
+            "published": dict(self.topic_seq),
             "recording": self._recording(),
         }
 
@@ -332,6 +361,7 @@ class Daemon:
             "lookahead": GAP_LOOKAHEAD, "stride": PAPER_STRIDE, "latency_frames": LATENCY,
             "model": {"name": self.model.name, "kind": self.model.kind},
             "source": self.source_name, "curve": self.net["curve"],
+            "heartbeat_s": self.net["heartbeat_s"], "session": self.session,
         }
 
     def _heartbeat(self) -> None:
@@ -376,17 +406,32 @@ class Daemon:
         self.event("recording.stopped", path)
         return {"path": path, "frames": frames}
 
-    def _serve_control(self) -> None:
-        try:
-            request = self.control.recv(zmq.NOBLOCK)
-        except zmq.Again:
-            return
+    def _start(self, request: dict[str, Any]) -> dict[str, Any]:
+        if self.gate.opened.is_set():
+            raise RequestError("already started")
+        self.gate.open()
+        return {"started": True}
+
+    def _serve_control(self, poller: zmq.Poller) -> None:
+        """Answer the requests waiting, at most :data:`_CONTROL_BUDGET` of them."""
         handlers = {"status": lambda r: self.status(), "info": lambda r: self.info(),
-                    "record_start": self._record_start, "record_stop": self._record_stop}
-        try:
-            self.control.send(handle(request, handlers))
-        except zmq.ZMQError as exc:  # the requester went away: drop the reply, keep serving
-            log.warning("control reply not sent: %s", exc)
+                    "start": self._start, "record_start": self._record_start,
+                    "record_stop": self._record_stop}
+        for _ in range(_CONTROL_BUDGET):
+            if not dict(poller.poll(0)).get(self.control):
+                return
+            try:
+                request = self.control.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            try:
+                self.control.send(handle(request, handlers))
+            except zmq.ZMQError as exc:  # the requester went away: drop the reply, keep serving
+                log.warning("control reply not sent: %s", exc)
+
+    def start(self) -> None:
+        """Open the start gate now (safe from another thread): the source starts."""
+        self.gate.opened.set()
 
     def request_stop(self) -> None:
         """Ask :meth:`run` to finish (safe from a signal handler or another thread)."""
@@ -397,6 +442,7 @@ class Daemon:
             if active is not None:
                 active.close()
         self.recorder = self.session_recorder = None
+        self.gate.close()
         self.pub.close()
         self.control.close()
         if self.auth is not None:

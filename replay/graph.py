@@ -290,14 +290,14 @@ class GraphSource:
     """
 
     fast = False  # hand each frame to the daemon as it comes (pose sets the pace, not chunking)
+    live = False  # a recording: the daemon waits for subscribers (the camera says True)
 
     def __init__(self, open_graph: Callable[[], Graph], name: str, fps: float, threshold: float = 0.5,
                  model_dir: str | None = None, tap: FrameTap | None = None, loop: bool = False,
                  reconnect: bool = True, backoff_s: tuple[float, ...] = RECONNECT_BACKOFF_S,
-                 gate: threading.Event | None = None, pipelined: bool = True) -> None:
+                 pipelined: bool = True) -> None:
         self.open_graph, self.name, self.source_fps = open_graph, name, float(fps)
         self.pipelined = pipelined  # pose in its own thread, overlapping the lift of the last frame
-        self.gate = gate  # when given, opening waits for it (subscribers connect first)
         self.threshold, self.model_dir, self.tap, self.loop = float(threshold), model_dir, tap, loop
         self.reconnect, self.backoff_s = reconnect, backoff_s
 
@@ -316,9 +316,6 @@ class GraphSource:
         """Open the graph (a failure to open raises), then frames until ``stop`` or the end."""
         from mocapfilter.skeleton.pose import PoseTracker  # onnxruntime is only loaded when a camera is used
 
-        while self.gate is not None and not self.gate.wait(0.05):
-            if stop.is_set():
-                return
         graph: Graph | None = self.open_graph()
         tracker = PoseTracker(model_dir=self.model_dir)
         clock = ContinuousClock(self.source_fps)

@@ -11,7 +11,6 @@ damaged session replays up to the damage, then its
 
 from __future__ import annotations
 
-import threading
 import time
 from datetime import timedelta
 from pathlib import Path
@@ -106,8 +105,8 @@ class SessionGraph:
 
 
 def session_source(path: str | Path, fast: bool = False, loop: bool = False, threshold: float = 0.5,
-                   model_dir: str | None = None, gate: threading.Event | None = None) -> GraphSource:
+                   model_dir: str | None = None) -> GraphSource:
     """The daemon's source for a recorded session (opens it now, so a bad file fails at once)."""
     fps = SessionReader(path).info.fps
     return GraphSource(lambda: SessionGraph(path, fast), session_name(path), fps,
-                       threshold=threshold, model_dir=model_dir, loop=loop, reconnect=False, gate=gate)
+                       threshold=threshold, model_dir=model_dir, loop=loop, reconnect=False)

@@ -46,10 +46,8 @@ class ReplaySource:
     """Frames of one recording; ``frames(stop)`` paces them and ends at the recording's end."""
 
     def __init__(self, path: str | Path | None = None, fast: bool = False, loop: bool = False,
-                 asf: str | Path | None = None, fps: float | None = None,
-                 gate: threading.Event | None = None) -> None:
+                 asf: str | Path | None = None, fps: float | None = None) -> None:
         self.path = Path(path) if path else SAMPLE_SESSION
-        self.gate = gate  # when given, the first frame waits for it (subscribers connect first)
         self.fast, self.loop, self.asf, self.fps_override = fast, loop, asf, fps
         if not self.path.is_file():
             raise FileNotFoundError(f"no recording {self.path}")
@@ -74,9 +72,6 @@ class ReplaySource:
         Looped passes continue the sequence numbers and the clock, so the stream stays one take.
         """
         stop = stop or threading.Event()
-        while self.gate is not None and not self.gate.wait(0.05):
-            if stop.is_set():
-                return
         start_wall: float | None = None
         base: tuple[int, float] | None = None  # (seq, time) the current pass starts at
         origin = 0.0  # capture time of the very first frame

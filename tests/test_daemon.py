@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -16,7 +15,7 @@ import zmq
 
 from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS
 from mocapfilter.replay.capture import read_capture
-from mocapfilter.replay.source import SAMPLE_SESSION, ReplaySource
+from mocapfilter.replay.source import SAMPLE_SESSION
 from tests.daemonkit import Collector, Running, config_for, request
 from tests.modelkit import random_models
 
@@ -33,22 +32,14 @@ def context():
     ctx.destroy(linger=0)  # closes what a failed test left open, instead of hanging in term()
 
 
-def gated(config, gate):
-    src = config["source"]
-    return lambda: ReplaySource(src["path"] or None, fast=src["fast"], gate=gate)
-
-
 def ended(c: Collector) -> bool:
     return any(p["event"] == "source.ended" for p in c.of(TOPIC_EVENT))
 
 
 def test_replay_reaches_a_subscriber_complete_in_order_and_equal_to_batch_cleaning(model, context):
-    config = config_for()
-    gate = threading.Event()
-    with Running(config, model, gated(config, gate)) as daemon:
-        sub = Collector(context, daemon.pub_endpoint)
-        time.sleep(0.3)  # let the subscription reach the publisher
-        gate.set()
+    config = config_for(daemon={"wait_for_subscribers": 1})
+    with Running(config, model) as daemon:
+        sub = Collector(context, daemon.pub_endpoint)  # the replay starts when it is in
         assert sub.wait_for(ended)
         assert sub.wait_for(lambda c: any(p["frames_out"] == 600 for p in c.of(TOPIC_STATUS)))
         sub.close()
@@ -120,12 +111,9 @@ def test_malformed_recording_is_an_event_naming_the_line_and_the_daemon_keeps_se
     good = SAMPLE_SESSION.read_text().splitlines()[:50]
     bad = tmp_path / "broken.jsonl"
     bad.write_text("\n".join(good + ['{"schema": 1, "seq": "x"}']) + "\n")
-    config = config_for(bad)
-    gate = threading.Event()
-    with Running(config, model, gated(config, gate)) as daemon:
+    config = config_for(bad, daemon={"wait_for_subscribers": 1})
+    with Running(config, model) as daemon:
         sub = Collector(context, daemon.pub_endpoint)
-        time.sleep(0.3)
-        gate.set()
         assert sub.wait_for(lambda c: any(p["event"] == "source.failed" for p in c.of(TOPIC_EVENT)))
         failed = [p for p in sub.of(TOPIC_EVENT) if p["event"] == "source.failed"][0]
         assert "broken.jsonl:51" in failed["detail"]
@@ -226,13 +214,9 @@ class _FlakySource:
 
     name, source_fps, fast = "flaky", 30.0, True
 
-    def __init__(self, gate: threading.Event) -> None:
-        self.gate = gate
-
     def frames(self, stop):
         from mocapfilter.daemon.protocol import RawFrame, SourceEvent
 
-        self.gate.wait(5)
         for i in range(40):
             yield RawFrame(i, i / 30, 40.0, 50.0)
         yield SourceEvent("source.lost", "flaky: unplugged")
@@ -242,11 +226,10 @@ class _FlakySource:
 
 
 def test_source_events_are_published_in_line_with_the_frames(model, context):
-    gate = threading.Event()
-    with Running(config_for(), model, lambda: _FlakySource(gate)) as daemon:
+    with Running(config_for(daemon={"paused": True}), model, _FlakySource) as daemon:
         sub = Collector(context, daemon.pub_endpoint)
         time.sleep(0.3)
-        gate.set()
+        assert request(context, daemon.control_endpoint, {"cmd": "start"})["started"]
         assert sub.wait_for(ended)
         sub.close()
     events = [p["event"] for p in sub.of(TOPIC_EVENT)]
@@ -283,12 +266,14 @@ def test_the_hot_path_messages_are_the_documented_payloads_byte_for_byte():
         frame = RawFrame(int(rng.integers(0, 10**6)), float(rng.uniform(0, 1e4)), left, right,
                          lc, rc)
         t = float(rng.uniform(1.7e9, 1.8e9))
-        assert raw_message(frame, t) == encode(TOPIC_RAW, raw_payload(frame, t))[1]
+        session, k = "0123abcd4567", int(rng.integers(0, 10**9))
+        assert raw_message(frame, t, session, k) == encode(TOPIC_RAW, raw_payload(frame, t),
+                                                           session, k)[1]
         clean = CleanFrame(frame.seq, frame.capture_time, left, right, raw_left, raw_right,
                            math.isnan(raw_left), math.isnan(raw_right), t - 0.6)
         body = clean_message(clean.seq, clean.capture_time, left, right, raw_left, raw_right,
-                             clean.received_time, t)
-        assert body == encode(TOPIC_CLEAN, clean_payload(clean, t))[1]
+                             clean.received_time, t, session, k)
+        assert body == encode(TOPIC_CLEAN, clean_payload(clean, t), session, k)[1]
 
 
 def test_raw_frame_is_still_a_frozen_dataclass():

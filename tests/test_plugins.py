@@ -128,6 +128,33 @@ def test_subscriber_receives_in_order_and_counts_lost_frames(pub):
         assert sub.recv(0.05) is None
 
 
+def stamped(message: tuple[str, dict], session: str, topic_seq: int) -> tuple[str, dict]:
+    """A message as the daemon sends it, with its session id and per-topic count."""
+    return decode(encode(message[0], {k: v for k, v in message[1].items() if k != "schema"},
+                         session, topic_seq))
+
+
+def test_subscriber_counts_loss_per_topic_and_sees_a_restart(pub):
+    sock, endpoint = pub
+    with Subscriber(endpoint, topics=("angles.", TOPIC_STATUS)) as sub:
+        join(sock, sub)
+        for k in range(30):
+            if k not in (5, 6, 20):  # raw messages lost: seq says nothing (it is the source's)
+                sock.send_multipart(encode(*stamped(raw_msg(100 + 2 * k, 1.0, 2.0), "a", k)))
+            if k != 12:
+                sock.send_multipart(encode(*stamped(clean_msg(k, 1.0, 2.0), "a", k)))
+        for k in range(3):  # a restarted daemon: counting starts afresh, nothing is lost
+            sock.send_multipart(encode(*stamped(clean_msg(k, 1.0, 2.0), "b", k)))
+        got = 0
+        while sub.recv(2.0) is not None:
+            got += 1
+            if sub.session == "b" and sub.last_seq.get(TOPIC_CLEAN) == 2:
+                break
+        assert got == 27 + 29 + 3
+        assert sub.lost_messages == {TOPIC_RAW: 3, TOPIC_CLEAN: 1} and sub.lost == 1
+        assert sub.restarts == 1
+
+
 def test_subscriber_iterates_and_takes_curve_keys(tmp_path):
     server_pub, server_secret = zmq.auth.create_certificates(str(tmp_path), "server")
     _, client_secret = zmq.auth.create_certificates(str(tmp_path), "client")
@@ -242,6 +269,33 @@ def test_csv_reads_back_as_an_angle_stream(tmp_path):
     raw_left = [math.nan if p["left"]["raw"] is None else p["left"]["raw"] for p in expect]
     np.testing.assert_array_equal(raw_stream.left, raw_left)
     assert np.isnan(raw_stream.left[10:15]).all()
+
+
+def test_csv_after_a_daemon_restart_goes_on_in_a_new_file_and_never_splices(tmp_path):
+    path, raw = tmp_path / "take.csv", tmp_path / "take_raw.csv"
+    path.write_text("keep me\n")
+    plugin = load_plugin("csv", path=str(path), raw=str(raw))
+    plugin.start({})
+    plugin.close()
+    assert path.read_text() == "keep me\n" and not raw.exists()  # nothing came: untouched
+    plugin = load_plugin("csv", path=str(path), raw=str(raw))
+    first = [stamped(m, "aaa", k) for k, m in enumerate(session(30))]
+    second = [stamped(m, "bbb", k) for k, m in enumerate(session(10))]
+    feed(plugin, first + second)
+    plugin.close()
+    assert plugin.files == 2 and plugin.skipped == 0
+    np.testing.assert_array_equal(read_angle_csv(path).frame, np.arange(30))
+    np.testing.assert_array_equal(read_angle_csv(tmp_path / "take-2.csv").frame, np.arange(10))
+    np.testing.assert_array_equal(read_angle_csv(tmp_path / "take_raw-2.csv").frame, np.arange(10))
+
+
+def test_a_take_plugin_writes_each_daemon_session_to_its_own_file(tmp_path):
+    plugin = load_plugin("plot", path=str(tmp_path / "p.png"))
+    feed(plugin, [stamped(m, "aaa", k) for k, m in enumerate(session(30))]
+         + [stamped(m, "bbb", k) for k, m in enumerate(session(10))])
+    assert (tmp_path / "p.png").is_file() and not (tmp_path / "p-2.png").exists()
+    plugin.close()
+    assert (tmp_path / "p-2.png").is_file() and plugin.takes == 2
 
 
 def _replay_messages(stream30: np.ndarray, upto: int | None = None) -> list[tuple[str, dict]]:

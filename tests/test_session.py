@@ -337,13 +337,10 @@ def run_daemon_on(session: Path, context):
     from mocapfilter.models.inference import load_model
     from tests.daemonkit import Collector, Running, config_for
 
-    gate = threading.Event()
-    config = config_for(session)
-    with Running(config, load_model("default"), lambda: session_source(session, fast=True, gate=gate)
+    config = config_for(session, daemon={"wait_for_subscribers": 1})
+    with Running(config, load_model("default"), lambda: session_source(session, fast=True)
                  ) as daemon:
         sub = Collector(context, daemon.pub_endpoint)
-        time.sleep(0.3)
-        gate.set()
         assert sub.wait_for(lambda c: any(p["event"] in ("source.ended", "source.failed")
                                           for p in c.of(TOPIC_EVENT)), timeout=120)
         assert sub.wait_for(lambda c: len(c.of("angles.clean")) == len(c.of("angles.raw")), 10)
@@ -402,9 +399,8 @@ def test_the_daemon_records_a_session_through_its_control_socket(pairs, tmp_path
 
     source_path = small_session(pairs, tmp_path / "src.mcap", 10)
     out = tmp_path / "take.mcap"
-    gate = threading.Event()
-    with Running(config_for(source_path), load_model("default"),
-                 lambda: session_source(source_path, fast=True, gate=gate)) as daemon:
+    with Running(config_for(source_path, daemon={"paused": True}), load_model("default"),
+                 lambda: session_source(source_path, fast=True)) as daemon:
         deadline = time.monotonic() + 10
         while daemon.source is None and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -412,7 +408,7 @@ def test_the_daemon_records_a_session_through_its_control_socket(pairs, tmp_path
         time.sleep(0.3)
         reply = request(context, daemon.control_endpoint, {"cmd": "record_start", "path": str(out)})
         assert reply["ok"], reply
-        gate.set()
+        daemon.start()
         assert sub.wait_for(lambda c: any(p["event"] == "source.ended" for p in c.of("event")), 60)
         status = request(context, daemon.control_endpoint, {"cmd": "status"})
         assert status["recording"] == str(out)

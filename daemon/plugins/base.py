@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -95,6 +96,12 @@ def topics_option(value: Any, default: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(t.strip() for t in items if t.strip()) or default
 
 
+def numbered(path: Path, take: int) -> Path:
+    """The file of the ``take``-th session a plugin sees: ``path`` itself for the first, then
+    ``STEM-2.SUFFIX``, ``STEM-3.SUFFIX``, ... (a restarted daemon never splices into a file)."""
+    return path if take <= 1 else path.with_name(f"{path.stem}-{take}{path.suffix}")
+
+
 def _num(x: Any) -> float:
     return math.nan if x is None else float(x)
 
@@ -102,7 +109,7 @@ def _num(x: Any) -> float:
 class CleanTake:
     """The ``angles.clean`` frames of a session kept by seq, for plugins that write at close.
 
-    A frame seen twice (a restarted daemon replaying again) keeps its latest values; seq numbers
+    A frame seen twice keeps its latest values; seq numbers
     never received (lost, or before we joined) are missing (NaN) in :meth:`arrays`.
     """
 
@@ -152,7 +159,9 @@ class TakePlugin(Plugin):
     """A plugin that keeps the session's cleaned frames and writes one file at close.
 
     Subclasses set ``self.path`` and implement :meth:`write`; with no frame received nothing is
-    written (and the log says so), so a listener started too late never clobbers a file.
+    written (and the log says so), so a listener started too late never clobbers a file. A
+    restarted daemon (a new ``session`` id) starts a new take: the one so far is written, the
+    next goes to :func:`numbered` ``(path, 2)``, and so on.
     """
 
     path: Any = None
@@ -160,10 +169,28 @@ class TakePlugin(Plugin):
     def __init__(self, **options: Any) -> None:
         super().__init__(**options)
         self.take = CleanTake()
+        self.takes = 1
+        self._session: str | None = None
+        self._first_path: Any = None
 
     def handle(self, topic: str, payload: dict[str, Any]) -> None:
-        if topic == TOPIC_CLEAN:
-            self.take.add(payload)
+        if topic != TOPIC_CLEAN:
+            return
+        session = payload.get("session")
+        if session is not None and session != self._session:
+            if self._session is not None and len(self.take):
+                self._next_take(session)
+            self._session = session
+        self.take.add(payload)
+
+    def _next_take(self, session: str) -> None:
+        self.write()
+        self._first_path = self._first_path or Path(self.path)
+        self.takes += 1
+        self.path = numbered(self._first_path, self.takes)
+        log.warning("%s plugin: the daemon restarted (session %s): this take goes to %s",
+                    self.name, session, self.path)
+        self.take = CleanTake()
 
     def close(self) -> None:
         if not len(self.take):
