@@ -85,6 +85,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "wait_for_subscribers": Key(int, 0, "start the source once this many subscribers have "
                                             "connected (0: at once)", 0, 1000),
         "paused": Key(bool, False, "start the source only at a start control request"),
+        "recordings_dir": Key(str, "recordings", "the folder record_start creates its files in "
+                                                 "(relative: to the working directory)"),
     },
     "logging": {
         "level": Key(str, "INFO", "standard logging level", choices=LOG_LEVELS),

@@ -33,8 +33,9 @@ import zmq
 _NOBLOCK = int(zmq.NOBLOCK)
 _MORE_NOBLOCK = int(zmq.SNDMORE | zmq.NOBLOCK)
 # ZMQ_MAXMSGSIZE of the data socket: what a subscriber may send it. A subscription is a message
-# (1 + the topic prefix), and so are CurveZMQ's handshake commands (INITIATE: ~300 bytes).
-MAX_SUBSCRIPTION_BYTES = 4096
+# (1 + the topic prefix), and so are CurveZMQ's handshake commands (INITIATE: ~300 bytes;
+# 256 here broke Curve). libzmq walks a subscription recursively: 10 MB ones crash it.
+MAX_SUBSCRIPTION_BYTES = 512
 SUBSCRIBE_SETTLE_S = 0.1  # after a subscriber's handshake, time for its subscriptions to arrive
 
 

@@ -1,6 +1,7 @@
 """The live service: a source thread feeds the pipeline; raw and cleaned angles go out on an
 XPUB socket (daemon/outlet.py: lossless in replays, never blocked live), a heartbeat and events
-too; a REP socket answers control requests.
+too; a ROUTER socket answers control requests (REQ and DEALER clients), a few per turn of the
+loop and never blocking on a client that does not read its replies.
 
 Threads: the source runs in its own thread (it blocks on the camera or paces a replay) and hands
 frames over a bounded queue; everything else (pipeline, sockets) runs in the caller's thread, so
@@ -27,10 +28,11 @@ from typing import TYPE_CHECKING, Any, Protocol
 import zmq
 
 from mocapfilter.daemon import protocol
-from mocapfilter.daemon.control import RequestError, handle
+from mocapfilter.daemon.control import MAX_REQUEST_BYTES, RequestError, handle, split_request
 from mocapfilter.daemon.outlet import Outlet, StartGate
 from mocapfilter.daemon.pipeline import Pipeline
 from mocapfilter.daemon.protocol import RawFrame, SourceEvent
+from mocapfilter.daemon.recordings import RecordingsFolder
 from mocapfilter.daemon.security import make_server, start_authenticator
 from mocapfilter.models.inference import CleaningModel
 from mocapfilter.models.windows import GAP_LOOKAHEAD, LATENCY, PAPER_STRIDE
@@ -45,6 +47,7 @@ LINGER_MS = 2000  # how long closing sockets may take to get queued messages out
 _BATCH = 64  # queue items taken per turn of the loop
 _CHUNK = 256  # frames per queue item from a fast replay
 _CONTROL_BUDGET = 8  # control requests served per turn of the loop: frames keep flowing
+_CONTROL_RCVHWM = 64  # requests queued from all clients (the rest wait in their TCP buffers)
 _RAW_HEAD = protocol.TOPIC_RAW.encode("ascii")
 _CLEAN_HEAD = protocol.TOPIC_CLEAN.encode("ascii")
 DRAIN_S = 5.0  # at shutdown, how long to wait for a source thread that does not stop
@@ -117,7 +120,8 @@ class Daemon:
         self.topic_seq = dict(TOPIC_SEQ_START)  # next topic_seq per topic
         self.auth = None
         self.pub = self.context.socket(zmq.XPUB)
-        self.control = self.context.socket(zmq.REP)
+        self.control = self.context.socket(zmq.ROUTER)
+        self.recordings = RecordingsFolder(config["daemon"]["recordings_dir"])
         self.outlet = Outlet(self.pub, self.net["stall_s"])
         self._configure_sockets()
         daemon_cfg = config["daemon"]
@@ -130,7 +134,10 @@ class Daemon:
         for sock in (self.pub, self.control):
             sock.setsockopt(zmq.LINGER, LINGER_MS)
         self.pub.setsockopt(zmq.SNDHWM, self.net["sndhwm"])
-        self.control.setsockopt(zmq.SNDTIMEO, 1000)  # a vanished REQ peer never hangs the loop
+        # Larger requests than MAX_REQUEST_BYTES get an error reply; ZeroMQ cuts off a client
+        # that sends a frame beyond twice that before it is in memory.
+        self.control.setsockopt(zmq.MAXMSGSIZE, 2 * MAX_REQUEST_BYTES)
+        self.control.setsockopt(zmq.RCVHWM, _CONTROL_RCVHWM)
         if self.net["curve"]:
             self.auth = start_authenticator(self.context, self.net["authorized_keys"])
             for sock in (self.pub, self.control):
@@ -298,7 +305,11 @@ class Daemon:
             post(_RAW_HEAD, message(frame, wall(), session, k))
             k += 1
             if recorder is not None:
-                recorder.write(frame)
+                try:
+                    recorder.write(frame)
+                except (OSError, ValueError) as exc:  # a full disk: the stream goes on
+                    recorder = None
+                    self._recording_failed(f"{self.recorder.path}: {type(exc).__name__}: {exc}")
         self.topic_seq[protocol.TOPIC_RAW] = k
         stats = self.stats
         stats.arrivals.extend(itertools.repeat(time.monotonic(), len(batch)))
@@ -373,38 +384,63 @@ class Daemon:
         return str(active.path) if active is not None else None
 
     def _record_start(self, request: dict[str, Any]) -> dict[str, Any]:
-        path = request.get("path")
-        if not isinstance(path, str) or not path:
-            raise RequestError('record_start needs "path": a JSONL capture of the raw angles '
-                               '(.jsonl) or, from a camera or session source, an RGB-D session (.mcap)')
+        name = request.get("path")
+        if not isinstance(name, str) or not name:
+            raise RequestError('record_start needs "path": a file name in [daemon].recordings_dir, '
+                               'a JSONL capture of the raw angles (take.jsonl) or, from a camera or '
+                               'session source, an RGB-D session (take.mcap)')
         if self._recording() is not None:
             raise RequestError(f"already recording to {self._recording()}")
-        if path.lower().endswith(".mcap"):
-            source = self.source
-            if source is None or not hasattr(source, "tap"):
-                raise RequestError(f"{self.source_name or 'the source'} delivers no images to record "
-                                   "as a session: record a .jsonl capture of the raw angles instead")
+        session = self.recordings.check_name(name).lower().endswith(".mcap")
+        source = self.source
+        if session and (source is None or not hasattr(source, "tap")):
+            raise RequestError(f"{self.source_name or 'the source'} delivers no images to record "
+                               "as a session: record a .jsonl capture of the raw angles instead")
+        path, file = self.recordings.create(name)
+        if session:
             from mocapfilter.replay.recorder import SessionRecorder
 
-            self.session_recorder = SessionRecorder(path, source.source_fps, source=source.name)
+            self.session_recorder = SessionRecorder(path, source.source_fps, source=source.name,
+                                                    file=file)
             source.tap = self.session_recorder  # the source thread writes each frame it delivers
         else:
-            self.recorder = CaptureWriter(path)
-        self.event("recording.started", path)
-        return {"path": path}
+            self.recorder = CaptureWriter(path, file)
+        self.event("recording.started", str(path))
+        return {"path": str(path)}
 
     def _record_stop(self, request: dict[str, Any]) -> dict[str, Any]:
         active: CaptureWriter | SessionRecorder | None = self.recorder or self.session_recorder
         if active is None:
             raise RequestError("not recording")
-        session = self.session_recorder  # one recording at a time: this is it, if not None
-        if session is not None and getattr(self.source, "tap", None) is session:
-            self.source.tap = None  # type: ignore[union-attr]  # the source thread stops writing
         path, frames = str(active.path), active.frames
-        active.close()
-        self.recorder = self.session_recorder = None
+        self._end_recording()
         self.event("recording.stopped", path)
         return {"path": path, "frames": frames}
+
+    def _end_recording(self) -> None:
+        """Close the recording (one at a time); a close that fails is the recording's failure."""
+        session = self.session_recorder
+        if session is not None and getattr(self.source, "tap", None) is session:
+            self.source.tap = None  # type: ignore[union-attr]  # the source thread stops writing
+        active = self.recorder or session
+        self.recorder = self.session_recorder = None
+        try:
+            if active is not None:
+                active.close()
+        except (OSError, ValueError) as exc:
+            log.warning("recording %s did not close: %s", active.path, exc)
+
+    def _recording_failed(self, reason: str) -> None:
+        """A recording that cannot go on (a full disk) ends with an event; the stream goes on."""
+        log.warning("recording failed: %s", reason)
+        self._end_recording()
+        self.event("recording.failed", reason)
+
+    def _check_recording(self) -> None:
+        """A session recording stops itself in the source thread when it fails: say so here."""
+        session = self.session_recorder
+        if session is not None and session.error is not None:
+            self._recording_failed(session.error)
 
     def _start(self, request: dict[str, Any]) -> dict[str, Any]:
         if self.gate.opened.is_set():
@@ -413,21 +449,37 @@ class Daemon:
         return {"started": True}
 
     def _serve_control(self, poller: zmq.Poller) -> None:
-        """Answer the requests waiting, at most :data:`_CONTROL_BUDGET` of them."""
+        """Answer the requests waiting, at most :data:`_CONTROL_BUDGET` of them. Replies never
+        block: a client that does not read them loses them (ROUTER drops, the loop goes on)."""
+        self._check_recording()
         handlers = {"status": lambda r: self.status(), "info": lambda r: self.info(),
                     "start": self._start, "record_start": self._record_start,
                     "record_stop": self._record_stop}
         for _ in range(_CONTROL_BUDGET):
             if not dict(poller.poll(0)).get(self.control):
                 return
-            try:
-                request = self.control.recv(zmq.NOBLOCK)
-            except zmq.Again:
+            frames = self._recv_request()
+            if frames is None:
                 return
+            envelope, body = split_request(frames)
+            reply = handle(body, handlers)
             try:
-                self.control.send(handle(request, handlers))
+                self.control.send_multipart([*envelope, reply], zmq.NOBLOCK)
             except zmq.ZMQError as exc:  # the requester went away: drop the reply, keep serving
                 log.warning("control reply not sent: %s", exc)
+
+    def _recv_request(self) -> list[bytes] | None:
+        """One request's frames (the first few: a request has 3), or None when none waits."""
+        frames: list[bytes] = []
+        while True:
+            try:
+                frame = self.control.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return frames or None
+            if len(frames) < 4:
+                frames.append(frame)
+            if not self.control.getsockopt(zmq.RCVMORE):
+                return frames
 
     def start(self) -> None:
         """Open the start gate now (safe from another thread): the source starts."""
@@ -438,10 +490,7 @@ class Daemon:
         self.stop_event.set()
 
     def close(self) -> None:
-        for active in (self.recorder, self.session_recorder):
-            if active is not None:
-                active.close()
-        self.recorder = self.session_recorder = None
+        self._end_recording()
         self.gate.close()
         self.pub.close()
         self.control.close()

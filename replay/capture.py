@@ -12,19 +12,25 @@ import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import Any, BinaryIO
 
 from mocapfilter.replay.frames import SCHEMA_VERSION, TOPIC_RAW, RawFrame, raw_payload
 from mocapfilter.skeleton.errors import MocapFormatError
 
 
 class CaptureWriter:
-    """Append raw frames to a JSONL file, flushed per frame (a kill loses nothing written)."""
+    """Append raw frames to a JSONL file, flushed per frame (a kill loses nothing written).
 
-    def __init__(self, path: str | Path) -> None:
+    ``file``: an already open binary file to write to instead (the daemon creates recordings
+    itself, see daemon/recordings.py); ``path`` then only names it.
+    """
+
+    def __init__(self, path: str | Path, file: BinaryIO | None = None) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[str] | None = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+        if file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            file = open(self.path, "ab")  # noqa: SIM115 - closed in close()
+        self._file: BinaryIO | None = file
         self.frames = 0
 
     def write(self, frame: RawFrame, publish_time: float | None = None) -> None:
@@ -34,7 +40,8 @@ class CaptureWriter:
     def write_payload(self, payload: dict[str, Any]) -> None:
         if self._file is None:
             raise ValueError(f"capture {self.path} is closed")
-        self._file.write(json.dumps(payload, separators=(",", ":"), allow_nan=False) + "\n")
+        self._file.write(json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+                         + b"\n")
         self._file.flush()
         self.frames += 1
 

@@ -12,7 +12,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -21,13 +21,20 @@ from mocapfilter.replay.session import JPEG_QUALITY, SessionInfo, SessionWriter
 
 
 class SessionRecorder:
-    """Write every frame a source delivers (with images) to ``path``; thread-safe ``close``."""
+    """Write every frame a source delivers (with images) to ``path``; thread-safe ``close``.
+
+    ``file``: the already open file to write (see :class:`SessionWriter`). A frame that cannot be
+    written (a full disk) never reaches the source: the recorder stops, keeps the reason in
+    :attr:`error` and the source goes on.
+    """
 
     def __init__(self, path: str | Path, fps: float, source: str = "oak",
-                 jpeg_quality: int = JPEG_QUALITY) -> None:
+                 jpeg_quality: int = JPEG_QUALITY, file: BinaryIO | None = None) -> None:
         self.path, self.fps, self.source, self.jpeg_quality = Path(path), float(fps), source, jpeg_quality
+        self.file = file
         self.writer: SessionWriter | None = None
         self.skipped = 0  # frames whose images could not be read (their angles are missing too)
+        self.error: str | None = None  # why recording stopped by itself
         self._lock = threading.Lock()
         self._closed = False
 
@@ -43,18 +50,31 @@ class SessionRecorder:
             if rgb is None or depth is None:
                 self.skipped += 1
                 return
-            if self.writer is None:
-                info = SessionInfo(width=rgb.shape[1], height=rgb.shape[0], fps=self.fps,
-                                   depth_scale_m=graph.depth_scale_m, intrinsics=graph.intrinsics,
-                                   source=self.source)
-                self.writer = SessionWriter(self.path, info, self.jpeg_quality)
-            self.writer.write(frame.seq, frame.capture_time, rgb, depth, frame)
+            try:
+                if self.writer is None:
+                    info = SessionInfo(width=rgb.shape[1], height=rgb.shape[0], fps=self.fps,
+                                       depth_scale_m=graph.depth_scale_m,
+                                       intrinsics=graph.intrinsics, source=self.source)
+                    self.writer = SessionWriter(self.path, info, self.jpeg_quality, self.file)
+                self.writer.write(frame.seq, frame.capture_time, rgb, depth, frame)
+            except (OSError, ValueError) as exc:  # a full disk stops the recording, not the source
+                self.error = f"{self.path}: {type(exc).__name__}: {exc}"
+                self._close()
 
     def close(self) -> None:
         with self._lock:
-            self._closed = True
+            self._close()
+
+    def _close(self) -> None:
+        self._closed = True
+        try:
             if self.writer is not None:
                 self.writer.close()
+            elif self.file is not None:
+                self.file.close()
+        except (OSError, ValueError) as exc:  # the summary could not be written either
+            self.error = self.error or f"{self.path}: {type(exc).__name__}: {exc}"
+        self.file = None
 
 
 def record(source: Any, recorder: SessionRecorder, stop: threading.Event, seconds: float | None = None,

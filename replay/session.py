@@ -117,13 +117,20 @@ def _num(x: float) -> float | None:
 
 
 class SessionWriter:
-    """Write a session frame by frame; each frame is one flushed chunk (a kill loses at most it)."""
+    """Write a session frame by frame; each frame is one flushed chunk (a kill loses at most it).
 
-    def __init__(self, path: str | Path, info: SessionInfo, jpeg_quality: int = JPEG_QUALITY) -> None:
+    ``file``: an already open binary file to write to instead (the daemon creates recordings
+    itself, see daemon/recordings.py); ``path`` then only names it.
+    """
+
+    def __init__(self, path: str | Path, info: SessionInfo, jpeg_quality: int = JPEG_QUALITY,
+                 file: BinaryIO | None = None) -> None:
         self.path, self.info, self.jpeg_quality = Path(path), info, int(jpeg_quality)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self.frames = 0
-        self._file: BinaryIO | None = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._file: BinaryIO | None = file
         self._mcap = Writer(self._file, chunk_size=1 << 30, compression=CompressionType.LZ4)
         self._mcap.start(profile="", library="mocapfilter")
         self._mcap.add_metadata(METADATA, {
@@ -192,9 +199,11 @@ class SessionWriter:
         """Write MCAP's summary and index (a session without them still replays)."""
         if self._file is None:
             return
-        self._mcap.finish()
-        self._file.close()
-        self._file = None
+        try:
+            self._mcap.finish()
+        finally:
+            self._file.close()
+            self._file = None
 
     def __enter__(self) -> SessionWriter:
         return self

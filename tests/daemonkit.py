@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import threading
 import time
 from pathlib import Path
@@ -14,6 +15,13 @@ from mocapfilter.daemon.protocol import decode
 from mocapfilter.daemon.runner import source_factory
 from mocapfilter.daemon.service import Daemon
 from mocapfilter.models.inference import CleaningModel
+
+
+def free_port() -> int:
+    """A loopback TCP port nothing listens on now (for a daemon run as its own process)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def config_for(recording: Path | None = None, fast: bool = True, **sections) -> dict:

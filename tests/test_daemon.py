@@ -123,11 +123,11 @@ def test_malformed_recording_is_an_event_naming_the_line_and_the_daemon_keeps_se
 
 
 def test_recording_the_raw_stream_through_the_control_socket(model, context, tmp_path):
-    config = config_for(fast=False)
+    config = config_for(fast=False, daemon={"recordings_dir": str(tmp_path)})
     with Running(config, model) as daemon:
         path = tmp_path / "rec.jsonl"
         assert request(context, daemon.control_endpoint,
-                       {"cmd": "record_start", "path": str(path)})["ok"]
+                       {"cmd": "record_start", "path": "rec.jsonl"})["path"] == str(path)
         time.sleep(0.5)
         reply = request(context, daemon.control_endpoint, {"cmd": "record_stop"})
         assert reply["ok"] and reply["frames"] > 5

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -19,7 +18,7 @@ import zmq
 from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS, RawFrame
 from mocapfilter.models.inference import load_model
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
-from tests.daemonkit import Collector, Running, config_for, request
+from tests.daemonkit import Collector, Running, config_for, free_port, request
 from tests.modelkit import random_models
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,12 +34,6 @@ def context():
     ctx = zmq.Context()
     yield ctx
     ctx.destroy(linger=0)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def take(path: Path, n: int, seed: int = 0) -> Path:

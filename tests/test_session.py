@@ -318,6 +318,17 @@ def test_recorder_writes_every_frame_the_source_delivers(pairs, tmp_path) -> Non
     assert SessionReader(tmp_path / "rec.mcap").info.intrinsics == INTRINSICS
 
 
+def test_a_recorder_on_a_full_disk_stops_itself_and_the_source_goes_on(pairs, tmp_path) -> None:
+    source_path = small_session(pairs, tmp_path / "src.mcap", 6)
+    recorder = SessionRecorder(tmp_path / "full.mcap", 30.0, file=open("/dev/full", "wb"))  # noqa: SIM115
+    source = GraphSource(lambda: SessionGraph(source_path, fast=True), "virtual", 30.0, tap=recorder)
+    frames = list(source.frames(threading.Event()))
+    assert len(frames) == 6  # every frame still came
+    assert recorder.error is not None and "No space left on device" in recorder.error
+    assert "full.mcap" in recorder.error
+    recorder.close()  # and closing again is quiet
+
+
 def test_record_without_a_camera_says_so(capsys, tmp_path) -> None:
     import depthai as dai
 
@@ -399,15 +410,16 @@ def test_the_daemon_records_a_session_through_its_control_socket(pairs, tmp_path
 
     source_path = small_session(pairs, tmp_path / "src.mcap", 10)
     out = tmp_path / "take.mcap"
-    with Running(config_for(source_path, daemon={"paused": True}), load_model("default"),
-                 lambda: session_source(source_path, fast=True)) as daemon:
+    config = config_for(source_path, daemon={"paused": True, "recordings_dir": str(tmp_path)})
+    with Running(config, load_model("default"), lambda: session_source(source_path, fast=True)
+                 ) as daemon:
         deadline = time.monotonic() + 10
         while daemon.source is None and time.monotonic() < deadline:
             time.sleep(0.02)
         sub = Collector(context, daemon.pub_endpoint, topics=("event",))
         time.sleep(0.3)
-        reply = request(context, daemon.control_endpoint, {"cmd": "record_start", "path": str(out)})
-        assert reply["ok"], reply
+        reply = request(context, daemon.control_endpoint, {"cmd": "record_start", "path": "take.mcap"})
+        assert reply["ok"] and reply["path"] == str(out), reply
         daemon.start()
         assert sub.wait_for(lambda c: any(p["event"] == "source.ended" for p in c.of("event")), 60)
         status = request(context, daemon.control_endpoint, {"cmd": "status"})
@@ -427,17 +439,18 @@ def test_an_angle_only_source_cannot_record_a_session(tmp_path, context) -> None
     from mocapfilter.models.inference import load_model
     from tests.daemonkit import Running, config_for, request
 
-    config = config_for(fast=False)
+    config = config_for(fast=False, daemon={"recordings_dir": str(tmp_path)})
     config["source"]["loop"] = True
     with Running(config, load_model("default")) as daemon:
         deadline = time.monotonic() + 10
         while daemon.source is None and time.monotonic() < deadline:
             time.sleep(0.02)
         reply = request(context, daemon.control_endpoint,
-                        {"cmd": "record_start", "path": str(tmp_path / "x.mcap")})
+                        {"cmd": "record_start", "path": "x.mcap"})
         assert not reply["ok"] and "delivers no images" in reply["error"]
+        assert not (tmp_path / "x.mcap").exists()
         reply = request(context, daemon.control_endpoint,
-                        {"cmd": "record_start", "path": str(tmp_path / "x.jsonl")})
+                        {"cmd": "record_start", "path": "x.jsonl"})
         assert reply["ok"]
 
 
