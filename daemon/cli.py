@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import os
 import signal
 import sys
@@ -12,12 +13,14 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
-from mocapfilter.daemon.config import ConfigError, load_config
+from mocapfilter.daemon.config import SCHEMA, ConfigError, check_endpoint, load_config
 from mocapfilter.daemon.plugins.base import PluginError
 from mocapfilter.models.inference import ModelError
+from mocapfilter.replay.frames import check_fps
 from mocapfilter.skeleton.anglestream import AngleStream, format_angle_csv
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.sources import KINDS, native_stream, to_rate
@@ -107,16 +110,34 @@ def cmd_eval(args: argparse.Namespace, config: dict) -> int:
     return 0
 
 
-def cmd_run(args: argparse.Namespace, config: dict) -> int:
+def _daemon_flags(args: argparse.Namespace, config: dict) -> None:
+    """--pub/--control over the config, then the keys that must agree checked together."""
+    from mocapfilter.daemon.config import check_together
+
+    for key in ("pub", "control"):
+        if getattr(args, key):
+            config["network"][key] = getattr(args, key)
+    check_together(config, "--config and the command line")
+
+
+def _serve_and_report(config: dict, command: str) -> int:
+    """Run the daemon until it stops; non-zero (the reason in one line) when its source failed."""
     from mocapfilter.daemon.runner import build_daemon, serve
 
-    serve(build_daemon(config))
+    daemon = build_daemon(config)
+    serve(daemon)
+    if daemon.failure is not None:
+        print(f"mocapfilter {command}: the source failed: {daemon.failure}", file=sys.stderr)
+        return 1
     return 0
 
 
-def cmd_replay(args: argparse.Namespace, config: dict) -> int:
-    from mocapfilter.daemon.runner import build_daemon, serve
+def cmd_run(args: argparse.Namespace, config: dict) -> int:
+    _daemon_flags(args, config)
+    return _serve_and_report(config, "run")
 
+
+def cmd_replay(args: argparse.Namespace, config: dict) -> int:
     config["source"].update(kind="replay", path=args.recording or "", fast=args.fast,
                             loop=args.loop, asf=args.asf or "", source_fps=args.fps or 0.0)
     config["daemon"]["exit_on_source_end"] = not args.keep_running
@@ -124,8 +145,8 @@ def cmd_replay(args: argparse.Namespace, config: dict) -> int:
         config["daemon"]["wait_for_subscribers"] = args.wait_for_subscribers
     if args.paused:
         config["daemon"]["paused"] = True
-    serve(build_daemon(config))
-    return 0
+    _daemon_flags(args, config)
+    return _serve_and_report(config, "replay")
 
 
 def cmd_record(args: argparse.Namespace, config: dict) -> int:
@@ -169,24 +190,61 @@ def cmd_keys(args: argparse.Namespace, config: dict) -> int:
     from mocapfilter.daemon.security import create_keys
 
     for name in args.names:
-        public, secret = create_keys(args.folder, name)
-        print(f"{name}: public {public}, secret {secret}")
+        public, secret = create_keys(args.folder, name, force=args.force)
+        print(f"{name}: public {public}, secret {secret} (readable by you only)")
     return 0
 
 
 def cmd_listen(args: argparse.Namespace, config: dict) -> int:
     from mocapfilter.daemon.client import Subscriber, load_curve_keys
+    from mocapfilter.daemon.config import check_endpoint
     from mocapfilter.daemon.listener import build_plugins, daemon_info, listen, topics_of
 
+    if bool(args.server_key) != bool(args.client_key):
+        print("mocapfilter listen: CurveZMQ needs both --server-key (the daemon's public key file) "
+              "and --client-key (this client's .key_secret file)", file=sys.stderr)
+        return 2
+    pub = check_endpoint(args.pub or config["network"]["pub"], "--pub / [network].pub", bind=False)
+    control = check_endpoint(args.control or config["network"]["control"],
+                             "--control / [network].control", bind=False)
     plugins = build_plugins(args.plugin or [["print"]])
-    curve = (load_curve_keys(args.server_key, args.client_key)
-             if args.server_key and args.client_key else None)
-    with Subscriber(args.endpoint or config["network"]["pub"], topics_of(plugins, args.until_end),
-                    curve=curve) as sub:
-        info = daemon_info(args.control or config["network"]["control"])
-        listen(sub, plugins, info, until_end=args.until_end, seconds=args.seconds)
-        if sub.lost:
-            print(f"lost {sub.lost} cleaned frames (this subscriber was too slow)", file=sys.stderr)
+    curve = load_curve_keys(args.server_key, args.client_key) if args.server_key else None
+    topics = topics_of(plugins, args.until_end)
+    def say(line: str) -> None:
+        print(f"mocapfilter listen: {line}", file=sys.stderr)
+
+    say(f"subscribing to {', '.join(sorted(topics))} on {pub}"
+        f"{' with CurveZMQ' if curve else ''}; daemon info from {control}")
+    with Subscriber(pub, topics, curve=curve) as sub:
+        info = daemon_info(control, curve=curve)
+        say(f"daemon {info.get('version')}, session {info.get('session')}, source "
+            f"{info.get('source') or '(not open yet)'}" if info else
+            f"no answer from {control} (yet): listening anyway")
+        result = listen(sub, plugins, info, until_end=args.until_end, seconds=args.seconds,
+                        say=say)
+    return _listen_outcome(result, sub, pub, say)
+
+
+def _listen_outcome(result, sub, pub: str, say) -> int:
+    """The exit status of a listen, and the line that says why when it is not 0."""
+    lost = {topic: n for topic, n in sub.lost_messages.items() if n}
+    if result.handled == 0 and result.reason != "interrupted":
+        say(f"received nothing from {pub}" + (f" in {result.detail}" if result.detail else ""))
+        return 1
+    if result.reason == "silent":
+        say(f"the daemon went silent ({result.detail}) before the stream ended: stopped, killed or "
+            "unreachable?")
+        return 1
+    if result.reason == "source.failed":
+        say(f"the source failed: {result.detail}")
+        return 1
+    if result.reason == "source.stopped":
+        say("the daemon was stopped before its source ended: the stream is not whole")
+        return 1
+    if sub.lost or lost:
+        say(f"lost {sub.lost} cleaned frames ({', '.join(f'{n} on {t}' for t, n in lost.items())}"
+            "): this subscriber fell behind")
+        return 1
     return 0
 
 
@@ -196,8 +254,54 @@ def cmd_demo(args: argparse.Namespace, config: dict) -> int:
     return demo(Path(args.plot), fast=args.fast, model=config["filter"]["model"])
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (status 2), as every other error of the command."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _rate(text: str) -> float:
+    """A frame-rate flag: finite and within the rates recordings may have (1-1000 fps)."""
+    try:
+        return check_fps(text, None, None, repr(text))
+    except MocapFormatError as exc:
+        raise argparse.ArgumentTypeError(exc.reason) from None
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number")
+    return value
+
+
+def _subscribers(text: str) -> int:
+    key = SCHEMA["daemon"]["wait_for_subscribers"]
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not key.low <= value <= key.high:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a count of {key.low:g}-{key.high:g}")
+    return value
+
+
+def _endpoint(bind: bool):
+    """A flag type for a ZeroMQ endpoint the daemon binds (or a client connects to)."""
+    def check(text: str) -> str:
+        try:
+            return check_endpoint(text, "endpoint", bind)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("endpoint: ")) from None
+    return check
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="mocapfilter",
         description="Elbow angles from motion capture, cleaned by small neural networks.")
     parser.add_argument("--config", metavar="FILE", help="config.toml to use (default: built-in)")
@@ -259,10 +363,17 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quick", action="store_true", help="tiny training (smoke test)")
     ev.set_defaults(func=cmd_eval)
 
+    def daemon_endpoints(command: argparse.ArgumentParser, bind: bool = True) -> None:
+        command.add_argument("--pub", type=_endpoint(bind), metavar="ENDPOINT",
+                             help="data (PUB) endpoint (default: [network].pub)")
+        command.add_argument("--control", type=_endpoint(bind), metavar="ENDPOINT",
+                             help="control endpoint (default: [network].control)")
+
     run = sub.add_parser(
         "run", help="start the daemon with the source named in config.toml",
         description="Publish raw and cleaned elbow angles over ZeroMQ (see docs/protocol.md) until "
                     "SIGINT/SIGTERM; every frame already received is cleaned and published first.")
+    daemon_endpoints(run)
     run.set_defaults(func=cmd_run)
 
     rp = sub.add_parser(
@@ -275,11 +386,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--fast", action="store_true", help="as fast as possible")
     rp.add_argument("--loop", action="store_true", help="start again at the end")
     rp.add_argument("--asf", help="skeleton of an AMC recording")
-    rp.add_argument("--fps", type=float, help="rate of an AMC recording")
+    rp.add_argument("--fps", type=_rate, help="rate of an AMC recording (1-1000)")
     rp.add_argument("--keep-running", action="store_true",
                     help="keep serving the control socket after the recording ends")
     start = rp.add_mutually_exclusive_group()
-    start.add_argument("--wait-for-subscribers", type=int, metavar="N",
+    daemon_endpoints(rp)
+    start.add_argument("--wait-for-subscribers", type=_subscribers, metavar="N",
                        help="start once N subscribers have connected, so they miss nothing "
                             "(default: [daemon].wait_for_subscribers, 0 = at once)")
     start.add_argument("--paused", action="store_true",
@@ -294,12 +406,17 @@ def build_parser() -> argparse.ArgumentParser:
     ls.add_argument("--plugin", action="append", nargs="+", metavar=("NAME", "KEY=VALUE"),
                     help="a plugin and its options, e.g. --plugin csv path=take.csv (repeatable; "
                          "default: print)")
-    ls.add_argument("--endpoint", help="PUB endpoint (default: [network].pub)")
-    ls.add_argument("--control", help="control endpoint, for the daemon's info")
-    ls.add_argument("--until-end", action="store_true", help="exit when the source ends")
-    ls.add_argument("--seconds", type=float, help="exit after this long")
-    ls.add_argument("--server-key", help="curve: the daemon's public key file")
-    ls.add_argument("--client-key", help="curve: this client's secret key file")
+    ls.add_argument("--pub", "--endpoint", dest="pub", type=_endpoint(bind=False),
+                    metavar="ENDPOINT", help="the daemon's data endpoint (default: [network].pub)")
+    ls.add_argument("--control", type=_endpoint(bind=False), metavar="ENDPOINT",
+                    help="the daemon's control endpoint, for its info (default: [network].control)")
+    ls.add_argument("--until-end", action="store_true",
+                    help="exit when the source ends (or, failing that, when the daemon's heartbeat "
+                         "stops: exit status 1)")
+    ls.add_argument("--seconds", type=_positive, help="exit after this long (exit status 1 when "
+                    "nothing came)")
+    ls.add_argument("--server-key", help="curve: the daemon's public key file (with --client-key)")
+    ls.add_argument("--client-key", help="curve: this client's secret key file (with --server-key)")
     ls.set_defaults(func=cmd_listen)
 
     dm = sub.add_parser(
@@ -319,7 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "Each frame is flushed as it is written: a kill loses at most the last one. "
                     "Replay it with: mocapfilter replay SESSION.mcap")
     rec.add_argument("-o", "--output", help="session file (default: session-DATE-TIME.mcap)")
-    rec.add_argument("--seconds", type=float, help="stop after this long")
+    rec.add_argument("--seconds", type=_positive, help="stop after this long")
     rec.set_defaults(func=cmd_record)
 
     imp = sub.add_parser(
@@ -331,18 +448,22 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("-o", "--output", required=True, help="session file to write (.mcap)")
     imp.add_argument("--intrinsics", type=float, nargs=4, required=True,
                      metavar=("FX", "FY", "CX", "CY"), help="colour camera intrinsics (pixels)")
-    imp.add_argument("--depth-units-per-m", type=float, default=5000.0,
+    imp.add_argument("--depth-units-per-m", type=_positive, default=5000.0,
                      help="depth PNG value per metre (TUM and Bonn: 5000, the default)")
-    imp.add_argument("--fps", type=float, help="nominal rate (default: from the timestamps)")
+    imp.add_argument("--fps", type=_rate, help="nominal rate, 1-1000 (default: from the "
+                     "timestamps)")
     imp.add_argument("--lossless-colour", action="store_true",
                      help="keep the colour files' own bytes (PNG) instead of JPEG q95: exact, but "
                           "2.5x larger and ~4x slower to replay")
     imp.set_defaults(func=cmd_import_rgbd)
 
     keys = sub.add_parser("keys", help="create CurveZMQ key pairs for [network].curve",
-                          description="Write NAME.key (public) and NAME.key_secret files.")
+                          description="Write NAME.key (public) and NAME.key_secret (readable by "
+                                      "you only) in FOLDER.")
     keys.add_argument("folder")
-    keys.add_argument("names", nargs="+", help="e.g. server client")
+    keys.add_argument("names", nargs="+", help="e.g. server client (plain names: letters, digits, "
+                      "'.', '_', '-')")
+    keys.add_argument("--force", action="store_true", help="replace key files that exist")
     keys.set_defaults(func=cmd_keys)
     return parser
 
@@ -359,12 +480,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args, config)
-    except MocapFormatError as exc:
+    except ConfigError as exc:  # also a setting that fails at start (a key file)
+        print(f"mocapfilter: {exc}", file=sys.stderr)
+        return 2
+    except (MocapFormatError, PluginError, ModelError, ValueError, OSError) as exc:
+        log.debug("failed", exc_info=True)  # --log-level DEBUG shows where
         print(f"mocapfilter: {exc}", file=sys.stderr)
         return 1
-    except (OSError, ModelError, ConfigError, PluginError) as exc:
-        print(f"mocapfilter: {exc}", file=sys.stderr)
-        return 1
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

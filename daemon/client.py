@@ -46,6 +46,12 @@ class CurveKeys:
     client_public: bytes
     client_secret: bytes
 
+    def apply(self, socket: zmq.Socket) -> None:
+        """Make ``socket`` a CurveZMQ client of the daemon with these keys."""
+        socket.curve_serverkey = self.server_public
+        socket.curve_publickey = self.client_public
+        socket.curve_secretkey = self.client_secret
+
 
 def load_curve_keys(server_public_file: str | Path, client_secret_file: str | Path) -> CurveKeys:
     """Keys from the files ``zmq.auth.create_certificates`` writes (``NAME.key`` / ``.key_secret``).
@@ -73,6 +79,7 @@ class Subscriber:
                  curve: CurveKeys | None = None, rcvhwm: int = DEFAULT_RCVHWM,
                  context: zmq.Context | None = None) -> None:
         self.endpoint = endpoint
+        self.curve = curve is not None
         self.topics = tuple(topics)
         self.lost = 0  # seq numbers missing on angles.clean since we joined
         self.lost_messages: dict[str, int] = {}  # topic -> topic_seq numbers missing on it
@@ -86,9 +93,7 @@ class Subscriber:
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.RCVHWM, rcvhwm)
         if curve is not None:
-            self._socket.curve_serverkey = curve.server_public
-            self._socket.curve_publickey = curve.client_public
-            self._socket.curve_secretkey = curve.client_secret
+            curve.apply(self._socket)
         for topic in self.topics:
             self._socket.setsockopt(zmq.SUBSCRIBE, topic.encode("ascii"))
         self._socket.connect(endpoint)

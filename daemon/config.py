@@ -2,15 +2,20 @@
 
 Every key has a type, a default and (for numbers) a range, declared once in :data:`SCHEMA`. An
 unknown section or key, a wrong type or an out-of-range value raises :class:`ConfigError` naming the
-file and the key: a typo in a config file must never be silently ignored.
+file and the key: a typo in a config file must never be silently ignored. Then the keys that must
+agree are checked together (:func:`check_together`): endpoints that ZeroMQ can bind, two distinct
+ones, CurveZMQ's key files named when it is on.
 """
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from mocapfilter.replay.frames import FPS_RANGE
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
@@ -29,6 +34,7 @@ class Key:
     low: float | None = None
     high: float | None = None
     choices: tuple[str, ...] | None = None
+    off: Any = None  # a value outside [low, high] that means "not set" (e.g. 0: from the file)
 
 
 SOURCE_KINDS = ("replay", "camera")
@@ -54,7 +60,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "fast": Key(bool, False, "replay as fast as possible instead of at the recorded rate"),
         "loop": Key(bool, False, "replay: start again at the end"),
         "asf": Key(str, "", "replay of an AMC: its skeleton (empty: the .asf beside it)"),
-        "source_fps": Key(float, 0.0, "replay of an AMC: its rate (0: from the CMU index)", 0.0, 1000.0),
+        "source_fps": Key(float, 0.0, "replay of an AMC: its rate (0: from the CMU index)",
+                          FPS_RANGE[0], FPS_RANGE[1], off=0.0),
     },
     "camera": {
         "fps": Key(float, 30.0, "camera frame rate", 1.0, 60.0),
@@ -122,7 +129,57 @@ def load_config(path: str | Path | None) -> Config:
             raise ConfigError(f"{path}: {section} must be a [section], not a value")
         for name, value in values.items():
             config[section][name] = _check(path, section, name, value)
+    check_together(config, str(path))
     return config
+
+
+_TCP = re.compile(r"tcp://(?P<host>\[[0-9A-Fa-f:.]+\]|[^:/\s\[\]]+):(?P<port>\*|[0-9]+)")
+_LOCAL = re.compile(r"(ipc|inproc)://\S+")
+LOOPBACK_HOSTS = ("localhost", "[::1]")
+
+
+def check_endpoint(value: str, where: str, bind: bool = True) -> str:
+    """``value`` if ZeroMQ can bind it (or, ``bind=False``, connect to it): ``tcp://HOST:PORT``
+    with PORT in 1-65535 (or ``*``, any free port, to bind), ``ipc://PATH``, ``inproc://NAME``;
+    else a ConfigError naming ``where``."""
+    tcp = _TCP.fullmatch(value)
+    if tcp is None and _LOCAL.fullmatch(value) is None:
+        raise ConfigError(f"{where}: {value!r} is not a ZeroMQ endpoint (expected "
+                          "tcp://HOST:PORT, ipc://PATH or inproc://NAME)")
+    if tcp is not None:
+        port = tcp["port"]
+        if port == "*" and not bind:
+            raise ConfigError(f"{where}: {value!r}: connect to the daemon's port, not '*'")
+        if port != "*" and not 1 <= int(port) <= 65535:
+            raise ConfigError(f"{where}: {value!r}: port {port} is not in 1-65535")
+    return value
+
+
+def is_loopback(endpoint: str) -> bool:
+    """True for an endpoint only this machine can reach (loopback TCP, ipc, inproc)."""
+    tcp = _TCP.fullmatch(endpoint)
+    if tcp is None:
+        return True
+    host = tcp["host"]
+    return host in LOOPBACK_HOSTS or host.startswith("127.")
+
+
+def check_together(config: Config, origin: str) -> None:
+    """The keys that must agree; ``origin`` (a file, or the command line) prefixes the error."""
+    net, daemon = config["network"], config["daemon"]
+    for key in ("pub", "control"):
+        check_endpoint(net[key], f"{origin}: [network].{key}")
+    if net["pub"] == net["control"] and not net["pub"].endswith(":*"):
+        raise ConfigError(f"{origin}: [network].pub and [network].control are both "
+                          f"{net['pub']!r}: they must differ")
+    if net["curve"]:
+        for key, what in (("server_secret_key", "the daemon's .key_secret file"),
+                          ("authorized_keys", "the folder of the clients' public .key files")):
+            if not net[key]:
+                raise ConfigError(f"{origin}: [network].{key} is empty: curve = true needs {what}")
+    if daemon["wait_for_subscribers"] and daemon["paused"]:
+        raise ConfigError(f"{origin}: [daemon].wait_for_subscribers and [daemon].paused: choose "
+                          "one way to start")
 
 
 def _check(path: Path, section: str, name: str, value: Any) -> Any:
@@ -136,8 +193,10 @@ def _check(path: Path, section: str, name: str, value: Any) -> Any:
     if not isinstance(value, key.type) or isinstance(value, bool) != (key.type is bool):
         raise ConfigError(f"{where}: expected {key.type.__name__}, got {type(value).__name__} "
                           f"{value!r}")
-    if key.low is not None and not key.low <= value <= (key.high if key.high is not None else value):
-        raise ConfigError(f"{where}: {value!r} is out of range [{key.low}, {key.high}]")
+    in_range = key.low is None or key.low <= value <= (key.high if key.high is not None else value)
+    if not in_range and value != key.off:  # NaN is in no range
+        off = "" if key.off is None else f" (or {key.off!r})"
+        raise ConfigError(f"{where}: {value!r} is out of range [{key.low}, {key.high}]{off}")
     if key.choices is not None and value not in key.choices:
         raise ConfigError(f"{where}: {value!r} is not one of {', '.join(key.choices)}")
     return value

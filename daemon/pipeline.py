@@ -1,9 +1,13 @@
 """The angle path of the daemon, without I/O: source frames in, cleaned frames out.
 
-It keeps the 30-fps time grid uniform: a dropped frame (a sequence-number or timestamp jump) is
-inserted as a missing sample, never closed up, and a source at another rate is resampled to the
-grid as frames arrive. Then the streaming cleaner runs; every grid frame comes out exactly once, in
-order, LATENCY frames after it went in (and all of them at :meth:`Pipeline.flush`).
+A raw angle outside the plausible range (``skeleton.angles.PLAUSIBLE_RANGE``, infinities
+included) is a missing sample from the moment it arrives (:func:`screen`), counted, so one broken
+sample is a gap like any other and never drags the cleaner. The pipeline keeps the 30-fps time
+grid uniform: a dropped frame (a sequence-number or timestamp jump) is inserted as a missing
+sample, never closed up, and a source at another rate is resampled to the grid as frames arrive.
+Then the streaming cleaner runs; every grid frame comes out exactly once, in order, LATENCY frames
+after it went in (and all of them at :meth:`Pipeline.flush`), in blocks of at most
+:data:`MAX_BLOCK` grid frames however long the gaps, so memory stays flat.
 """
 
 from __future__ import annotations
@@ -17,8 +21,37 @@ import numpy as np
 from mocapfilter.daemon.protocol import CleanFrame, RawFrame
 from mocapfilter.models.inference import CleaningModel
 from mocapfilter.models.streaming import StreamingCleaner
+from mocapfilter.replay.frames import MAX_GAP_S
+from mocapfilter.skeleton.angles import PLAUSIBLE_RANGE
 
-MAX_INSERTED_FRAMES = 30 * 600  # a jump longer than 10 minutes is a clock error, not a gap
+# Source frames inserted for one jump at most: a longer one is a clock error, not a gap.
+MAX_INSERTED_FRAMES = int(30 * MAX_GAP_S)
+MAX_BLOCK = 1 << 16  # grid frames made from one block of source frames, about (a gap ends it)
+_LOW, _HIGH = PLAUSIBLE_RANGE
+
+
+def screen(frames: list[tuple[RawFrame, float]]) -> tuple[list[tuple[RawFrame, float]], int]:
+    """``frames`` with every raw angle outside PLAUSIBLE_RANGE made missing (NaN, confidence 0),
+    and how many were; the rule of ``skeleton.angles.drop_implausible``, per frame (NaN stays
+    NaN, uncounted). The list is returned as it is when nothing was out of range."""
+    bad = 0
+    out = frames
+    for i, (frame, received) in enumerate(frames):
+        left, right = frame.left, frame.right
+        left_bad = left == left and not _LOW <= left <= _HIGH  # left == left: not NaN
+        right_bad = right == right and not _LOW <= right <= _HIGH
+        if left_bad or right_bad:
+            if out is frames:
+                out = list(frames)
+            bad += left_bad + right_bad
+            out[i] = (RawFrame(frame.seq, frame.capture_time, _NAN if left_bad else left,
+                               _NAN if right_bad else right,
+                               0.0 if left_bad else frame.left_confidence,
+                               0.0 if right_bad else frame.right_confidence), received)
+    return out, bad
+
+
+_NAN = math.nan
 
 
 class _GridFrame(NamedTuple):  # a tuple: one is made per frame, at up to 20,000 frames/s
@@ -26,9 +59,6 @@ class _GridFrame(NamedTuple):  # a tuple: one is made per frame, at up to 20,000
     left: float
     right: float
     received_time: float
-
-
-_NAN = math.nan
 
 
 class GridResampler:
@@ -87,26 +117,39 @@ class GridResampler:
             self.next_grid += 1
         return out
 
-    def push_many(self, frames: list[tuple[RawFrame, float]]) -> list[tuple]:
+    def push_many(self, frames: list[tuple[RawFrame, float]], limit: int | None = None
+                  ) -> tuple[list[tuple], int]:
         """:meth:`push` for each ``(frame, received_time)``, the grid frames of all of them in one
-        list, as plain tuples in :class:`_GridFrame`'s layout (a fast replay hands over thousands)."""
+        list, as plain tuples in :class:`_GridFrame`'s layout (a fast replay hands over thousands),
+        and how many of ``frames`` were taken: all, or, once gaps have made ``limit`` grid frames,
+        those up to there (push the rest next)."""
+        limit = MAX_INSERTED_FRAMES * len(frames) + 1 if limit is None else limit
         if self.source_fps != self.fps or not frames:
-            return [g for frame, received in frames for g in self.push(frame, received)]
-        out: list[tuple] = []
+            out: list[tuple] = []
+            for taken, (frame, received) in enumerate(frames, start=1):
+                out += self.push(frame, received)
+                if len(out) >= limit:
+                    return out, taken
+            return out, len(frames)
+        out = []
+        start = 0
         if self.last is None:
             out += self.push(*frames[0])
-            frames = frames[1:]
+            start = 1
         # The same-rate loop of push/_source_index/_push_same_rate, with its state in locals.
-        append, nan, limit = out.append, _NAN, MAX_INSERTED_FRAMES
+        append, nan, most = out.append, _NAN, MAX_INSERTED_FRAMES
         first, fps, source_fps = self.first_time, self.fps, self.source_fps
         last, last_index, g, dropped = self.last, self.last_index, self.next_grid, 0
-        for frame, received in frames:
+        taken = len(frames)
+        for i in range(start, len(frames)):
+            frame, received = frames[i]
             by_seq = frame.seq - last.seq
             by_time = round((frame.capture_time - last.capture_time) * source_fps)
             step = by_seq if by_seq > by_time else by_time
-            step = 1 if step < 1 else limit if step > limit else step
+            step = 1 if step < 1 else most if step > most else step
             index = last_index + step
             dropped += step - 1
+            last, last_index = frame, index
             if g == index:
                 append((first + g / fps, frame.left, frame.right, received))
                 g += 1
@@ -115,10 +158,12 @@ class GridResampler:
                     append((first + k / fps, nan, nan, received))
                 append((first + index / fps, frame.left, frame.right, received))
                 g = index + 1
-            last, last_index = frame, index
+                if len(out) >= limit:
+                    taken = i + 1
+                    break
         self.last, self.last_index, self.next_grid = last, last_index, g
         self.dropped += dropped
-        return out
+        return out, taken
 
     def _push_same_rate(self, frame: RawFrame, index: int, received_time: float
                         ) -> list[_GridFrame]:
@@ -153,32 +198,42 @@ class Pipeline:
         return self.feed_many([(frame, received_time)])
 
     def feed_many(self, frames: list[tuple[RawFrame, float]]) -> list[CleanFrame]:
-        """Add several source frames at once (fast replay): one network call for all of them."""
-        return self._records(*self.feed_block(frames))
+        """Add several source frames at once (fast replay): one network call per block."""
+        out: list[CleanFrame] = []
+        while frames:
+            first, cleaned, grid, taken = self.feed_block(frames)
+            out += self._records(first, cleaned, grid)
+            frames = frames[taken:]
+        return out
 
     def flush(self) -> list[CleanFrame]:
         """End of stream: every frame still inside the cleaner's lookahead."""
         return self._records(*self.flush_block())
 
     def feed_block(self, frames: list[tuple[RawFrame, float]]
-                   ) -> tuple[int, list[list[float]], list[tuple]]:
+                   ) -> tuple[int, list[list[float]], list[tuple], int]:
         """What the daemon publishes from, without an object per frame: ``(first, cleaned,
-        grid)``, the frames first, first + 1, ... that became final, their cleaned ``[left,
-        right]`` and their grid frames ``(capture_time, raw left, raw right, received_time)``."""
-        grid = self.grid.push(*frames[0]) if len(frames) == 1 else self.grid.push_many(frames)
+        grid, taken)``, the frames first, first + 1, ... that became final, their cleaned
+        ``[left, right]``, their grid frames ``(capture_time, raw left, raw right,
+        received_time)``, and how many of ``frames`` went in (all but after gaps that made
+        :data:`MAX_BLOCK` grid frames: feed the rest next)."""
+        if len(frames) == 1:
+            grid, taken = self.grid.push(*frames[0]), 1
+        else:
+            grid, taken = self.grid.push_many(frames, MAX_BLOCK)
         if not grid:
-            return self.emitted, [], []
+            return self.emitted, [], [], taken
         self.pending.extend(grid)
         if len(grid) == 1:  # live: one frame, no arrays
             done = self.cleaner.push(grid[0][1], grid[0][2])
             if not done:
-                return self.emitted, [], []
+                return self.emitted, [], [], taken
             first, cleaned = done[0][0], [value.tolist() for _, value in done]
         else:
             values = np.array([(g[1], g[2]) for g in grid], dtype=np.float64)
             first, block = self.cleaner.push_block(values)
             cleaned = block.tolist()
-        return first, cleaned, self._take_pending(first, len(cleaned))
+        return first, cleaned, self._take_pending(first, len(cleaned)), taken
 
     def flush_block(self) -> tuple[int, list[list[float]], list[tuple]]:
         """End of stream, as :meth:`feed_block`: every frame still inside the lookahead."""

@@ -2,19 +2,55 @@
 
 from __future__ import annotations
 
+import os
+import re
 from pathlib import Path
 
 import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
+KEY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+# The certificate format zmq.auth writes and reads (ZPL), without its world-readable open().
+KEY_FILE = """#   ZeroMQ CURVE {kind} Certificate (mocapfilter keys){warning}
 
-def create_keys(folder: str | Path, name: str) -> tuple[Path, Path]:
-    """A key pair ``NAME.key`` (public) and ``NAME.key_secret`` in ``folder``."""
+metadata
+curve
+    public-key = "{public}"
+{secret}"""
+
+
+def create_keys(folder: str | Path, name: str, force: bool = False) -> tuple[Path, Path]:
+    """A key pair ``NAME.key`` (public) and ``NAME.key_secret`` (mode 0600 from its creation on:
+    never readable by others, not even for a moment) in ``folder``. ``name`` is a plain name, so
+    both files stay in ``folder``; existing files are an error unless ``force``."""
+    if not KEY_NAME.fullmatch(name) or ".." in name:
+        raise ValueError(f"key name {name!r}: use a plain name (letters, digits, '.', '_', '-'); "
+                         f"the files go in {folder}")
     folder = Path(folder)
+    public, secret = folder / f"{name}.key", folder / f"{name}.key_secret"
+    if not force:
+        for path in (public, secret):
+            if path.exists() or path.is_symlink():
+                raise FileExistsError(f"{path} exists: keep it, or pass --force to replace the "
+                                      "pair")
     folder.mkdir(parents=True, exist_ok=True)
-    public, secret = zmq.auth.create_certificates(str(folder), name)
-    return Path(public), Path(secret)
+    public_key, secret_key = (k.decode("ascii") for k in zmq.curve_keypair())
+    _write(public, 0o644, KEY_FILE.format(kind="Public", warning="", public=public_key, secret=""))
+    _write(secret, 0o600, KEY_FILE.format(
+        kind="**Secret**", warning="\n#   DO NOT PROVIDE THIS FILE TO OTHER USERS.",
+        public=public_key, secret=f'    secret-key = "{secret_key}"\n'))
+    return public, secret
+
+
+def _write(path: Path, mode: int, text: str) -> None:
+    """Write ``path`` anew with ``mode`` from its creation on (a link there is replaced, never
+    followed)."""
+    path.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, mode)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.chmod(path, mode)  # what the umask took from the public file's mode
 
 
 def start_authenticator(context: zmq.Context, authorized_keys: str | Path) -> ThreadAuthenticator:
@@ -41,7 +77,10 @@ def make_server(socket: zmq.Socket, secret_key_file: str | Path) -> None:
     path = Path(secret_key_file)
     if not path.is_file():
         raise FileNotFoundError(f"[network].server_secret_key: no file {path}")
-    socket.curve_publickey, socket.curve_secretkey = _key_pair(path)
+    try:
+        socket.curve_publickey, socket.curve_secretkey = _key_pair(path)
+    except (OSError, ValueError) as exc:  # a public key file, a file that is no key at all
+        raise ValueError(f"[network].server_secret_key: {exc}") from None
     socket.curve_server = True
 
 

@@ -28,9 +28,10 @@ from typing import TYPE_CHECKING, Any, Protocol
 import zmq
 
 from mocapfilter.daemon import protocol
+from mocapfilter.daemon.config import ConfigError, is_loopback
 from mocapfilter.daemon.control import MAX_REQUEST_BYTES, RequestError, handle, split_request
 from mocapfilter.daemon.outlet import Outlet, StartGate
-from mocapfilter.daemon.pipeline import Pipeline
+from mocapfilter.daemon.pipeline import Pipeline, screen
 from mocapfilter.daemon.protocol import RawFrame, SourceEvent
 from mocapfilter.daemon.recordings import RecordingsFolder
 from mocapfilter.daemon.security import make_server, start_authenticator
@@ -80,6 +81,7 @@ class Stats:
     frames_in: int = 0
     frames_out: int = 0
     dropped_before: int = 0  # dropped source frames of pipelines already finished
+    implausible: int = 0  # raw angles outside the plausible range, made missing samples
     arrivals: deque = field(default_factory=lambda: deque(maxlen=256))
     departures: deque = field(default_factory=lambda: deque(maxlen=256))
     latencies: deque = field(default_factory=lambda: deque(maxlen=256))
@@ -88,6 +90,10 @@ class Stats:
     def rate(times: deque, now: float, window: float = 1.0) -> float:
         recent = [t for t in times if now - t <= window]
         return len(recent) / window
+
+
+class BindError(OSError):
+    """An endpoint the daemon cannot bind (a port in use); the message names the config key."""
 
 
 _END = object()
@@ -109,6 +115,7 @@ class Daemon:
         self.frames: queue.Queue = queue.Queue(maxsize=config["daemon"]["queue_frames"])
         self.stats = Stats()
         self.state = "starting"
+        self.failure: str | None = None  # why the source failed, if it did
         self.source_name = ""
         self.recorder: CaptureWriter | None = None  # raw angles (JSONL), written in this thread
         self.session_recorder: SessionRecorder | None = None  # colour + depth: the source's tap
@@ -123,7 +130,11 @@ class Daemon:
         self.control = self.context.socket(zmq.ROUTER)
         self.recordings = RecordingsFolder(config["daemon"]["recordings_dir"])
         self.outlet = Outlet(self.pub, self.net["stall_s"])
-        self._configure_sockets()
+        try:
+            self._configure_sockets()
+        except BaseException:
+            self._close_sockets()
+            raise
         daemon_cfg = config["daemon"]
         self.gate = StartGate(self.pub, daemon_cfg["wait_for_subscribers"], daemon_cfg["paused"])
         self.ready = threading.Event()
@@ -139,13 +150,35 @@ class Daemon:
         self.control.setsockopt(zmq.MAXMSGSIZE, 2 * MAX_REQUEST_BYTES)
         self.control.setsockopt(zmq.RCVHWM, _CONTROL_RCVHWM)
         if self.net["curve"]:
-            self.auth = start_authenticator(self.context, self.net["authorized_keys"])
-            for sock in (self.pub, self.control):
-                make_server(sock, self.net["server_secret_key"])
-        self.pub.bind(self.net["pub"])
-        self.control.bind(self.net["control"])
+            try:
+                self.auth = start_authenticator(self.context, self.net["authorized_keys"])
+                for sock in (self.pub, self.control):
+                    make_server(sock, self.net["server_secret_key"])
+            except (OSError, ValueError) as exc:  # a missing file, a public key for the secret
+                raise ConfigError(str(exc)) from None
+        for sock, key in ((self.pub, "pub"), (self.control, "control")):
+            try:
+                sock.bind(self.net[key])
+            except zmq.ZMQError as exc:
+                raise BindError(f"cannot bind [network].{key} {self.net[key]!r}: {exc.strerror}"
+                                + (" (another daemon running? choose another port with "
+                                   f"[network].{key} or --{key})" if exc.errno == zmq.EADDRINUSE
+                                   else "")) from None
+            if not self.net["curve"] and not is_loopback(self.net[key]):
+                log.warning("[network].%s %s is reachable beyond this machine without CurveZMQ: "
+                            "anyone who can reach it can %s; set [network].curve = true", key,
+                            self.net[key], "read the stream" if key == "pub" else
+                            "control the daemon and record")
         self.pub_endpoint = self.pub.getsockopt_string(zmq.LAST_ENDPOINT)
         self.control_endpoint = self.control.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    def _close_sockets(self) -> None:
+        self.pub.close(linger=0)
+        self.control.close(linger=0)
+        if self.auth is not None:
+            self.auth.stop()
+        if self._own_context:
+            self.context.term()
 
     def _send(self, topic: str, payload: dict[str, Any]) -> None:
         k = self.topic_seq[topic]
@@ -187,7 +220,8 @@ class Daemon:
                         break
             finally:  # frames read before a failure are still cleaned and published
                 self._hand_over(pending)
-            self.frames.put(("ended", None))
+            # stopped: the daemon was asked to stop before the source came to its end
+            self.frames.put(("stopped" if self.source_stop.is_set() else "ended", None))
         except Exception as exc:  # a failing source is an event, not a traceback
             log.debug("source failed", exc_info=True)
             self.frames.put(("failed", f"{type(exc).__name__}: {exc}"))
@@ -282,9 +316,11 @@ class Daemon:
             elif item == "event":
                 self.state = SOURCE_STATES.get(extra.name, self.state)
                 self.event(extra.name, extra.detail or self.source_name)
-            elif item in ("ended", "failed"):
+            elif item in ("ended", "failed", "stopped"):
                 self._finish_pipeline()
                 self.state = item
+                if item == "failed":
+                    self.failure = extra
                 self.event(f"source.{item}", extra or self.source_name)
             elif item is _END:
                 return False
@@ -292,9 +328,11 @@ class Daemon:
         return True
 
     def _on_frames(self, batch: list[tuple[RawFrame, float]]) -> None:
-        """Publish each frame raw as it is, then clean them all in one pass."""
+        """Publish each frame raw (implausible angles made missing), then clean them in blocks."""
         if not batch:
             return
+        batch, implausible = screen(batch)
+        self.stats.implausible += implausible
         if self.state in ("opening", "waiting"):
             self.state = "running"
             self.event("source.connected", self.source_name)
@@ -315,8 +353,10 @@ class Daemon:
         stats.arrivals.extend(itertools.repeat(time.monotonic(), len(batch)))
         stats.frames_in += len(batch)
         self.last = (batch[-1][0].seq, batch[-1][0].capture_time)
-        if self.pipeline is not None:
-            self._publish(*self.pipeline.feed_block(batch))
+        while self.pipeline is not None and batch:
+            first, cleaned, grid, taken = self.pipeline.feed_block(batch)
+            self._publish(first, cleaned, grid)
+            batch = batch[taken:]
 
     def _publish(self, first: int, cleaned: list[list[float]], grid: list[tuple]) -> None:
         """Publish cleaned frames first, first + 1, ... (see :meth:`Pipeline.feed_block`)."""
@@ -351,6 +391,7 @@ class Daemon:
         seq, t = self.last
         return {
             "seq": seq, "capture_time": t, "publish_time": time.time(), "session": self.session,
+            "heartbeat_s": self.net["heartbeat_s"],
             "source": {"name": self.source_name, "state": self.state},
             "input_fps": Stats.rate(self.stats.arrivals, now),
             "output_fps": Stats.rate(self.stats.departures, now),
@@ -360,6 +401,7 @@ class Daemon:
             "dropped_frames": self.stats.dropped_before + (self.pipeline.dropped
                                                            if self.pipeline else 0),
             "send_dropped": self.outlet.dropped,
+            "implausible_samples": self.stats.implausible,
             "published": dict(self.topic_seq),
             "recording": self._recording(),
         }

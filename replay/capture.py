@@ -14,7 +14,15 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from mocapfilter.replay.frames import SCHEMA_VERSION, TOPIC_RAW, RawFrame, raw_payload
+from mocapfilter.replay.frames import (
+    FPS_RANGE,
+    MAX_GAP_S,
+    MAX_SEQ,
+    SCHEMA_VERSION,
+    TOPIC_RAW,
+    RawFrame,
+    raw_payload,
+)
 from mocapfilter.skeleton.errors import MocapFormatError
 
 
@@ -78,8 +86,8 @@ def parse_capture_line(text: str, path: Path, line: int) -> RawFrame | None:
         seq, t = payload["seq"], payload["capture_time"]
     except KeyError as exc:
         raise MocapFormatError(path, line, f"missing field {exc.args[0]!r}") from None
-    if isinstance(seq, bool) or not isinstance(seq, int):
-        raise MocapFormatError(path, line, "seq must be an integer")
+    if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq < MAX_SEQ:
+        raise MocapFormatError(path, line, f"seq must be an integer in 0..{MAX_SEQ - 1}")
     if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
         raise MocapFormatError(path, line, "capture_time must be a finite number")
     left, lc = _angle(payload.get("left"), path, line, "left")
@@ -88,11 +96,44 @@ def parse_capture_line(text: str, path: Path, line: int) -> RawFrame | None:
 
 
 def read_capture(path: str | Path) -> Iterator[RawFrame]:
-    """Frames of a capture, lazily; a bad line raises MocapFormatError after the good ones."""
+    """Frames of a capture, lazily; a bad line raises MocapFormatError after the good ones.
+
+    Frame numbers and capture times must increase from frame to frame, by at most
+    :data:`MAX_GAP_S` of time (a longer jump, or one back, is a broken clock: replaying it would
+    hang or invent hours of missing frames)."""
     path = Path(path)
-    with open(path, encoding="utf-8") as handle:
-        for number, text in enumerate(handle, start=1):
-            if text.strip():
-                frame = parse_capture_line(text, path, number)
-                if frame is not None:
-                    yield frame
+    last: tuple[int, RawFrame] | None = None  # (line, frame) of the frame before
+    with open(path, "rb") as handle:
+        for number, raw in enumerate(handle, start=1):
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise MocapFormatError(path, number, f"not UTF-8 text: {exc.reason}") from None
+            if not text.strip():
+                continue
+            frame = parse_capture_line(text, path, number)
+            if frame is None:
+                continue
+            if last is not None:
+                _check_step(path, number, last, frame)
+            last = (number, frame)
+            yield frame
+
+
+def _check_step(path: Path, line: int, last: tuple[int, RawFrame], frame: RawFrame) -> None:
+    before_line, before = last
+    if frame.seq <= before.seq:
+        raise MocapFormatError(path, line, f"seq {frame.seq} does not increase (line {before_line}: "
+                                           f"seq {before.seq})")
+    step = frame.capture_time - before.capture_time
+    if not step > 0:
+        raise MocapFormatError(path, line, f"capture_time {frame.capture_time!r} does not increase "
+                                           f"(line {before_line}: {before.capture_time!r})")
+    if step > MAX_GAP_S:
+        raise MocapFormatError(path, line, f"capture_time jumps by {step:g} s from line "
+                                           f"{before_line}: more than {MAX_GAP_S:g} s is a clock "
+                                           "error, not dropped frames")
+    if frame.seq - before.seq > step * FPS_RANGE[1] + 1:
+        raise MocapFormatError(path, line, f"seq jumps by {frame.seq - before.seq} in {step:g} s "
+                                           f"from line {before_line}: more frames than "
+                                           f"{FPS_RANGE[1]:g} fps allow")

@@ -8,10 +8,31 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
+
+from mocapfilter.skeleton.errors import MocapFormatError
 
 SCHEMA_VERSION = 1  # the payload schema of every message and capture line
 TOPIC_RAW = "angles.raw"  # one per frame as soon as it arrives (NaN -> null)
+# What a recording's rates and clocks may say (the bounds of the file readers in skeleton/ too):
+FPS_RANGE = (1.0, 1000.0)  # frames per second; beyond them a header or flag is broken
+MAX_GAP_S = 600.0  # s: a longer jump between two frames is a clock error, not dropped frames
+MAX_SEQ = 2**53  # frame numbers below this: exact as a float64, an int64 and in any JSON reader
+
+
+def check_fps(fps: float, path: str | Path | None, line: int | None, what: str) -> float:
+    """``fps`` as a float if it is finite and within FPS_RANGE, else a MocapFormatError naming
+    ``what`` (a header field, a flag) that gave it."""
+    try:
+        value = float(fps)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not FPS_RANGE[0] <= value <= FPS_RANGE[1]:  # NaN fails too
+        lo, hi = FPS_RANGE
+        raise MocapFormatError(path, line, f"{what} gives {value:g} frames per second: expected a "
+                               f"finite rate within {lo:g}-{hi:g} fps")
+    return value
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ capture time of a frame is its colour timestamp.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mocapfilter.replay.frames import MAX_GAP_S, check_fps
 from mocapfilter.replay.session import SessionInfo, SessionWriter
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.lift import Intrinsics
@@ -50,9 +52,22 @@ def _rows(path: Path, fields: int) -> Iterator[tuple[int, list[str]]]:
 
 def _time(path: Path, line: int, text: str) -> float:
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise MocapFormatError(path, line, f"timestamp {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise MocapFormatError(path, line, f"timestamp {text!r} is not a finite number")
+    return value
+
+
+def _in_order(pairs: list[Pair]) -> list[Pair]:
+    """``pairs`` if their times increase, by at most MAX_GAP_S; else an error naming the line."""
+    for before, pair in zip(pairs, pairs[1:], strict=False):
+        if not 0 < pair.time - before.time <= MAX_GAP_S:
+            raise MocapFormatError(pair.source, pair.line, f"timestamp {pair.time!r} does not "
+                                   f"follow {before.time!r} (line {before.line}): times must "
+                                   f"increase, by at most {MAX_GAP_S:g} s")
+    return pairs
 
 
 def associations(folder: str | Path) -> list[Pair]:
@@ -60,8 +75,8 @@ def associations(folder: str | Path) -> list[Pair]:
     folder = Path(folder)
     assoc = folder / "associations.txt"
     if assoc.is_file():
-        return [Pair(_time(assoc, n, p[0]), folder / p[1], folder / p[3], assoc, n)
-                for n, p in _rows(assoc, 4)]
+        return _in_order([Pair(_time(assoc, n, p[0]), folder / p[1], folder / p[3], assoc, n)
+                          for n, p in _rows(assoc, 4)])
     rgb_list, depth_list = folder / "rgb.txt", folder / "depth.txt"
     if not (rgb_list.is_file() and depth_list.is_file()):
         raise FileNotFoundError(f"{folder}: no associations.txt, and no rgb.txt + depth.txt to pair")
@@ -75,13 +90,14 @@ def associations(folder: str | Path) -> list[Pair]:
         i = int(np.argmin(np.abs(depth_times - t)))
         if abs(depth_times[i] - t) <= MAX_PAIR_GAP_S:
             pairs.append(Pair(t, folder / p[1], folder / depth_rows[i][1], rgb_list, n))
-    return pairs
+    return _in_order(pairs)
 
 
 def _fps(pairs: list[Pair]) -> float:
     if len(pairs) < 2:
         return 30.0
-    return round(float(1.0 / np.median(np.diff([p.time for p in pairs]))), 3)
+    return check_fps(round(float(1.0 / np.median(np.diff([p.time for p in pairs]))), 3),
+                     pairs[0].source, None, "the median step of its timestamps")
 
 
 def _as_stored(data: bytes, rgb: np.ndarray) -> tuple[str, bytes]:
@@ -101,6 +117,11 @@ def import_rgbd(folder: str | Path, output: str | Path, intrinsics: Intrinsics,
     A bad pair (missing or unreadable file, wrong type or size) raises MocapFormatError naming the
     list file and line; the frames before it are already in the session, which stays readable.
     """
+    if not 0 < depth_units_per_m < math.inf:
+        raise ValueError(f"--depth-units-per-m {depth_units_per_m!r}: expected a positive number "
+                         "(TUM and Bonn: 5000)")
+    if fps is not None:
+        check_fps(fps, folder, None, "--fps")
     pairs = associations(folder)
     if not pairs:
         raise MocapFormatError(folder, None, "no colour/depth pairs to import")

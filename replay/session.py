@@ -23,6 +23,8 @@ Layout of a session (all times are the source's capture clock, nanoseconds):
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +42,7 @@ from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from mocapfilter.replay.frames import RawFrame
+from mocapfilter.replay.frames import MAX_GAP_S, RawFrame, check_fps
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.lift import Intrinsics
 
@@ -60,6 +62,15 @@ ANGLES_SCHEMA = {
     | {"seq": {"type": "integer"}},
 }
 NAN = float("nan")
+MAX_SIDE = 8192  # pixels: a larger image in the metadata is damage, not a camera
+MAX_RECORD_BYTES = 256 << 20  # one MCAP record (a frame's chunk) at most: beyond is damage
+META_CRC = "crc32"  # metadata key: CRC-32 of the other keys (MCAP checks chunks, not metadata)
+
+
+def _meta_crc(meta: dict[str, str]) -> str:
+    """The CRC-32 of a session's metadata (its other keys, sorted, as ``key=value`` lines)."""
+    text = "\n".join(f"{k}={v}" for k, v in sorted(meta.items()) if k != META_CRC)
+    return f"{zlib.crc32(text.encode()):08x}"
 
 
 @dataclass(frozen=True)
@@ -133,10 +144,10 @@ class SessionWriter:
         self._file: BinaryIO | None = file
         self._mcap = Writer(self._file, chunk_size=1 << 30, compression=CompressionType.LZ4)
         self._mcap.start(profile="", library="mocapfilter")
-        self._mcap.add_metadata(METADATA, {
-            "format": FORMAT_VERSION, "fps": repr(float(info.fps)),
-            "depth_scale_m": repr(float(info.depth_scale_m)), "width": str(info.width),
-            "height": str(info.height), "source": info.source})
+        meta = {"format": FORMAT_VERSION, "fps": repr(float(info.fps)),
+                "depth_scale_m": repr(float(info.depth_scale_m)), "width": str(info.width),
+                "height": str(info.height), "source": info.source}
+        self._mcap.add_metadata(METADATA, meta | {META_CRC: _meta_crc(meta)})
         ids = {name: self._mcap.register_schema(cls.DESCRIPTOR.full_name, "protobuf",
                                                 _descriptor_set(cls))
                for name, cls in (("calib", CameraCalibration), ("color", CompressedImage),
@@ -236,12 +247,28 @@ def _angles(record: dict) -> RawFrame:
                     f("right_confidence") if record.get("right") is not None else 0.0)
 
 
+class _Remaining:
+    """A file whose ``read(n)`` never asks for more than the file still holds: a damaged length
+    field (2**63 bytes) must not become an allocation of that size."""
+
+    def __init__(self, file: BinaryIO) -> None:
+        self._file = file
+        self._left = file.seek(0, 2) - file.seek(0)
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._file.read(self._left if n < 0 or n > self._left else n)
+        self._left -= len(data)
+        return data
+
+
 class SessionReader:
     """Read a session: :attr:`info` at open, then :meth:`frames` streams the frames in order.
 
     Streaming, not the index: a session cut off by a kill has no index, and replays up to its last
     whole frame. Then, and for any damage, :meth:`frames` raises :class:`MocapFormatError` naming the
-    file and the last good frame (``partial`` = the number of frames read).
+    file and the last good frame (``partial`` = the number of frames read). Damage is found, not
+    replayed: every chunk's CRC (each frame is one) and the data section's are checked, and so are
+    the metadata's own CRC, its values, and the frames' order and clock.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -259,7 +286,9 @@ class SessionReader:
         self._file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
         self._topics = {}
         try:
-            for rec in StreamReader(self._file, skip_magic=False).records:
+            reader = StreamReader(_Remaining(self._file), skip_magic=False, validate_crcs=True,
+                                  record_size_limit=MAX_RECORD_BYTES)
+            for rec in reader.records:
                 if isinstance(rec, Channel):
                     self._topics[rec.id] = rec.topic
                 yield rec  # a consumer's exceptions do not come back in here
@@ -269,7 +298,8 @@ class SessionReader:
         except EndOfFile:
             raise MocapFormatError(self.path, None, "cut off mid-frame (the recording was killed "
                                                     "or crashed?)") from None
-        except (McapError, ValueError, EOFError) as exc:
+        except (McapError, ValueError, EOFError, struct.error, RuntimeError) as exc:
+            # struct: a record cut short; RuntimeError: LZ4 on a damaged chunk
             raise MocapFormatError(self.path, None, f"damaged ({type(exc).__name__}: {exc})") from None
         finally:
             self.close()
@@ -295,10 +325,24 @@ class SessionReader:
         try:
             if meta.get("format") != FORMAT_VERSION:
                 raise ValueError(f"format {meta.get('format')!r}, this version reads {FORMAT_VERSION}")
+            if META_CRC in meta and meta[META_CRC] != _meta_crc(meta):  # older sessions have none
+                raise ValueError("its CRC does not match (damaged)")
             k = list(calib.K)
-            return SessionInfo(width=int(meta["width"]), height=int(meta["height"]),
+            info = SessionInfo(width=int(meta["width"]), height=int(meta["height"]),
                                fps=float(meta["fps"]), depth_scale_m=float(meta["depth_scale_m"]),
-                               intrinsics=Intrinsics(k[0], k[4], k[2], k[5]), source=meta.get("source", ""))
+                               intrinsics=Intrinsics(k[0], k[4], k[2], k[5]),
+                               source=meta.get("source", ""))
+            check_fps(info.fps, self.path, None, "its metadata's fps")
+            if not (0 < info.width <= MAX_SIDE and 0 < info.height <= MAX_SIDE):
+                raise ValueError(f"image size {info.width}x{info.height} (1-{MAX_SIDE} pixels)")
+            if not 0 < info.depth_scale_m < math.inf:
+                raise ValueError(f"depth_scale_m {info.depth_scale_m!r} must be positive")
+            if not all(math.isfinite(v) for v in k) or len(k) != 9:
+                raise ValueError("the calibration's K is not 9 finite numbers")
+            return info
+        except MocapFormatError as exc:
+            raise MocapFormatError(self.path, None, f"session metadata unusable: {exc.reason}"
+                                   ) from None
         except (KeyError, ValueError, IndexError) as exc:
             raise MocapFormatError(self.path, None, f"session metadata unusable: {exc}") from None
 
@@ -306,6 +350,7 @@ class SessionReader:
         """Every whole frame, in order; raises MocapFormatError after the last good one if damaged."""
         records = self._records()
         count, last_seq = 0, None
+        last: tuple[int, float] | None = None  # (seq, capture time) of the frame before
         angles: dict[int, RawFrame] = {}
         color: tuple[int, bytes] | None = None
         try:
@@ -328,15 +373,31 @@ class SessionReader:
                 elif topic == TOPIC_COLOR:
                     color = (rec.sequence, CompressedImage.FromString(rec.data).data)
                 elif topic == TOPIC_DEPTH:
-                    seq = rec.sequence
+                    seq, time = rec.sequence, rec.log_time / 1e9
                     if color is None or color[0] != seq:
                         raise MocapFormatError(self.path, None, f"frame {seq}: depth without its colour")
-                    yield SessionFrame(seq, rec.log_time / 1e9, _decode_color(self.path, seq, color[1]),
-                                       _decode_depth(self.path, seq, RawImage.FromString(rec.data)),
+                    if last is not None:
+                        self._check_step(last, seq, time)
+                    yield SessionFrame(seq, time, _decode_color(self.path, seq, color[1]),
+                                       self._depth(seq, RawImage.FromString(rec.data)),
                                        angles.pop(seq, None))
-                    color, last_seq, count = None, seq, count + 1
+                    color, last_seq, last, count = None, seq, (seq, time), count + 1
         finally:
             records.close()
+
+    def _check_step(self, last: tuple[int, float], seq: int, time: float) -> None:
+        """Frames come in order, on a clock that moves forward by at most MAX_GAP_S."""
+        if seq <= last[0] or not 0 < time - last[1] <= MAX_GAP_S:
+            raise MocapFormatError(self.path, None, f"frame {seq} at {time:.6f} s does not follow "
+                                   f"frame {last[0]} at {last[1]:.6f} s (frames and their clock "
+                                   f"must increase, by at most {MAX_GAP_S:g} s)")
+
+    def _depth(self, seq: int, raw: RawImage) -> np.ndarray:
+        if (raw.width, raw.height) != (self.info.width, self.info.height):
+            raise MocapFormatError(self.path, None, f"frame {seq}: depth is {raw.width}x"
+                                   f"{raw.height}, the session's images {self.info.width}x"
+                                   f"{self.info.height}")
+        return _decode_depth(self.path, seq, raw)
 
     def close(self) -> None:
         if self._file is not None:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mocapfilter.replay.capture import read_capture
-from mocapfilter.replay.frames import RawFrame
+from mocapfilter.replay.frames import RawFrame, check_fps
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.sources import native_stream
 
@@ -39,7 +39,8 @@ def _capture_fps(path: Path) -> float:
     if len(times) < 2:
         return 30.0
     step = np.diff(times) / np.maximum(np.diff(seqs), 1)
-    return round(float(1.0 / np.median(step)), 3)
+    return check_fps(round(float(1.0 / np.median(step)), 3), path, None,
+                     f"the capture times of its first {len(frames)} frames")
 
 
 class ReplaySource:
@@ -52,8 +53,11 @@ class ReplaySource:
         if not self.path.is_file():
             raise FileNotFoundError(f"no recording {self.path}")
         self.name = f"replay:{self.path.name}"
-        self.source_fps = (_capture_fps(self.path) if _is_capture(self.path)
-                           else native_stream(self.path, asf=asf, fps=fps).fps)
+        if fps is not None:
+            check_fps(fps, self.path, None, "--fps (or [source].source_fps)")
+        self.source_fps = check_fps(_capture_fps(self.path) if _is_capture(self.path)
+                                    else native_stream(self.path, asf=asf, fps=fps).fps,
+                                    self.path, None, "its frame rate")
 
     def _once(self) -> Iterator[RawFrame]:
         if _is_capture(self.path):

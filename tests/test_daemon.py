@@ -307,17 +307,18 @@ def test_pipeline_blocks_are_the_clean_frames_fields(model):
     a, b = Pipeline(model), Pipeline(model)
     rows, objects = [], []
 
-    def add(block):
-        first, cleaned, grid = block
+    def add(block, fed=None):
+        first, cleaned, grid = block[:3]
+        assert fed is None or block[3] == fed  # no long gaps here: every frame went in
         rows.extend((first + i, g[0], c[0], c[1], g[1], g[2], np.isnan(g[1]), np.isnan(g[2]), g[3])
                     for i, (c, g) in enumerate(zip(cleaned, grid, strict=True)))
 
     for start, size in ((0, 1), (1, 40), (41, 1), (42, 1), (43, 100), (143, 1)):
         chunk = [(f, 1.0) for f in frames[start:start + size]]
-        add(a.feed_block(chunk))
+        add(a.feed_block(chunk), len(chunk))
         objects += b.feed_many(chunk)
     for f in frames[144:]:
-        add(a.feed_block([(f, 2.0)]))
+        add(a.feed_block([(f, 2.0)]), 1)
         objects += b.feed(f, 2.0)
     add(a.flush_block())
     objects += b.flush()

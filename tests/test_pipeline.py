@@ -88,7 +88,9 @@ def test_push_many_is_push_frame_by_frame():
         want = [tuple(g) for f, r in frames for g in one.push(f, r)]
         got = []
         for start in range(0, len(frames), 37):
-            got += [tuple(g) for g in many.push_many(frames[start:start + 37])]
+            grid, taken = many.push_many(frames[start:start + 37])
+            assert taken == len(frames[start:start + 37])
+            got += [tuple(g) for g in grid]
         np.testing.assert_array_equal(np.array(got), np.array(want))
         assert (many.dropped, many.next_grid, many.last_index) == (
             one.dropped, one.next_grid, one.last_index)
