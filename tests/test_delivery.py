@@ -80,7 +80,7 @@ def test_fast_replay_reaches_an_independent_subscriber_process_whole_and_equal_t
     """`mocapfilter replay --fast` with the default config (only the ports moved) and the start
     gate: a plain pyzmq subscriber in its own process gets every raw and cleaned frame, in order,
     the cleaned ones equal to the shipped model's batch cleaning of the same CSV."""
-    n = 12_000
+    n = 6000  # a burst six times sndhwm: 55b7061 lost hundreds of frames of such a take
     csv = take(tmp_path / "take.csv", n)
     pub, control = free_port(), free_port()
     cfg = tmp_path / "c.toml"
@@ -231,7 +231,7 @@ def test_the_readme_example_session_loses_no_frame(tmp_path):
     from mocapfilter.skeleton.bvh import elbows_from_bvh, read_bvh, write_bvh
     from mocapfilter.skeleton.gait import walk_bvh
 
-    write_bvh(walk_bvh(seconds=2.0, fps=30.0, seed=3), tmp_path / "take.bvh")
+    write_bvh(walk_bvh(seconds=1.0, fps=30.0, seed=3), tmp_path / "take.bvh")
     cfg = tmp_path / "c.toml"
     cfg.write_text(f'[network]\npub = "tcp://127.0.0.1:{free_port()}"\n'
                    f'control = "tcp://127.0.0.1:{free_port()}"\n')

@@ -318,22 +318,19 @@ def test_an_implausible_sample_is_a_counted_gap_that_leaves_the_other_arm_alone(
 # ------------------------------------------------------------------ long gaps, flat memory
 
 
-def test_long_gaps_are_cleaned_in_bounded_blocks(tmp_path_factory):
-    model = random_models(tmp_path_factory.mktemp("m"))["default"]
-    step = MAX_GAP_S - 1.0  # each jump inserts about 18,000 missing frames, all legitimately
-    frames = [(RawFrame(k, k * step, 40.0, 50.0), 0.0) for k in range(5)]
-    pipe = Pipeline(model)
-    total, largest = 0, 0
-    batch = frames
-    while batch:
-        first, cleaned, grid, taken = pipe.feed_block(batch)
-        assert first == total and 1 <= taken <= len(batch)
-        largest = max(largest, len(grid))
-        total += len(cleaned)
-        batch = batch[taken:]
-    total += len(pipe.flush_block()[1])
-    assert total == 4 * round(step * 30) + 1
-    assert largest <= MAX_BLOCK + MAX_INSERTED_FRAMES
+def test_the_grid_stops_at_its_limit_after_long_gaps_and_goes_on_where_it_stopped():
+    from mocapfilter.daemon.pipeline import GridResampler
+
+    frames = [(RawFrame(k * 100, k * 100 / 30, float(k), 0.0), 0.0) for k in range(10)]
+    whole, _ = GridResampler().push_many(frames)
+    grid, got = GridResampler(), []
+    rest = frames
+    while rest:
+        out, taken = grid.push_many(rest, limit=250)
+        assert 1 <= taken <= len(rest) and len(out) <= 250 + 100
+        got += out
+        rest = rest[taken:]
+    assert got == whole and len(got) == 901
 
 
 def test_a_jump_of_a_trillion_frames_is_capped_not_allocated(tmp_path_factory):
@@ -346,14 +343,15 @@ def test_a_jump_of_a_trillion_frames_is_capped_not_allocated(tmp_path_factory):
 
 
 def test_the_daemon_keeps_serving_a_replay_of_long_gaps(tmp_path_factory):
-    """Through the daemon, a take of 10-minute gaps is published in full, block by block."""
+    """Through the daemon, a take of 10-minute gaps is published in full, in blocks of at most
+    MAX_BLOCK grid frames (this one makes more than one)."""
     model = random_models(tmp_path_factory.mktemp("m"))["default"]
     step = MAX_GAP_S - 1.0
     path = capture(tmp_path_factory.mktemp("c") / "gaps.jsonl",
-                   [line(k * round(step * 30), k * step) for k in range(3)])
+                   [line(k * round(step * 30), k * step) for k in range(5)])
     with Running(config_for(path, network={"heartbeat_s": 60.0}), model) as daemon:
         deadline = time.monotonic() + 60
         while daemon.state != "ended" and time.monotonic() < deadline:
             threading.Event().wait(0.05)
         assert daemon.state == "ended"
-        assert daemon.stats.frames_out == 2 * round(step * 30) + 1
+        assert daemon.stats.frames_out == 4 * round(step * 30) + 1 > MAX_BLOCK

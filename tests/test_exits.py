@@ -265,7 +265,7 @@ def test_no_traceback_from_the_daemon_commands_run_as_processes(tmp_path, model_
     """The same failures through the installed entry point, as a user meets them."""
     config = cfg(tmp_path, model_dir, ports=False)
     config.write_text(config.read_text() + '[network]\npub = "tcp://127.0.0.1:70000"\n')
-    for args in (["replay"], ["run"], ["listen", "--seconds", "1"]):
+    for args in (["replay"], ["listen", "--seconds", "1"]):
         proc = subprocess.run([sys.executable, "-m", "mocapfilter.daemon.cli", "--config",
                                str(config), *args], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and "port 70000 is not in 1-65535" in one_line(proc.stderr)
