@@ -3,6 +3,15 @@ and (optionally) a soak test of resident memory; prints a table.
 
     .venv/bin/python bench/bench_daemon.py [--frames 60000] [--cpu-seconds 20] [--soak-minutes 0]
 
+Against another checkout, alternately in one run, ratio first (issue 14: fast replay >= 1.5x
+55b7061's frames/s to a subscriber in another process; memory flat in the take's length), and
+the lossless check of issue 12 (every frame of a default-config `replay --fast`, in order, equal
+to the batch cleaning, at a plain pyzmq subscriber process):
+
+    git archive 55b7061 | tar -x -C /tmp/base
+    .venv/bin/python bench/bench_daemon.py --baseline /tmp/base --runs 5 --frames 40000 \
+        --lossless-runs 10 --cpu-seconds 0
+
 Goals (daemon issue): --fast replay through the daemon to a subscriber >= 20,000 frames/s;
 publish-to-receive latency p99 < 1 ms on loopback; CPU of the daemon replaying at 30 fps < 5 % of
 one core; over a 30-minute soak at 30 fps resident memory grows < 5 MB (run with --soak-minutes 30).
@@ -181,14 +190,156 @@ def soak(minutes: float, folder: Path) -> tuple[float, float]:
     return first, last
 
 
+# A plain pyzmq subscriber process (docs/protocol.md, nothing of mocapfilter): every message to a
+# file; on stdout the cleaned count and their rate from its first message to its last cleaned one.
+PLAIN_SUBSCRIBER = """
+import sys, time, zmq
+sub = zmq.Context().socket(zmq.SUB)
+sub.setsockopt(zmq.RCVHWM, 0)
+for topic in ("angles.", "event"):
+    sub.setsockopt_string(zmq.SUBSCRIBE, topic)
+sub.connect(sys.argv[1])
+print("ready", flush=True)
+clean, first, last = 0, None, None
+with open(sys.argv[2], "wb") as out:
+    while sub.poll(60_000):
+        topic, payload = sub.recv_multipart()
+        now = time.monotonic()
+        first = first or now
+        out.write(topic + b" " + payload + b"\\n")
+        if topic == b"angles.clean":
+            clean, last = clean + 1, now
+        elif topic == b"event" and b'"source.ended"' in payload:
+            break
+print(clean, (clean - 1) / (last - first) if clean > 1 else 0.0, flush=True)
+"""
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _tree(checkout: Path, folder: Path) -> Path:
+    """A PYTHONPATH folder whose ``mocapfilter`` package is ``checkout``'s (links to its four
+    package folders, the layout the editable install maps)."""
+    tree = folder / "tree" / checkout.name / "mocapfilter"
+    tree.mkdir(parents=True, exist_ok=True)
+    for name in ("daemon", "skeleton", "models", "replay"):
+        link = tree / name
+        if not link.exists():
+            link.symlink_to((checkout / name).resolve(), target_is_directory=True)
+    return tree.parent
+
+
+def replay_process(recording: Path, folder: Path, tree: Path | None, extra_config: str = "",
+                   gate: bool = True) -> dict[str, float]:
+    """`mocapfilter replay RECORDING --fast` as its own process (``tree``: another checkout's
+    code), a plain subscriber process connected first; its cleaned frames and their rate, the
+    daemon's peak RSS and exit status, and the file of what the subscriber got."""
+    pub, control = f"tcp://127.0.0.1:{_free_port()}", f"tcp://127.0.0.1:{_free_port()}"
+    config = folder / "replay.toml"
+    config.write_text(f'[network]\npub = "{pub}"\ncontrol = "{control}"\n{extra_config}')
+    got = folder / "got.txt"
+    env = os.environ | ({"PYTHONPATH": str(tree)} if tree is not None else {})
+    sub = subprocess.Popen([sys.executable, "-c", PLAIN_SUBSCRIBER, pub, str(got)],
+                           stdout=subprocess.PIPE, text=True)
+    assert sub.stdout.readline().strip() == "ready"
+    args = ["--wait-for-subscribers", "1"] if gate else []  # an older daemon has no start gate
+    daemon = subprocess.Popen([sys.executable, "-m", "mocapfilter.daemon.cli", "--config",
+                               str(config), "--log-level", "WARNING", "replay", str(recording),
+                               "--fast", *args], env=env, cwd=folder)
+    clean, rate = sub.stdout.readline().split()
+    sub.wait(60)
+    _, status, usage = os.wait4(daemon.pid, 0)
+    daemon.returncode = os.waitstatus_to_exitcode(status)
+    return {"clean": int(clean), "rate": float(rate), "rss_mb": usage.ru_maxrss / 1024,
+            "code": daemon.returncode, "got": got}
+
+
+def alternate(baseline: Path, n: int, runs: int, folder: Path) -> list[tuple[str, str, str]]:
+    """This tree and ``baseline`` in turn, ``runs`` times each, on the same take and config
+    (sndhwm 200,000, so the older daemon loses nothing either): the ratio of median rates."""
+    recording = long_take(folder / "alt.csv", n)
+    tree = _tree(baseline, folder)
+    same = "sndhwm = 200000\n"
+    rates: dict[str, list[float]] = {"here": [], "base": []}
+    rss: dict[str, list[float]] = {"here": [], "base": []}
+    for k in range(runs):
+        for name in (("here", "base") if k % 2 == 0 else ("base", "here")):
+            out = replay_process(recording, folder, None if name == "here" else tree, same,
+                                 gate=name == "here")
+            assert out["clean"] == n, f"{name} run {k}: {out['clean']} of {n} cleaned frames"
+            rates[name].append(out["rate"])
+            rss[name].append(out["rss_mb"])
+    here, base = (float(np.median(rates[x])) for x in ("here", "base"))
+    long = long_take(folder / "long4x.csv", 4 * n)
+    rss4 = replay_process(long, folder, None, same)["rss_mb"]
+    rss4_base = replay_process(long, folder, tree, same, gate=False)["rss_mb"]
+    load = os.getloadavg()[0]
+    return [
+        (f"replay --fast to a subscriber process: this tree / {baseline}",
+         f"{here / base:.2f}x ({here:,.0f} vs {base:,.0f} frames/s)",
+         f">= 1.5x (median of {runs} alternating runs, {n:,} frames, load {load:.1f})"),
+        ("  daemon peak RSS, this tree", f"{np.median(rss['here']):.0f} MB ({n:,} frames), "
+         f"{rss4:.0f} MB ({4 * n:,})", "flat in the take's length"),
+        (f"  daemon peak RSS, {baseline}", f"{np.median(rss['base']):.0f} MB ({n:,} "
+         f"frames), {rss4_base:.0f} MB ({4 * n:,})", ""),
+    ]
+
+
+def lossless(n: int, runs: int, folder: Path) -> tuple[str, str, str]:
+    """Issue 12's done-when: `replay --fast` with the default config (only the ports moved), a
+    plain subscriber process; every raw and cleaned frame in order, the cleaned ones equal to
+    ``CleaningModel.clean`` of the same 30-fps CSV, in how many of ``runs``."""
+    import json
+
+    from mocapfilter.skeleton.anglestream import read_angle_csv
+
+    recording = long_take(folder / "lossless.csv", n)
+    stream = read_angle_csv(recording)
+    want = load_model("default").clean(np.column_stack([stream.left, stream.right]))
+    whole = 0
+    for _ in range(runs):
+        out = replay_process(recording, folder, None)
+        raw, clean = [], []
+        for line in out["got"].read_bytes().splitlines():
+            topic, payload = line.split(b" ", 1)
+            if topic == b"angles.raw":
+                raw.append(json.loads(payload)["seq"])
+            elif topic == b"angles.clean":
+                clean.append(json.loads(payload))
+        got = np.array([[p["left"]["angle"], p["right"]["angle"]] for p in clean])
+        whole += (out["code"] == 0 and raw == list(range(n))
+                  and [p["seq"] for p in clean] == list(range(n)) and np.array_equal(got, want))
+    return ("replay --fast, default config: whole, in order, = CleaningModel.clean",
+            f"{whole} of {runs} runs ({n:,} frames)", f"{runs} of {runs}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60_000)
     parser.add_argument("--cpu-seconds", type=float, default=20.0)
     parser.add_argument("--soak-minutes", type=float, default=0.0)
+    parser.add_argument("--baseline", type=Path, help="another checkout's root (its daemon/, "
+                        "skeleton/, models/, replay/) to compare with, alternately")
+    parser.add_argument("--runs", type=int, default=5, help="alternating runs per side")
+    parser.add_argument("--lossless-runs", type=int, default=0)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
+        first: list[tuple[str, str, str]] = []
+        if args.baseline is not None:
+            first += alternate(args.baseline, args.frames, args.runs, folder)
+        if args.lossless_runs:
+            first.append(lossless(args.frames, args.lossless_runs, folder))
+        if first:
+            _table(first)
+        if args.baseline is not None or args.lossless_runs:
+            return 0
         here = throughput(args.frames, folder, "thread")
         apart = throughput(args.frames, folder, "process")
         if args.cpu_seconds <= 0:  # throughput only
@@ -208,11 +359,17 @@ def main() -> int:
             first, last = soak(args.soak_minutes, folder)
             rows.append((f"RSS growth, minute 1 -> {args.soak_minutes:g}",
                          f"{last - first:+.1f} MB ({first:.0f} -> {last:.0f} MB)", "< 5 MB"))
-    print(f"| {'measure':<37} | {'result':<30} | {'goal':<9} |")
-    print(f"|{'-' * 39}|{'-' * 32}|{'-' * 11}|")
-    for name, result, goal in rows:
-        print(f"| {name:<37} | {result:<30} | {goal:<9} |")
+    _table(rows)
     return 0
+
+
+def _table(rows: list[tuple[str, str, str]]) -> None:
+    widths = [max(len(r[i]) for r in [("measure", "result", "goal"), *rows]) for i in range(3)]
+    print("| " + " | ".join(h.ljust(w) for h, w in zip(("measure", "result", "goal"), widths,
+                                                         strict=True)) + " |")
+    print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    for row in rows:
+        print("| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |")
 
 
 if __name__ == "__main__":

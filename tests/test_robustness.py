@@ -7,6 +7,7 @@ daemon keeps serving and the stream keeps flowing."""
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import os
 import resource
@@ -178,6 +179,7 @@ def test_a_client_flooding_requests_it_never_reads_does_not_slow_the_stream(mode
 
 # ------------------------------------------------------------------ subscriptions
 
+PR_SET_PDEATHSIG = 1  # prctl(2): the signal a child gets when its parent dies
 DAEMON_CHILD = """
 import sys
 from mocapfilter.daemon.cli import main
@@ -200,6 +202,7 @@ def _daemon_process(tmp_path: Path, *args: str, limit_bytes: int | None = None
                    f'[daemon]\nrecordings_dir = "{tmp_path / "rec"}"\n')
 
     def limit() -> None:
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)  # dies with this process
         if limit_bytes is not None:  # a full disk for every file this process writes
             resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
 
