@@ -27,6 +27,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zmq
@@ -190,27 +191,30 @@ def soak(minutes: float, folder: Path) -> tuple[float, float]:
     return first, last
 
 
-# A plain pyzmq subscriber process (docs/protocol.md, nothing of mocapfilter): every message to a
-# file; on stdout the cleaned count and their rate from its first message to its last cleaned one.
+# A plain pyzmq subscriber process (docs/protocol.md, nothing of mocapfilter): with a file named,
+# both angle topics and every message kept for it; else the cleaned angles only, counted as fast
+# as it can. On stdout the cleaned count and their rate from its first message to its last one.
 PLAIN_SUBSCRIBER = """
 import sys, time, zmq
 sub = zmq.Context().socket(zmq.SUB)
 sub.setsockopt(zmq.RCVHWM, 0)
-for topic in ("angles.", "event"):
+for topic in ("angles." if len(sys.argv) > 2 else "angles.clean", "event"):
     sub.setsockopt_string(zmq.SUBSCRIBE, topic)
 sub.connect(sys.argv[1])
 print("ready", flush=True)
-clean, first, last = 0, None, None
-with open(sys.argv[2], "wb") as out:
-    while sub.poll(60_000):
-        topic, payload = sub.recv_multipart()
-        now = time.monotonic()
-        first = first or now
-        out.write(topic + b" " + payload + b"\\n")
-        if topic == b"angles.clean":
-            clean, last = clean + 1, now
-        elif topic == b"event" and b'"source.ended"' in payload:
-            break
+clean, first, last, kept = 0, None, None, []
+while sub.poll(60_000):
+    topic, payload = sub.recv_multipart()
+    now = time.monotonic()
+    first = first or now
+    if len(sys.argv) > 2:
+        kept.append(topic + b" " + payload)
+    if topic == b"angles.clean":
+        clean, last = clean + 1, now
+    elif topic == b"event" and b'"source.ended"' in payload:
+        break
+if kept:
+    open(sys.argv[2], "wb").write(b"\\n".join(kept))
 print(clean, (clean - 1) / (last - first) if clean > 1 else 0.0, flush=True)
 """
 
@@ -236,7 +240,7 @@ def _tree(checkout: Path, folder: Path) -> Path:
 
 
 def replay_process(recording: Path, folder: Path, tree: Path | None, extra_config: str = "",
-                   gate: bool = True) -> dict[str, float]:
+                   gate: bool = True, keep: bool = False) -> dict[str, Any]:
     """`mocapfilter replay RECORDING --fast` as its own process (``tree``: another checkout's
     code), a plain subscriber process connected first; its cleaned frames and their rate, the
     daemon's peak RSS and exit status, and the file of what the subscriber got."""
@@ -245,7 +249,8 @@ def replay_process(recording: Path, folder: Path, tree: Path | None, extra_confi
     config.write_text(f'[network]\npub = "{pub}"\ncontrol = "{control}"\n{extra_config}')
     got = folder / "got.txt"
     env = os.environ | ({"PYTHONPATH": str(tree)} if tree is not None else {})
-    sub = subprocess.Popen([sys.executable, "-c", PLAIN_SUBSCRIBER, pub, str(got)],
+    sub = subprocess.Popen([sys.executable, "-c", PLAIN_SUBSCRIBER, pub, *([str(got)] if keep
+                                                                             else [])],
                            stdout=subprocess.PIPE, text=True)
     assert sub.stdout.readline().strip() == "ready"
     args = ["--wait-for-subscribers", "1"] if gate else []  # an older daemon has no start gate
@@ -254,40 +259,59 @@ def replay_process(recording: Path, folder: Path, tree: Path | None, extra_confi
                                "--fast", *args], env=env, cwd=folder)
     clean, rate = sub.stdout.readline().split()
     sub.wait(60)
-    _, status, usage = os.wait4(daemon.pid, 0)
+    deadline = time.monotonic() + 60
+    while (done := os.wait4(daemon.pid, os.WNOHANG))[0] == 0:  # its rusage when it exits
+        if time.monotonic() > deadline:
+            daemon.kill()
+        time.sleep(0.05)
+    _, status, usage = done
     daemon.returncode = os.waitstatus_to_exitcode(status)
     return {"clean": int(clean), "rate": float(rate), "rss_mb": usage.ru_maxrss / 1024,
-            "code": daemon.returncode, "got": got}
+            "cpu_s": usage.ru_utime + usage.ru_stime, "code": daemon.returncode, "got": got}
 
 
 def alternate(baseline: Path, n: int, runs: int, folder: Path) -> list[tuple[str, str, str]]:
     """This tree and ``baseline`` in turn, ``runs`` times each, on the same take and config
-    (sndhwm 200,000, so the older daemon loses nothing either): the ratio of median rates."""
+    (sndhwm 200,000, so the older daemon loses nothing either): the ratio of the median rates at
+    the subscriber, and of the daemons' CPU per frame (their start, measured on a 30-frame take,
+    taken out; the file's parse is in it), and their peak RSS at 1x and 4x the take."""
     recording = long_take(folder / "alt.csv", n)
+    tiny = long_take(folder / "tiny.csv", 30)
     tree = _tree(baseline, folder)
     same = "sndhwm = 200000\n"
-    rates: dict[str, list[float]] = {"here": [], "base": []}
-    rss: dict[str, list[float]] = {"here": [], "base": []}
+    sides = {"here": None, "base": tree}
+    runs_of: dict[str, list[dict[str, Any]]] = {name: [] for name in sides}
+    start_cpu: dict[str, list[float]] = {name: [] for name in sides}
     for k in range(runs):
         for name in (("here", "base") if k % 2 == 0 else ("base", "here")):
-            out = replay_process(recording, folder, None if name == "here" else tree, same,
-                                 gate=name == "here")
+            out = replay_process(recording, folder, sides[name], same, gate=name == "here")
             assert out["clean"] == n, f"{name} run {k}: {out['clean']} of {n} cleaned frames"
-            rates[name].append(out["rate"])
-            rss[name].append(out["rss_mb"])
-    here, base = (float(np.median(rates[x])) for x in ("here", "base"))
+            runs_of[name].append(out)
+            if k < 3:
+                start_cpu[name].append(replay_process(tiny, folder, sides[name], same,
+                                                      gate=name == "here")["cpu_s"])
+    rate = {name: [r["rate"] for r in runs_of[name]] for name in sides}
+    here, base = (float(np.median(rate[x])) for x in sides)
+    cpu = {name: (float(np.median([r["cpu_s"] for r in runs_of[name]]))
+                  - float(np.median(start_cpu[name]))) / n * 1e6 for name in sides}
     long = long_take(folder / "long4x.csv", 4 * n)
-    rss4 = replay_process(long, folder, None, same)["rss_mb"]
-    rss4_base = replay_process(long, folder, tree, same, gate=False)["rss_mb"]
+    rss4 = {name: replay_process(long, folder, sides[name], same, gate=name == "here")["rss_mb"]
+            for name in sides}
+    rss = {name: float(np.median([r["rss_mb"] for r in runs_of[name]])) for name in sides}
     load = os.getloadavg()[0]
     return [
         (f"replay --fast to a subscriber process: this tree / {baseline}",
-         f"{here / base:.2f}x ({here:,.0f} vs {base:,.0f} frames/s)",
+         f"{here / base:.2f}x ({here:,.0f} vs {base:,.0f} frames/s; runs "
+         f"{min(rate['here']):,.0f}-{max(rate['here']):,.0f} vs "
+         f"{min(rate['base']):,.0f}-{max(rate['base']):,.0f})",
          f">= 1.5x (median of {runs} alternating runs, {n:,} frames, load {load:.1f})"),
-        ("  daemon peak RSS, this tree", f"{np.median(rss['here']):.0f} MB ({n:,} frames), "
-         f"{rss4:.0f} MB ({4 * n:,})", "flat in the take's length"),
-        (f"  daemon peak RSS, {baseline}", f"{np.median(rss['base']):.0f} MB ({n:,} "
-         f"frames), {rss4_base:.0f} MB ({4 * n:,})", ""),
+        (f"  daemon CPU per frame: {baseline} / this tree",
+         f"{cpu['base'] / cpu['here']:.2f}x ({cpu['here']:.1f} vs {cpu['base']:.1f} us)",
+         "start-up taken out, file parse in"),
+        ("  daemon peak RSS, this tree", f"{rss['here']:.0f} MB ({n:,} frames), "
+         f"{rss4['here']:.0f} MB ({4 * n:,})", "flat in the take's length"),
+        (f"  daemon peak RSS, {baseline}", f"{rss['base']:.0f} MB ({n:,} frames), "
+         f"{rss4['base']:.0f} MB ({4 * n:,})", ""),
     ]
 
 
@@ -304,7 +328,7 @@ def lossless(n: int, runs: int, folder: Path) -> tuple[str, str, str]:
     want = load_model("default").clean(np.column_stack([stream.left, stream.right]))
     whole = 0
     for _ in range(runs):
-        out = replay_process(recording, folder, None)
+        out = replay_process(recording, folder, None, keep=True)
         raw, clean = [], []
         for line in out["got"].read_bytes().splitlines():
             topic, payload = line.split(b" ", 1)

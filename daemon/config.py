@@ -79,7 +79,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "sndhwm": Key(int, 1000, "messages queued per subscriber: a replay waits for a subscriber "
                                  "this far behind, live drops for it alone", 1, 1_000_000),
         "stall_s": Key(float, 2.0, "replay: seconds a subscriber may take nothing before the "
-                                   "replay stops waiting for it", 0.1, 60.0),
+                                   "replay goes on without it", 0.1, 60.0),
         "heartbeat_s": Key(float, 1.0, "seconds between status messages", 0.05, 60.0),
         "curve": Key(bool, False, "CurveZMQ authentication and encryption on both sockets"),
         "server_secret_key": Key(str, "", "curve: the daemon's secret key file (zmq.auth format)"),

@@ -7,12 +7,13 @@ What the daemon does then depends on the source:
 
 - a replay waits: the message and every later one go to a backlog that the daemon's loop sends as
   the subscriber catches up, and the loop takes no new frames meanwhile (the source thread then
-  waits on its full queue), so a fast replay goes as fast as its slowest subscriber reads. A
-  subscriber that takes nothing for ``stall_s`` is stuck: from then on the replay no longer
-  waits (the daemon reports it once, :attr:`Outlet.stalled`) and behaves as live.
-- live (the camera), or a replay after a stall: the message goes out at once with ``NODROP``
-  switched off for that one send, so every subscriber with room gets it and the full ones lose
-  it; :attr:`Outlet.dropped` counts it.
+  waits on its full queue), so a fast replay goes as fast as its slowest subscriber reads. When
+  nothing has gone out for ``stall_s``, a subscriber is stuck: that message goes out lossy (as
+  below), which drops it for the stuck subscriber, and ZeroMQ then skips that subscriber until it
+  reads again, so the replay goes on, lossless for the others (:attr:`Outlet.stalls` counts it).
+- live (the camera): the message goes out at once with ``NODROP`` switched off for that one send,
+  so every subscriber with room gets it and the full ones lose it; :attr:`Outlet.dropped` counts
+  it.
 
 ``dropped`` never resets, and it is a lower bound: once ZeroMQ has dropped a message for a full
 subscriber it skips that subscriber, without telling anyone, until the subscriber has read half
@@ -51,7 +52,7 @@ class Outlet:
         self._send: Callable[[bytes, int], Any] = super(zmq.Socket, sock).send
         self.stall_s = stall_s
         self.wait = True  # a replay: wait for a subscriber at its high-water mark
-        self.stalled = False  # a subscriber held the replay up for stall_s: waiting is over
+        self.stalls = 0  # times a stuck subscriber held the replay up for stall_s
         self.dropped = 0  # messages ZeroMQ refused for a full subscriber (a lower bound of loss)
         self.backlog: deque[tuple[bytes, bytes]] = deque()
         self._progress = 0.0  # monotonic time of the backlog's last progress
@@ -64,13 +65,31 @@ class Outlet:
         try:
             self._send(head, _MORE_NOBLOCK)
         except zmq.Again:
-            if self.wait and not self.stalled:
+            if self.wait:
                 self.backlog.append((head, body))
                 self._progress = time.monotonic()
             else:
                 self._lossy(head, body)
             return
         self._second(body)
+
+    def post_all(self, head: bytes, bodies: list[bytes]) -> None:
+        """:meth:`post` for many messages of one topic (a fast replay's block): the same sends,
+        the common case in one loop."""
+        send = self._send
+        for i, body in enumerate(bodies):
+            if self.backlog:
+                self.backlog.extend((head, b) for b in bodies[i:])
+                return
+            try:
+                send(head, _MORE_NOBLOCK)
+            except zmq.Again:
+                self.post(head, body)  # the rules for a refused message
+                continue
+            try:  # _second, inlined
+                send(body, _NOBLOCK)
+            except zmq.Again:
+                self._lossy(None, body)
 
     def flush(self) -> bool:
         """Send what the backlog holds, as far as the subscribers take it; True when it is empty."""
@@ -82,8 +101,9 @@ class Outlet:
             except zmq.Again:
                 if time.monotonic() - self._progress < self.stall_s:
                     return False
-                self.stalled = True
+                self.stalls += 1  # stuck: cut it out (see the module's rules)
                 self._lossy(head, body)
+                self._progress = time.monotonic()
             else:
                 self._second(body)
                 self._progress = time.monotonic()

@@ -12,17 +12,18 @@ after it went in (and all of them at :meth:`Pipeline.flush`), in blocks of at mo
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from typing import NamedTuple
 
 import numpy as np
 
-from mocapfilter.daemon.protocol import CleanFrame, RawFrame
+from mocapfilter.daemon.protocol import CleanFrame, FrameBlock, RawFrame
 from mocapfilter.models.inference import CleaningModel
 from mocapfilter.models.streaming import StreamingCleaner
 from mocapfilter.replay.frames import MAX_GAP_S
-from mocapfilter.skeleton.angles import PLAUSIBLE_RANGE
+from mocapfilter.skeleton.angles import PLAUSIBLE_RANGE, drop_implausible
 
 # Source frames inserted for one jump at most: a longer one is a clock error, not a gap.
 MAX_INSERTED_FRAMES = int(30 * MAX_GAP_S)
@@ -59,6 +60,18 @@ class _GridFrame(NamedTuple):  # a tuple: one is made per frame, at up to 20,000
     left: float
     right: float
     received_time: float
+
+
+def screen_block(block: FrameBlock) -> tuple[FrameBlock, int]:
+    """:func:`screen` for a block of frames: ``drop_implausible`` on each arm, the confidence of
+    a sample it dropped set to 0."""
+    left, bad_left = drop_implausible(block.left)
+    right, bad_right = drop_implausible(block.right)
+    if not bad_left + bad_right:
+        return block, 0
+    lc = np.where(np.isnan(left) & ~np.isnan(block.left), 0.0, block.left_confidence)
+    rc = np.where(np.isnan(right) & ~np.isnan(block.right), 0.0, block.right_confidence)
+    return FrameBlock(block.seq, block.capture_time, left, right, lc, rc), bad_left + bad_right
 
 
 class GridResampler:
@@ -165,6 +178,45 @@ class GridResampler:
         self.dropped += dropped
         return out, taken
 
+    def push_arrays(self, seq: np.ndarray, capture_time: np.ndarray, left: np.ndarray,
+                    right: np.ndarray, limit: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """:meth:`push_many` at the same rate for frames given as arrays, computed on the arrays:
+        the grid frames' capture times, raw left and right, and how many frames went in (all, or
+        those up to where the grid reached ``limit`` frames)."""
+        assert self.source_fps == self.fps, "push_arrays is the same-rate grid"
+        times, lefts, rights, taken = [], [], [], 0
+        if self.last is None:  # the first frame starts the grid
+            first = self.push(RawFrame(int(seq[0]), float(capture_time[0]), float(left[0]),
+                                       float(right[0])), 0.0)
+            times, lefts, rights = [g.capture_time for g in first], [first[0].left], [first[0].right]
+            seq, capture_time, left, right = seq[1:], capture_time[1:], left[1:], right[1:]
+            taken = 1
+        if len(seq) == 0:
+            return np.array(times), np.array(lefts), np.array(rights), taken
+        last = self.last
+        by_seq = np.diff(seq, prepend=last.seq)
+        by_time = (capture_time - np.concatenate(([last.capture_time], capture_time[:-1]))) \
+            * self.source_fps
+        by_time = np.rint(np.clip(np.nan_to_num(by_time), 0, MAX_INSERTED_FRAMES)).astype(np.int64)
+        step = np.clip(np.maximum(by_seq, by_time), 1, MAX_INSERTED_FRAMES)
+        index = self.last_index + np.cumsum(step)
+        g = self.next_grid  # == last_index + 1 at the same rate
+        count = max(1, int(np.searchsorted(index, g + limit)))
+        index = index[:count]
+        grid_left = np.full(int(index[-1]) - g + 1, np.nan)
+        grid_right = grid_left.copy()
+        grid_left[index - g], grid_right[index - g] = left[:count], right[:count]
+        grid_times = self.first_time + np.arange(g, int(index[-1]) + 1) / self.fps
+        self.dropped += int(step[:count].sum()) - count
+        self.last = RawFrame(int(seq[count - 1]), float(capture_time[count - 1]),
+                             float(left[count - 1]), float(right[count - 1]))
+        self.last_index, self.next_grid = int(index[-1]), int(index[-1]) + 1
+        if taken:
+            grid_times = np.concatenate((times, grid_times))
+            grid_left = np.concatenate((lefts, grid_left))
+            grid_right = np.concatenate((rights, grid_right))
+        return grid_times, grid_left, grid_right, taken + count
+
     def _push_same_rate(self, frame: RawFrame, index: int, received_time: float
                         ) -> list[_GridFrame]:
         """What the loop above gives when grid and source rates are equal (grid frame g is source
@@ -234,6 +286,19 @@ class Pipeline:
             first, block = self.cleaner.push_block(values)
             cleaned = block.tolist()
         return first, cleaned, self._take_pending(first, len(cleaned)), taken
+
+    def feed_arrays(self, block: FrameBlock, received_time: float
+                    ) -> tuple[int, list[list[float]], list[tuple], int]:
+        """:meth:`feed_block` for a fast replay's block, the grid computed on its arrays (at
+        another rate than the grid's, frame by frame as :meth:`feed_block` does)."""
+        if self.grid.source_fps != self.grid.fps:
+            return self.feed_block([(frame, received_time) for frame in block.frames()])
+        times, left, right, taken = self.grid.push_arrays(block.seq, block.capture_time,
+                                                          block.left, block.right, MAX_BLOCK)
+        self.pending.extend(zip(times.tolist(), left.tolist(), right.tolist(),
+                                itertools.repeat(received_time)))
+        first, cleaned = self.cleaner.push_block(np.column_stack((left, right)))
+        return first, cleaned.tolist(), self._take_pending(first, len(cleaned)), taken
 
     def flush_block(self) -> tuple[int, list[list[float]], list[tuple]]:
         """End of stream, as :meth:`feed_block`: every frame still inside the lookahead."""

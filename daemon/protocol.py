@@ -23,6 +23,7 @@ import orjson
 from mocapfilter.replay.frames import (  # noqa: F401 (re-exported: part of the protocol)
     SCHEMA_VERSION,
     TOPIC_RAW,
+    FrameBlock,
     RawFrame,
     SourceEvent,
     json_number,
@@ -94,24 +95,59 @@ def clean_payload(frame: CleanFrame, publish_time: float | None = None) -> dict[
 
 
 # The daemon's hot path: the same bytes as ``encode(topic, raw_payload(...), session,
-# topic_seq)[1]`` (and ``clean_payload``), built in one step. A plain float goes to orjson as
-# it is (orjson writes a non-finite float as null, as json_number makes it); anything else goes
-# through json_number.
+# topic_seq)[1]`` (and ``clean_payload``), written from a template instead of a dict per message
+# (2.3x faster a message here). orjson writes a float as repr does unless repr has an exponent
+# (1e-05 against 1e-5), so those few go through orjson; a non-finite float is null, as
+# json_number makes it. The session id is hex: it needs no JSON escaping.
 _dumps = orjson.dumps
 _isnan = math.isnan
+_INF = math.inf
+_RAW = ('{"schema":%d,"session":"%s","topic_seq":%d,"seq":%d,"capture_time":%s,'
+        '"publish_time":%s,"left":{"angle":%s,"confidence":%s},'
+        '"right":{"angle":%s,"confidence":%s}}')
+_CLEAN = ('{"schema":%d,"session":"%s","topic_seq":%d,"seq":%d,"capture_time":%s,'
+          '"publish_time":%s,"latency":%s,"left":{"angle":%s,"raw":%s,"filled":%s},'
+          '"right":{"angle":%s,"raw":%s,"filled":%s}}')
+
+
+def _value(x: Any) -> str:
+    """orjson's text for what json_number makes of ``x`` (an angle or a confidence)."""
+    if type(x) is not float:
+        x = json_number(x)
+        if x is None:
+            return "null"
+    if x != x or x == _INF or x == -_INF:
+        return "null"
+    text = repr(x)
+    return text if "e" not in text else _dumps(x).decode()
+
+
+def _number(x: Any) -> str:
+    """orjson's text for ``x`` as it is (a time)."""
+    if type(x) is float and x - x == 0.0:  # finite
+        text = repr(x)
+        if "e" not in text:
+            return text
+    return _dumps(x).decode()
 
 
 def raw_message(frame: RawFrame, publish_time: float, session: str, topic_seq: int) -> bytes:
     """The ``angles.raw`` payload bytes of ``frame``, sent at ``publish_time``."""
-    left, right = frame.left, frame.right
-    lc, rc = frame.left_confidence, frame.right_confidence
-    return _dumps({
-        "schema": SCHEMA_VERSION, "session": session, "topic_seq": topic_seq, "seq": frame.seq,
-        "capture_time": frame.capture_time, "publish_time": publish_time,
-        "left": {"angle": left if type(left) is float else json_number(left),
-                 "confidence": lc if type(lc) is float else json_number(lc)},
-        "right": {"angle": right if type(right) is float else json_number(right),
-                  "confidence": rc if type(rc) is float else json_number(rc)}})
+    return (_RAW % (SCHEMA_VERSION, session, topic_seq, frame.seq, _number(frame.capture_time),
+                    _number(publish_time), _value(frame.left), _value(frame.left_confidence),
+                    _value(frame.right), _value(frame.right_confidence))).encode()
+
+
+def raw_messages(block: FrameBlock, publish_time: float, session: str, first: int) -> list[bytes]:
+    """The ``angles.raw`` payloads of a block's frames, the first with ``topic_seq`` ``first``:
+    each the bytes :func:`raw_message` gives its frame."""
+    rows = zip(block.seq.tolist(), block.capture_time.tolist(), block.left.tolist(),
+               block.right.tolist(), block.left_confidence.tolist(),
+               block.right_confidence.tolist(), strict=True)
+    sent, value, number = _number(publish_time), _value, _number
+    return [(_RAW % (SCHEMA_VERSION, session, k, seq, number(t), sent, value(left), value(lc),
+                     value(right), value(rc))).encode()
+            for k, (seq, t, left, right, lc, rc) in enumerate(rows, start=first)]
 
 
 def clean_message(seq: int, capture_time: float, left: float, right: float, raw_left: float,
@@ -119,15 +155,11 @@ def clean_message(seq: int, capture_time: float, left: float, right: float, raw_
                   topic_seq: int) -> bytes:
     """The ``angles.clean`` payload bytes of the :class:`CleanFrame` with these fields (filled
     where the raw value is NaN, as the pipeline sets it), sent at ``publish_time``."""
-    return _dumps({
-        "schema": SCHEMA_VERSION, "session": session, "topic_seq": topic_seq, "seq": seq,
-        "capture_time": capture_time, "publish_time": publish_time, "latency": publish_time - received_time,
-        "left": {"angle": left if type(left) is float else json_number(left),
-                 "raw": raw_left if type(raw_left) is float else json_number(raw_left),
-                 "filled": _isnan(raw_left)},
-        "right": {"angle": right if type(right) is float else json_number(right),
-                  "raw": raw_right if type(raw_right) is float else json_number(raw_right),
-                  "filled": _isnan(raw_right)}})
+    return (_CLEAN % (SCHEMA_VERSION, session, topic_seq, seq, _number(capture_time),
+                      _number(publish_time), _number(publish_time - received_time),
+                      _value(left), _value(raw_left), "true" if _isnan(raw_left) else "false",
+                      _value(right), _value(raw_right),
+                      "true" if _isnan(raw_right) else "false")).encode()
 
 
 def clean_from_payload(payload: dict[str, Any]) -> CleanFrame:

@@ -30,14 +30,16 @@ import zmq
 from mocapfilter.daemon import protocol
 from mocapfilter.daemon.config import ConfigError, is_loopback
 from mocapfilter.daemon.control import MAX_REQUEST_BYTES, RequestError, handle, split_request
+from mocapfilter.daemon.handover import FrameQueue
 from mocapfilter.daemon.outlet import Outlet, StartGate
-from mocapfilter.daemon.pipeline import Pipeline, screen
-from mocapfilter.daemon.protocol import RawFrame, SourceEvent
+from mocapfilter.daemon.pipeline import Pipeline, screen, screen_block
+from mocapfilter.daemon.protocol import FrameBlock, RawFrame, SourceEvent
 from mocapfilter.daemon.recordings import RecordingsFolder
 from mocapfilter.daemon.security import make_server, start_authenticator
 from mocapfilter.models.inference import CleaningModel
 from mocapfilter.models.windows import GAP_LOOKAHEAD, LATENCY, PAPER_STRIDE
 from mocapfilter.replay.capture import CaptureWriter
+from mocapfilter.replay.source import BLOCK_FRAMES
 
 if TYPE_CHECKING:  # imported when a session is recorded (mcap, protobuf)
     from mocapfilter.replay.recorder import SessionRecorder
@@ -46,7 +48,6 @@ log = logging.getLogger(__name__)
 VERSION = "0.1.0"
 LINGER_MS = 2000  # how long closing sockets may take to get queued messages out
 _BATCH = 64  # queue items taken per turn of the loop
-_CHUNK = 256  # frames per queue item from a fast replay
 _CONTROL_BUDGET = 8  # control requests served per turn of the loop: frames keep flowing
 _CONTROL_RCVHWM = 64  # requests queued from all clients (the rest wait in their TCP buffers)
 _RAW_HEAD = protocol.TOPIC_RAW.encode("ascii")
@@ -112,7 +113,7 @@ class Daemon:
         self._own_context = context is None
         self.stop_event = threading.Event()
         self.source_stop = threading.Event()
-        self.frames: queue.Queue = queue.Queue(maxsize=config["daemon"]["queue_frames"])
+        self.frames = FrameQueue(config["daemon"]["queue_frames"])
         self.stats = Stats()
         self.state = "starting"
         self.failure: str | None = None  # why the source failed, if it did
@@ -130,13 +131,15 @@ class Daemon:
         self.control = self.context.socket(zmq.ROUTER)
         self.recordings = RecordingsFolder(config["daemon"]["recordings_dir"])
         self.outlet = Outlet(self.pub, self.net["stall_s"])
+        # the gate's monitor before the bind: a subscriber may connect the moment it is bound
+        daemon_cfg = config["daemon"]
+        self.gate = StartGate(self.pub, daemon_cfg["wait_for_subscribers"], daemon_cfg["paused"])
         try:
             self._configure_sockets()
         except BaseException:
+            self.gate.close()
             self._close_sockets()
             raise
-        daemon_cfg = config["daemon"]
-        self.gate = StartGate(self.pub, daemon_cfg["wait_for_subscribers"], daemon_cfg["paused"])
         self.ready = threading.Event()
 
     # ------------------------------------------------------------------ sockets
@@ -201,25 +204,10 @@ class Daemon:
             while not self.gate.opened.wait(0.05):  # subscribers connect first
                 if self.source_stop.is_set():
                     return
-            # A fast replay hands frames over in chunks (one queue operation per chunk); a paced
-            # or live source hands each frame over at once, so nothing waits for company.
-            chunk = _CHUNK if getattr(source, "fast", False) else 1
-            pending: list[tuple[RawFrame, float]] = []
-            try:
-                for frame in source.frames(self.source_stop):
-                    if isinstance(frame, SourceEvent):  # in line with the frames around it
-                        self._hand_over(pending)
-                        pending = []
-                        self.frames.put(("event", frame))
-                        continue
-                    pending.append((frame, time.time()))
-                    if len(pending) >= chunk:
-                        self._hand_over(pending)
-                        pending = []
-                    if self.source_stop.is_set():
-                        break
-            finally:  # frames read before a failure are still cleaned and published
-                self._hand_over(pending)
+            if getattr(source, "fast", False) and hasattr(source, "blocks"):
+                self._read_blocks(source)
+            else:
+                self._read_frames(source)
             # stopped: the daemon was asked to stop before the source came to its end
             self.frames.put(("stopped" if self.source_stop.is_set() else "ended", None))
         except Exception as exc:  # a failing source is an event, not a traceback
@@ -228,13 +216,32 @@ class Daemon:
         finally:
             self.frames.put((_END, None))
 
-    def _hand_over(self, frames: list[tuple[RawFrame, float]]) -> None:
-        while frames and not self.source_stop.is_set():
-            try:
-                self.frames.put(("frames", frames), timeout=0.1)
+    def _read_frames(self, source: Source) -> None:
+        """A paced or live source: each frame handed over at once, events in line with them."""
+        for frame in source.frames(self.source_stop):
+            if isinstance(frame, SourceEvent):
+                self.frames.put(("event", frame))
+            elif not self._hand_over(("frames", [(frame, time.time())]), 1):
                 return
+            if self.source_stop.is_set():
+                return
+
+    def _read_blocks(self, source: Source) -> None:
+        """A fast replay: blocks of frames as arrays, as large as the queue takes."""
+        size = min(self.frames.limit, BLOCK_FRAMES)
+        for block in source.blocks(self.source_stop, size):  # type: ignore[attr-defined]
+            if not self._hand_over(("block", (block, time.time())), len(block)):
+                return
+
+    def _hand_over(self, item: tuple[str, Any], frames: int) -> bool:
+        """Queue ``item`` (waiting while the loop is behind); False once the daemon stops."""
+        while not self.source_stop.is_set():
+            try:
+                self.frames.put(item, frames, timeout=0.1)
+                return True
             except queue.Full:
                 continue
+        return False
 
     # ------------------------------------------------------------------ main loop
 
@@ -280,13 +287,13 @@ class Daemon:
         self.gate.poll()
         if self.state == "waiting" and self.gate.opened.is_set():
             self.state = "opening"
-        stalled = self.outlet.stalled
+        stalls = self.outlet.stalls
         done = self.outlet.flush()
-        if self.outlet.stalled and not stalled:
-            log.warning("a subscriber took nothing for %.1f s: the replay no longer waits for "
-                        "slow subscribers (they lose messages, as live)", self.net["stall_s"])
-            self.event("subscriber.stalled", f"no message taken for {self.net['stall_s']:g} s; "
-                       "from now on a subscriber that falls behind loses messages")
+        if self.outlet.stalls > stalls:
+            log.warning("a subscriber took nothing for %.1f s: it loses messages until it reads "
+                        "again; the replay goes on for the others", self.net["stall_s"])
+            self.event("subscriber.stalled", f"a subscriber took nothing for "
+                       f"{self.net['stall_s']:g} s: it loses messages until it reads again")
         return done
 
     def _take_frames(self, timeout: float) -> bool:
@@ -307,7 +314,9 @@ class Daemon:
                 continue
             self._on_frames(batch)
             batch = []
-            if item == "connected":  # the source object exists; it counts as connected at its
+            if item == "block":
+                self._on_block(*extra)
+            elif item == "connected":  # the source object exists; it counts as connected at its
                 # first frame (a camera may still fail to open)
                 self.state = "opening" if self.gate.opened.is_set() else "waiting"
                 self.source = extra
@@ -336,19 +345,13 @@ class Daemon:
         if self.state in ("opening", "waiting"):
             self.state = "running"
             self.event("source.connected", self.source_name)
-        post, message, wall, recorder = self.outlet.post, protocol.raw_message, time.time, \
-            self.recorder
-        session, k = self.session, self.topic_seq[protocol.TOPIC_RAW]
-        for frame, _ in batch:  # the loop of _send, inlined: this runs for every frame
-            post(_RAW_HEAD, message(frame, wall(), session, k))
-            k += 1
-            if recorder is not None:
-                try:
-                    recorder.write(frame)
-                except (OSError, ValueError) as exc:  # a full disk: the stream goes on
-                    recorder = None
-                    self._recording_failed(f"{self.recorder.path}: {type(exc).__name__}: {exc}")
-        self.topic_seq[protocol.TOPIC_RAW] = k
+        message, now, session = protocol.raw_message, time.time(), self.session
+        k = self.topic_seq[protocol.TOPIC_RAW]
+        self.outlet.post_all(_RAW_HEAD, [message(frame, now, session, topic_seq) for topic_seq,
+                                         (frame, _) in enumerate(batch, start=k)])
+        self.topic_seq[protocol.TOPIC_RAW] = k + len(batch)
+        if self.recorder is not None:
+            self._record([frame for frame, _ in batch])
         stats = self.stats
         stats.arrivals.extend(itertools.repeat(time.monotonic(), len(batch)))
         stats.frames_in += len(batch)
@@ -358,24 +361,44 @@ class Daemon:
             self._publish(first, cleaned, grid)
             batch = batch[taken:]
 
+    def _on_block(self, block: FrameBlock, received: float) -> None:
+        """:meth:`_on_frames` for a fast replay's block: the same messages, array by array."""
+        block, implausible = screen_block(block)
+        self.stats.implausible += implausible
+        if self.state in ("opening", "waiting"):
+            self.state = "running"
+            self.event("source.connected", self.source_name)
+        k = self.topic_seq[protocol.TOPIC_RAW]
+        self.outlet.post_all(_RAW_HEAD, protocol.raw_messages(block, time.time(), self.session, k))
+        self.topic_seq[protocol.TOPIC_RAW] = k + len(block)
+        if self.recorder is not None:
+            self._record(block.frames())
+        stats = self.stats
+        stats.arrivals.extend(itertools.repeat(time.monotonic(), len(block)))
+        stats.frames_in += len(block)
+        self.last = (int(block.seq[-1]), float(block.capture_time[-1]))
+        while self.pipeline is not None and len(block):
+            first, cleaned, grid, taken = self.pipeline.feed_arrays(block, received)
+            self._publish(first, cleaned, grid)
+            block = block[taken:]
+
     def _publish(self, first: int, cleaned: list[list[float]], grid: list[tuple]) -> None:
-        """Publish cleaned frames first, first + 1, ... (see :meth:`Pipeline.feed_block`)."""
+        """Publish cleaned frames first, first + 1, ... (see :meth:`Pipeline.feed_block`), all
+        built at one ``publish_time``."""
         if not cleaned:
             return
-        post, message, wall, clock = self.outlet.post, protocol.clean_message, time.time, \
-            time.monotonic
-        departures, latencies = self.stats.departures, self.stats.latencies
-        session, k = self.session, self.topic_seq[protocol.TOPIC_CLEAN]
-        for seq, (left, right), (capture_time, raw_left, raw_right, received) in zip(
-                range(first, first + len(cleaned)), cleaned, grid, strict=True):
-            now = wall()
-            post(_CLEAN_HEAD, message(seq, capture_time, left, right, raw_left, raw_right,
-                                      received, now, session, k))
-            k += 1
-            departures.append(clock())
-            latencies.append(now - received)
-        self.topic_seq[protocol.TOPIC_CLEAN] = k
-        self.stats.frames_out += len(cleaned)
+        message, now, session = protocol.clean_message, time.time(), self.session
+        k = self.topic_seq[protocol.TOPIC_CLEAN]
+        bodies = [message(seq, capture_time, left, right, raw_left, raw_right, received, now,
+                          session, topic_seq)
+                  for topic_seq, seq, (left, right), (capture_time, raw_left, raw_right, received)
+                  in zip(itertools.count(k), range(first, first + len(cleaned)), cleaned, grid)]
+        self.outlet.post_all(_CLEAN_HEAD, bodies)
+        self.topic_seq[protocol.TOPIC_CLEAN] = k + len(bodies)
+        stats = self.stats
+        stats.departures.extend(itertools.repeat(time.monotonic(), len(bodies)))
+        stats.latencies.extend(now - g[3] for g in grid[-stats.latencies.maxlen:])
+        stats.frames_out += len(bodies)
 
     def _finish_pipeline(self) -> None:
         if self.pipeline is not None:
@@ -458,6 +481,15 @@ class Daemon:
         self._end_recording()
         self.event("recording.stopped", path)
         return {"path": path, "frames": frames}
+
+    def _record(self, frames: list[RawFrame]) -> None:
+        """Write frames to the JSONL recording; a full disk ends it, the stream goes on."""
+        recorder = self.recorder
+        try:
+            for frame in frames:
+                recorder.write(frame)  # type: ignore[union-attr]
+        except (OSError, ValueError) as exc:
+            self._recording_failed(f"{recorder.path}: {type(exc).__name__}: {exc}")  # type: ignore[union-attr]
 
     def _end_recording(self) -> None:
         """Close the recording (one at a time); a close that fails is the recording's failure."""

@@ -1,6 +1,7 @@
 """What a source produces: one :class:`RawFrame` per captured frame and :class:`SourceEvent`s between
-them, and the JSON form of a raw frame (the ``angles.raw`` payload, which is also a line of a JSONL
-capture). They sit below the daemon and the replay sources so both depend on them, not on each other.
+them (or, from a fast replay, a :class:`FrameBlock` of many frames as arrays), and the JSON form of
+a raw frame (the ``angles.raw`` payload, which is also a line of a JSONL capture). They sit below
+the daemon and the replay sources so both depend on them, not on each other.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from mocapfilter.skeleton.errors import MocapFormatError
 
@@ -59,6 +62,44 @@ class RawFrame:
         d["right"] = right
         d["left_confidence"] = left_confidence
         d["right_confidence"] = right_confidence
+
+
+@dataclass(frozen=True)
+class FrameBlock:
+    """Consecutive frames as arrays (``seq`` int64, the rest float64, NaN = missing): what a fast
+    replay hands the daemon, one object per block instead of a :class:`RawFrame` per frame."""
+
+    seq: np.ndarray
+    capture_time: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    left_confidence: np.ndarray
+    right_confidence: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def __getitem__(self, cut: slice) -> FrameBlock:
+        return FrameBlock(self.seq[cut], self.capture_time[cut], self.left[cut], self.right[cut],
+                          self.left_confidence[cut], self.right_confidence[cut])
+
+    def frames(self) -> list[RawFrame]:
+        """The block as :class:`RawFrame` records (plain Python numbers)."""
+        return [RawFrame(*row) for row in zip(self.seq.tolist(), self.capture_time.tolist(),
+                                              self.left.tolist(), self.right.tolist(),
+                                              self.left_confidence.tolist(),
+                                              self.right_confidence.tolist(), strict=True)]
+
+    def moved(self, start: tuple[int, float], to: tuple[int, float]) -> FrameBlock:
+        """The block with (seq, time) ``start`` moved to ``to`` (a looped replay's next pass)."""
+        return FrameBlock(self.seq - start[0] + to[0], self.capture_time - start[1] + to[1],
+                          self.left, self.right, self.left_confidence, self.right_confidence)
+
+    @staticmethod
+    def of(frames: list[RawFrame]) -> FrameBlock:
+        columns = np.array([(f.capture_time, f.left, f.right, f.left_confidence,
+                             f.right_confidence) for f in frames], dtype=np.float64).reshape(-1, 5)
+        return FrameBlock(np.array([f.seq for f in frames], dtype=np.int64), *columns.T)
 
 
 @dataclass(frozen=True)

@@ -258,13 +258,13 @@ def test_the_hot_path_messages_are_the_documented_payloads_byte_for_byte():
     )
 
     values = [12.5, math.nan, math.inf, -math.inf, -0.0, 0.1 + 0.2, np.float64(31.0), 7,
-              np.float32(0.9), np.float64(np.nan)]
+              np.float32(0.9), np.float64(np.nan), 1e-05, -2.5e-7, 3e16, 5e-324]
     rng = np.random.default_rng(0)
     for _ in range(400):
         left, right, lc, rc, raw_left, raw_right = (values[i] for i in
                                                     rng.integers(0, len(values), 6))
-        frame = RawFrame(int(rng.integers(0, 10**6)), float(rng.uniform(0, 1e4)), left, right,
-                         lc, rc)
+        capture_time = [float(rng.uniform(0, 1e4)), 1e-06, 2e17, 7][int(rng.integers(0, 4))]
+        frame = RawFrame(int(rng.integers(0, 10**6)), capture_time, left, right, lc, rc)
         t = float(rng.uniform(1.7e9, 1.8e9))
         session, k = "0123abcd4567", int(rng.integers(0, 10**9))
         assert raw_message(frame, t, session, k) == encode(TOPIC_RAW, raw_payload(frame, t),

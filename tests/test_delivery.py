@@ -217,7 +217,7 @@ def test_live_never_waits_for_a_stuck_subscriber_and_counts_what_it_lost(model, 
         while daemon.state != "ended" and time.monotonic() < deadline:
             time.sleep(0.05)
         assert daemon.state == "ended" and daemon.stats.frames_out == n
-        assert not daemon.outlet.stalled  # nothing waited
+        assert daemon.outlet.stalls == 0  # nothing waited
         stuck_got = _read_all(stuck)
         status = request(context, daemon.control_endpoint, {"cmd": "status"})
         published, dropped = sum(daemon.topic_seq.values()), daemon.outlet.dropped

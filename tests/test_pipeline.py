@@ -94,3 +94,69 @@ def test_push_many_is_push_frame_by_frame():
         np.testing.assert_array_equal(np.array(got), np.array(want))
         assert (many.dropped, many.next_grid, many.last_index) == (
             one.dropped, one.next_grid, one.last_index)
+
+
+def test_push_arrays_is_push_many_on_arrays():
+    """The array grid of a fast replay's blocks gives push_many's grid frames and state, gaps,
+    repeats, steps back and the block limit included."""
+    rng = np.random.default_rng(11)
+    seq, t, frames = 0, 0.0, []
+    for _ in range(3000):
+        jump = int(rng.choice([1, 1, 1, 1, 2, 3, 0, -1, 40, 900]))
+        seq += jump
+        t += (jump if rng.uniform() < 0.8 else int(rng.integers(0, 5))) / 30.0
+        value = float(rng.uniform(0, 90)) if rng.uniform() > 0.2 else math.nan
+        frames.append(RawFrame(seq, t, value, -value))
+    one, arrays = GridResampler(), GridResampler()
+    want, _ = one.push_many([(f, 0.0) for f in frames])
+    got = []
+    rest = frames
+    while rest:
+        size = int(rng.integers(1, 400))
+        chunk = rest[:size]
+        times, left, right, taken = arrays.push_arrays(
+            np.array([f.seq for f in chunk], dtype=np.int64), np.array([f.capture_time for f in chunk]),
+            np.array([f.left for f in chunk]), np.array([f.right for f in chunk]), limit=2000)
+        assert 1 <= taken <= len(chunk) and len(times) <= 2000 + 900 + 1
+        got += list(zip(times.tolist(), left.tolist(), right.tolist(), strict=True))
+        rest = rest[taken:]
+    np.testing.assert_array_equal(np.array(got), np.array([g[:3] for g in want]))
+    assert (arrays.dropped, arrays.next_grid, arrays.last_index) == (
+        one.dropped, one.next_grid, one.last_index)
+
+
+def test_a_block_is_its_frames_for_the_screen_and_the_raw_messages():
+    from mocapfilter.daemon.pipeline import screen, screen_block
+    from mocapfilter.daemon.protocol import FrameBlock, raw_message, raw_messages
+
+    rng = np.random.default_rng(4)
+    values = rng.uniform(-100, 300, (500, 2))
+    values[rng.uniform(size=values.shape) < 0.1] = math.nan
+    values[7, 0], values[9, 1] = math.inf, 1e300
+    block = FrameBlock(np.arange(500, dtype=np.int64) * 2, np.arange(500) / 30.0, values[:, 0],
+                       values[:, 1], rng.uniform(0, 1, 500), rng.uniform(0, 1, 500))
+    screened, count = screen_block(block)
+    frames, want_count = screen([(f, 0.0) for f in block.frames()])
+    assert count == want_count > 0
+    assert raw_messages(screened, 1.7e9, "abc", 40) == [
+        raw_message(f, 1.7e9, "abc", k) for k, (f, _) in enumerate(frames, start=40)]
+    again = FrameBlock.of(block.frames())  # of() and frames() are inverses
+    for a, b in zip(vars(again).values(), vars(block).values(), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_handover_queue_is_bounded_in_frames():
+    import queue
+
+    from mocapfilter.daemon.handover import FrameQueue
+
+    q = FrameQueue(600)
+    q.put("a block", 600)
+    with pytest.raises(queue.Full):
+        q.put("another", 1, timeout=0.05)  # full: a frame waits
+    q.put(("event", None))  # no frames: never waits
+    assert q.get() == "a block"
+    q.put("larger than the bound", 5000, timeout=0.05)  # only an event waits: it goes in
+    assert q.get() == ("event", None) and q.get() == "larger than the bound"
+    with pytest.raises(queue.Empty):
+        q.get(timeout=0.01)
