@@ -205,8 +205,8 @@ def end_to_end(source_factory) -> tuple[int, float, float]:
 
     config = defaults()
     config["network"].update(pub="tcp://127.0.0.1:*", control="tcp://127.0.0.1:*")
-    gate = threading.Event()
-    daemon = Daemon(config, load_model("default"), lambda: source_factory(gate))
+    config["daemon"]["paused"] = True
+    daemon = Daemon(config, load_model("default"), source_factory)
     ctx = zmq.Context()
     sub = ctx.socket(zmq.SUB)
     sub.setsockopt(zmq.SUBSCRIBE, b"angles.")
@@ -214,7 +214,7 @@ def end_to_end(source_factory) -> tuple[int, float, float]:
     thread = threading.Thread(target=daemon.run, daemon=True)
     thread.start()
     time.sleep(0.3)
-    gate.set()
+    daemon.start()
     clean, first = 0, None
     while clean < 150:
         if not sub.poll(30_000):
@@ -274,10 +274,10 @@ def main() -> None:
         decoded = list(SessionReader(session).frames())
         paths = {
             "camera-like (frames decoded beforehand, host Sync)":
-                lambda gate: GraphSource(lambda: DecodedGraph(decoded), "decoded", 30.0,
-                                         model_dir=str(find_model_dir(allow_shared=True)), gate=gate),
+                lambda: GraphSource(lambda: DecodedGraph(decoded), "decoded", 30.0,
+                                    model_dir=str(find_model_dir(allow_shared=True))),
             "replay --fast (session decoded in its thread)":
-                lambda gate: session_source(session, fast=True, gate=gate),
+                lambda: session_source(session, fast=True),
         }
         models = {"full": BareModel(THREADS), "shipped": BareModel(THREADS, LANDMARK_FILE)}
         for label, factory in paths.items():

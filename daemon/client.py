@@ -10,9 +10,11 @@
 
 Messages are multipart ``[topic, JSON]`` (see :mod:`mocapfilter.daemon.protocol` and docs/protocol.md);
 ``topics`` are prefixes, as with any ZeroMQ SUB socket (``""`` is everything). ZeroMQ drops messages
-for a subscriber that falls behind by more than its high-water mark rather than slow the daemon
-down, so :attr:`Subscriber.lost` counts the sequence numbers missing on ``angles.clean``, whose
-``seq`` is contiguous. Beyond loopback the daemon can require CurveZMQ: pass
+for a subscriber that falls behind by more than its high-water mark (its own ``rcvhwm`` here, the
+daemon's ``sndhwm`` live), so :attr:`Subscriber.lost` counts the sequence numbers missing on
+``angles.clean``, whose ``seq`` is contiguous, and :attr:`Subscriber.lost_messages` the messages
+missing per topic (gaps in ``topic_seq``); a new ``session`` is a restarted daemon
+(:attr:`Subscriber.restarts`), not loss. Beyond loopback the daemon can require CurveZMQ: pass
 ``curve=load_curve_keys("server.key", "me.key_secret")``.
 """
 
@@ -44,6 +46,12 @@ class CurveKeys:
     client_public: bytes
     client_secret: bytes
 
+    def apply(self, socket: zmq.Socket) -> None:
+        """Make ``socket`` a CurveZMQ client of the daemon with these keys."""
+        socket.curve_serverkey = self.server_public
+        socket.curve_publickey = self.client_public
+        socket.curve_secretkey = self.client_secret
+
 
 def load_curve_keys(server_public_file: str | Path, client_secret_file: str | Path) -> CurveKeys:
     """Keys from the files ``zmq.auth.create_certificates`` writes (``NAME.key`` / ``.key_secret``).
@@ -71,18 +79,21 @@ class Subscriber:
                  curve: CurveKeys | None = None, rcvhwm: int = DEFAULT_RCVHWM,
                  context: zmq.Context | None = None) -> None:
         self.endpoint = endpoint
+        self.curve = curve is not None
         self.topics = tuple(topics)
         self.lost = 0  # seq numbers missing on angles.clean since we joined
+        self.lost_messages: dict[str, int] = {}  # topic -> topic_seq numbers missing on it
         self.received = 0  # messages returned by recv
         self.invalid = 0  # messages skipped because they were not protocol messages
+        self.session: str | None = None  # the daemon's session id, once a message said it
+        self.restarts = 0  # times the session id changed (the daemon restarted)
         self.last_seq: dict[str, int] = {}  # topic -> last seq seen on it
+        self.last_topic_seq: dict[str, int] = {}  # topic -> last topic_seq seen on it
         self._socket = (context or zmq.Context.instance()).socket(zmq.SUB)
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.RCVHWM, rcvhwm)
         if curve is not None:
-            self._socket.curve_serverkey = curve.server_public
-            self._socket.curve_publickey = curve.client_public
-            self._socket.curve_secretkey = curve.client_secret
+            curve.apply(self._socket)
         for topic in self.topics:
             self._socket.setsockopt(zmq.SUBSCRIBE, topic.encode("ascii"))
         self._socket.connect(endpoint)
@@ -110,6 +121,20 @@ class Subscriber:
             return topic, payload
 
     def _track(self, topic: str, payload: dict[str, Any]) -> None:
+        session = payload.get("session")
+        if isinstance(session, str) and session != self.session:
+            if self.session is not None:  # a restarted daemon: counting starts afresh
+                self.restarts += 1
+                log.warning("the daemon restarted (session %s -> %s)", self.session, session)
+                self.last_seq.clear()
+                self.last_topic_seq.clear()
+            self.session = session
+        k = payload.get("topic_seq")
+        if isinstance(k, int):
+            last = self.last_topic_seq.get(topic)
+            if last is not None and k > last + 1:
+                self.lost_messages[topic] = self.lost_messages.get(topic, 0) + k - last - 1
+            self.last_topic_seq[topic] = k
         seq = payload.get("seq")
         if not isinstance(seq, int):
             return

@@ -12,19 +12,27 @@ import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import Any, BinaryIO
 
 from mocapfilter.replay.frames import SCHEMA_VERSION, TOPIC_RAW, RawFrame, raw_payload
+from mocapfilter.skeleton.anglestream import MAX_FRAME as MAX_SEQ
 from mocapfilter.skeleton.errors import MocapFormatError
+from mocapfilter.skeleton.resample import FPS_RANGE, MAX_GAP_S
 
 
 class CaptureWriter:
-    """Append raw frames to a JSONL file, flushed per frame (a kill loses nothing written)."""
+    """Append raw frames to a JSONL file, flushed per frame (a kill loses nothing written).
 
-    def __init__(self, path: str | Path) -> None:
+    ``file``: an already open binary file to write to instead (the daemon creates recordings
+    itself, see daemon/recordings.py); ``path`` then only names it.
+    """
+
+    def __init__(self, path: str | Path, file: BinaryIO | None = None) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[str] | None = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+        if file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            file = open(self.path, "ab")  # noqa: SIM115 - closed in close()
+        self._file: BinaryIO | None = file
         self.frames = 0
 
     def write(self, frame: RawFrame, publish_time: float | None = None) -> None:
@@ -34,7 +42,8 @@ class CaptureWriter:
     def write_payload(self, payload: dict[str, Any]) -> None:
         if self._file is None:
             raise ValueError(f"capture {self.path} is closed")
-        self._file.write(json.dumps(payload, separators=(",", ":"), allow_nan=False) + "\n")
+        self._file.write(json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+                         + b"\n")
         self._file.flush()
         self.frames += 1
 
@@ -71,8 +80,8 @@ def parse_capture_line(text: str, path: Path, line: int) -> RawFrame | None:
         seq, t = payload["seq"], payload["capture_time"]
     except KeyError as exc:
         raise MocapFormatError(path, line, f"missing field {exc.args[0]!r}") from None
-    if isinstance(seq, bool) or not isinstance(seq, int):
-        raise MocapFormatError(path, line, "seq must be an integer")
+    if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq < MAX_SEQ:
+        raise MocapFormatError(path, line, f"seq must be an integer in 0..{MAX_SEQ - 1}")
     if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
         raise MocapFormatError(path, line, "capture_time must be a finite number")
     left, lc = _angle(payload.get("left"), path, line, "left")
@@ -81,11 +90,44 @@ def parse_capture_line(text: str, path: Path, line: int) -> RawFrame | None:
 
 
 def read_capture(path: str | Path) -> Iterator[RawFrame]:
-    """Frames of a capture, lazily; a bad line raises MocapFormatError after the good ones."""
+    """Frames of a capture, lazily; a bad line raises MocapFormatError after the good ones.
+
+    Frame numbers and capture times must increase from frame to frame, by at most
+    :data:`MAX_GAP_S` of time (a longer jump, or one back, is a broken clock: replaying it would
+    hang or invent hours of missing frames)."""
     path = Path(path)
-    with open(path, encoding="utf-8") as handle:
-        for number, text in enumerate(handle, start=1):
-            if text.strip():
-                frame = parse_capture_line(text, path, number)
-                if frame is not None:
-                    yield frame
+    last: tuple[int, RawFrame] | None = None  # (line, frame) of the frame before
+    with open(path, "rb") as handle:
+        for number, raw in enumerate(handle, start=1):
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise MocapFormatError(path, number, f"not UTF-8 text: {exc.reason}") from None
+            if not text.strip():
+                continue
+            frame = parse_capture_line(text, path, number)
+            if frame is None:
+                continue
+            if last is not None:
+                _check_step(path, number, last, frame)
+            last = (number, frame)
+            yield frame
+
+
+def _check_step(path: Path, line: int, last: tuple[int, RawFrame], frame: RawFrame) -> None:
+    before_line, before = last
+    if frame.seq <= before.seq:
+        raise MocapFormatError(path, line, f"seq {frame.seq} does not increase (line {before_line}: "
+                                           f"seq {before.seq})")
+    step = frame.capture_time - before.capture_time
+    if not step > 0:
+        raise MocapFormatError(path, line, f"capture_time {frame.capture_time!r} does not increase "
+                                           f"(line {before_line}: {before.capture_time!r})")
+    if step > MAX_GAP_S:
+        raise MocapFormatError(path, line, f"capture_time jumps by {step:g} s from line "
+                                           f"{before_line}: more than {MAX_GAP_S:g} s is a clock "
+                                           "error, not dropped frames")
+    if frame.seq - before.seq > step * FPS_RANGE[1] + 1:
+        raise MocapFormatError(path, line, f"seq jumps by {frame.seq - before.seq} in {step:g} s "
+                                           f"from line {before_line}: more frames than "
+                                           f"{FPS_RANGE[1]:g} fps allow")
