@@ -18,7 +18,7 @@ from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_STATUS, decode
 from mocapfilter.daemon.runner import source_factory
 from mocapfilter.daemon.service import Daemon
 from mocapfilter.models.inference import CleaningModel, load_model
-from mocapfilter.replay.source import SAMPLE_SESSION, ReplaySource
+from mocapfilter.replay.source import SAMPLE_SESSION
 
 
 def free_port() -> int:
@@ -139,15 +139,15 @@ def replay_to_plugins(plugins: list[Plugin], recording: Path, fast: bool = False
     ``mocapfilter listen --until-end`` runs them; returns the cleaned payloads they were handed,
     every frame the daemon published (asserted)."""
     keep = Keep()
-    gate = threading.Event()  # the replay starts once the subscription has reached the daemon
-    with Running(config_for(recording, fast=fast), load_model("default"),
-                 lambda: ReplaySource(recording, fast=fast, gate=gate)) as daemon:
+    # paused: the replay starts at the start request, once the subscription has reached the daemon
+    with Running(config_for(recording, fast=fast, daemon={"paused": True}),
+                 load_model("default")) as daemon:
         with Subscriber(daemon.pub_endpoint, {TOPIC_STATUS} | topics_of([*plugins, keep], True)
                         ) as subscriber:
             deadline = time.monotonic() + 10
             while (got := subscriber.recv(0.1)) is None or got[0] != TOPIC_STATUS:
                 assert time.monotonic() < deadline, "no heartbeat from the daemon"
-            gate.set()
+            daemon.start()
             listen(subscriber, [*plugins, keep], daemon.info(), until_end=True)
             assert subscriber.lost == 0
         assert len(keep.frames) == daemon.stats.frames_out > 0

@@ -433,13 +433,9 @@ def test_stream_level_cleaning_of_an_empty_stream(model):
 
 
 def test_clean_live_of_a_30_fps_csv_is_what_the_daemon_publishes_bit_for_bit(cmu, tmp_path):
-    import threading
-    import time
-
     import zmq
 
     from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT
-    from mocapfilter.replay.source import ReplaySource
     from tests.daemonkit import Collector, Running, config_for
 
     take = cmu_angles(cmu, "79_01")
@@ -450,15 +446,11 @@ def test_clean_live_of_a_30_fps_csv_is_what_the_daemon_publishes_bit_for_bit(cmu
     write_angle_csv(AngleStream.from_angles(left, right, 30.0), src)
     assert main(["clean", str(src), "-o", str(tmp_path / "live.csv"), "--live"]) == 0
     live = read_angle_csv(tmp_path / "live.csv")
-    config = config_for(src)
-    gate = threading.Event()
+    config = config_for(src, daemon={"wait_for_subscribers": 1})
     context = zmq.Context()
     try:
-        with Running(config, load_model(config["filter"]["model"]),
-                     lambda: ReplaySource(src, fast=True, gate=gate)) as daemon:
-            sub = Collector(context, daemon.pub_endpoint)
-            time.sleep(0.3)  # let the subscription reach the publisher
-            gate.set()
+        with Running(config, load_model(config["filter"]["model"])) as daemon:
+            sub = Collector(context, daemon.pub_endpoint)  # the replay starts once it is there
             assert sub.wait_for(lambda c: len(c.of(TOPIC_CLEAN)) == len(left)
                                 and any(p["event"] == "source.ended" for p in c.of(TOPIC_EVENT)))
             sub.close()
