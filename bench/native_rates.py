@@ -21,7 +21,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 from mocapfilter.models.cleanfile import (  # noqa: E402
-    back_to_rate,
     clean30,
     clean_native,
     clean_phases,
@@ -44,7 +43,8 @@ class Identity:
 
 def round_trip(model, src: np.ndarray, fps: float) -> np.ndarray:
     """The way before: clean on the 30-fps grid, that curve resampled back, the tail held."""
-    return back_to_rate(clean30(model, resample(src, fps)), fps, len(src))
+    out = resample(clean30(model, resample(src, fps)), 30.0, fps)[:len(src)]
+    return np.concatenate([out, np.repeat(out[-1:], len(src) - len(out), axis=0)])
 
 
 WAYS = {

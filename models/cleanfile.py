@@ -99,12 +99,20 @@ def clean_phases(model: CleaningModel, values: np.ndarray, fps: float, k: int) -
             out[p::k] = clean30(model, phase)
             continue
         grid = resample(phase, rate, PIPELINE_FPS)
-        cleaned = clean30(model, grid)
-        where = np.arange(len(phase)) * (PIPELINE_FPS / rate)
-        residual = phase - at_positions(grid, where)  # 0 on a grid frame; NaN: nothing to add
-        base = at_positions(cleaned, where)
-        out[p::k] = np.where(np.isfinite(residual), base + residual, base)
+        out[p::k] = correction_back(phase, rate, grid, clean30(model, grid))
     return out
+
+
+def correction_back(values: np.ndarray, fps: float, grid: np.ndarray, cleaned: np.ndarray
+                    ) -> np.ndarray:
+    """``(n, 2)`` values at ``fps`` with the correction a 30-fps cleaning made (``cleaned - grid``,
+    both ``(m, 2)`` on the 30-fps grid of ``values``) read at their own frames and added; a missing
+    value takes the cleaned curve there. Past the last grid frame the correction is held, never a
+    value; NaN where ``cleaned`` has nothing (the caller keeps its own value there)."""
+    where = np.arange(len(values)) * (PIPELINE_FPS / fps)
+    residual = values - at_positions(grid, where)  # 0 on a grid frame; NaN: nothing to add
+    base = at_positions(cleaned, where)
+    return np.where(np.isfinite(residual), base + residual, base)
 
 
 def roughness(x: np.ndarray) -> float:
@@ -176,67 +184,15 @@ def clean_file(model: CleaningModel, source: str | Path, output: str | Path,
         write_angle_csv(cleaned, output)
         written = (cleaned.left, cleaned.right)
     elif kind == "amc":
-        written = _write_amc(source, output, asf, stream.fps, cleaned)
+        written = write_amc_elbows(source, output, asf, stream.fps, cleaned)
     else:
-        written = _write_bvh(source, output, cleaned, arms)
+        written = write_bvh_elbows(source, output, cleaned, arms)
     for k, side in enumerate(SIDES):
         missing = np.isnan(drop_implausible(getattr(stream, side))[0])
         report.missing[side] = int(missing.sum())
         report.filled[side] = int((missing & np.isfinite(written[k])).sum())
         report.still_missing[side] = report.missing[side] - report.filled[side]
     return report
-
-
-def back_to_rate(cleaned30: np.ndarray, fps: float, n: int) -> np.ndarray:
-    """A cleaned 30-fps ``(m, 2)`` curve at ``fps`` for ``n`` source frames, the tail held: what
-    the amc and bvh plugins write from the daemon's 30-fps stream (``clean`` does not use it)."""
-    if n == 0:
-        return np.zeros((0, 2))
-    out = resample(cleaned30, PIPELINE_FPS, fps)[:n]
-    if len(out) < n:
-        out = np.concatenate([out, np.repeat(out[-1:], n - len(out), axis=0)])
-    return out
-
-
-def set_amc_elbows(motion, skeleton, curve: np.ndarray) -> None:
-    """Write a flexion curve ``(n, 2)`` (deg) into the ``rx`` of lradius/rradius, in place.
-
-    NaN entries keep the file's values; a frame where the bone was absent gets it back (at rest but
-    for the elbow). What the ``amc`` plugin writes (``clean`` edits the file's text instead).
-    """
-    from mocapfilter.skeleton.angles import ELBOW_BONE
-
-    for k, side in enumerate(("left", "right")):
-        bone = ELBOW_BONE[side]
-        if bone not in motion.channels:
-            continue
-        values = motion.channels[bone]
-        known = np.isfinite(curve[:, k])
-        values[known & np.isnan(values).all(axis=1)] = 0.0
-        dof = skeleton.bones[bone].dof
-        index = dof.index("rx") if "rx" in dof else 0
-        flexion = curve[known, k]
-        values[known, index] = np.radians(flexion) if motion.angle_unit == "rad" else flexion
-
-
-def set_bvh_elbows(bvh, curve: np.ndarray) -> None:
-    """Write a flexion curve ``(n, 2)`` (deg) into a BVH's elbow joints, in place.
-
-    NaN entries keep the file's values. What the ``bvh`` plugin writes (``clean`` edits the
-    file's text instead).
-    """
-    from mocapfilter.skeleton.bvh import find_arm
-    from mocapfilter.skeleton.elbow_edit import set_elbow
-
-    for k, side in enumerate(("left", "right")):
-        arm = find_arm(bvh, side)
-        if arm is None:
-            continue
-        cols = bvh.channel_index(arm[1])
-        unknown = ~np.isfinite(curve[:, k])
-        before = bvh.motion[unknown, cols].copy()
-        set_elbow(bvh, side, np.where(unknown, 0.0, curve[:, k]))
-        bvh.motion[unknown, cols] = before
 
 
 def _text(path: Path) -> str:
@@ -248,10 +204,11 @@ def _write_text(path: Path, text: str) -> None:
     path.write_bytes(text.encode("utf-8"))
 
 
-def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
+def write_amc_elbows(source: Path, output: Path, asf: str | Path | None, fps: float,
                cleaned: AngleStream) -> tuple[np.ndarray, np.ndarray]:
-    """The AMC with only the elbows' ``rx`` text changed; returns the cleaned values the copy took
-    per arm (deg; NaN where the frame lists no such bone, or the cleaner gave none)."""
+    """The AMC with only the elbows' ``rx`` text changed to ``cleaned`` (NaN: the file's value
+    stays); returns the values the copy took per arm (deg; NaN where the frame lists no such
+    bone, or ``cleaned`` has none). Used by ``clean`` and the ``amc`` plugin."""
     from mocapfilter.skeleton.amc import read_amc
     from mocapfilter.skeleton.angles import ELBOW_BONE
     from mocapfilter.skeleton.asf import read_asf
@@ -286,10 +243,11 @@ def _write_amc(source: Path, output: Path, asf: str | Path | None, fps: float,
     return written[:, 0], written[:, 1]
 
 
-def _write_bvh(source: Path, output: Path, cleaned: AngleStream, arms: Arms | None
+def write_bvh_elbows(source: Path, output: Path, cleaned: AngleStream, arms: Arms | None
                ) -> tuple[np.ndarray, np.ndarray]:
     """The BVH with only the elbow joints' rotation values changed (their text, where a value
-    changed); returns the cleaned flexion the copy took per arm (deg; NaN where it took none)."""
+    changed) to the flexion ``cleaned`` (NaN: the file's value stays); returns the flexion the
+    copy took per arm (deg; NaN where it took none). Used by ``clean`` and the ``bvh`` plugin."""
     from mocapfilter.skeleton.bvh import read_bvh, resolve_arms
     from mocapfilter.skeleton.elbow_edit import set_elbow
     from mocapfilter.skeleton.textedit import line_starts, line_token_spans, replace_spans

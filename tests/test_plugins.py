@@ -40,7 +40,7 @@ from mocapfilter.daemon.protocol import (
     encode,
     raw_payload,
 )
-from mocapfilter.models.cleanfile import back_to_rate
+from mocapfilter.models.cleanfile import correction_back
 from mocapfilter.replay.capture import read_capture
 from mocapfilter.skeleton.amc import AmcMotion, read_amc
 from mocapfilter.skeleton.anglestream import read_angle_csv
@@ -337,9 +337,18 @@ def test_amc_writes_the_source_with_cleaned_elbows(cmu07, tmp_path):
         if name not in ("lradius", "rradius"):
             np.testing.assert_array_equal(before.channels[name], after.channels[name])
     cleaned = np.array([[p["left"]["angle"], p["right"]["angle"]] for _, p in messages])
-    curve = back_to_rate(cleaned, 120.0, len(before))
+    source120 = native_stream(source, asf=asf, fps=120.0)
+    values = np.column_stack([source120.left, source120.right])
+    curve = correction_back(values, 120.0, stream30, cleaned)
     np.testing.assert_allclose(after.channels["lradius"][:, 0], curve[:, 0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(after.channels["rradius"][:, 0], curve[:, 1], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(curve[::4], cleaned[:len(curve[::4])])  # grid frames: the stream
+    # the last source frames (after the last grid frame) keep the correction, not a held value
+    tail = values[-3:] - values[-4] + cleaned[-1]
+    np.testing.assert_allclose(curve[-3:], tail, atol=1e-12)
+    changed = [a.split()[0] for a, b in zip(source.read_text().split("\n"),
+                                            out.read_text().split("\n"), strict=True) if a != b]
+    assert set(changed) == {"lradius", "rradius"}  # the text of every other line is as it was
 
 
 def test_amc_keeps_the_source_where_the_stream_said_nothing(cmu07, tmp_path):
@@ -386,7 +395,8 @@ def test_bvh_writes_the_source_with_cleaned_elbows(cmu07, tmp_path):
         keep[before.channel_index(find_arm(before, side)[1])] = False
     np.testing.assert_array_equal(before.motion[:, keep], after.motion[:, keep])
     cleaned = np.array([[p["left"]["angle"], p["right"]["angle"]] for _, p in messages])
-    curve = back_to_rate(cleaned, 120.0, len(before))
+    values = np.column_stack([native_stream(source).left, native_stream(source).right])
+    curve = correction_back(values, 120.0, np.column_stack([grid.left, grid.right]), cleaned)
     elbows = elbows_from_bvh(after)
     np.testing.assert_allclose(elbows["left"], curve[:, 0], atol=1e-6)
     np.testing.assert_allclose(elbows["right"], curve[:, 1], atol=1e-6)

@@ -2,9 +2,10 @@
 
 Options: ``source`` (the AMC the daemon replays, required), ``asf`` (its skeleton; default the one
 ``.asf`` beside it), ``fps`` (the AMC's rate; default from the CMU ``index.csv``), ``path`` (output,
-default ``SOURCE_clean.amc``). Seq ``k`` is grid frame ``k`` of the source at 30 fps; the curve is
-resampled back to the source rate as ``mocapfilter clean`` does. Only the ``rx`` of ``lradius`` and
-``rradius`` change; frames no cleaned frame reached (lost, or the stream stopped early) keep theirs.
+default ``SOURCE_clean.amc``). Seq ``k`` is grid frame ``k`` of the source at 30 fps; the
+correction is read back at the source's own frames as ``mocapfilter clean`` does. Only the text of
+the ``rx`` of ``lradius`` and ``rradius`` changes (every other byte stays as it was); frames no
+cleaned frame reached (lost, or the stream stopped early) keep theirs.
 """
 
 from __future__ import annotations
@@ -13,13 +14,16 @@ import logging
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mocapfilter.daemon.plugins.base import PluginError, TakePlugin, float_option
-from mocapfilter.models.cleanfile import set_amc_elbows
-from mocapfilter.skeleton.amc import read_amc, write_amc
-from mocapfilter.skeleton.angles import ELBOW_BONE, SIDES
+from mocapfilter.models.cleanfile import write_amc_elbows
+from mocapfilter.skeleton.amc import read_amc
+from mocapfilter.skeleton.angles import ELBOW_BONE, SIDES, drop_implausible
+from mocapfilter.skeleton.anglestream import AngleStream
 from mocapfilter.skeleton.asf import read_asf
 from mocapfilter.skeleton.cmu import cmu_fps
-from mocapfilter.skeleton.sources import find_asf
+from mocapfilter.skeleton.sources import find_asf, native_stream
 
 log = logging.getLogger(__name__)
 
@@ -41,14 +45,17 @@ class AmcPlugin(TakePlugin):
         if self.fps is None:
             raise PluginError(f"{self.source}: AMC stores no frame rate and the trial is not in a "
                               f"CMU index.csv: pass fps=RATE")
-        self.skeleton = read_asf(asf_path)  # read now: a bad file is an error before streaming
-        self.motion = read_amc(self.source, self.skeleton, self.fps)
-        if not any(ELBOW_BONE[side] in self.motion.channels for side in SIDES):
+        self.asf = Path(asf_path)
+        motion = read_amc(self.source, read_asf(self.asf), self.fps)  # now: a bad file fails early
+        if not any(ELBOW_BONE[side] in motion.channels for side in SIDES):
             raise PluginError(f"{self.source} has no elbow bones ({', '.join(ELBOW_BONE.values())})")
+        stream = native_stream(self.source, asf=self.asf, fps=self.fps)
+        self.values = np.column_stack([drop_implausible(getattr(stream, side))[0] for side in SIDES])
         self.path = Path(path) if path else Path(f"{self.source.stem}_clean.amc")
 
     def write(self) -> None:
-        set_amc_elbows(self.motion, self.skeleton, self.take.at_source_rate(self.fps, len(self.motion)))
+        curve = self.take.at_source_frames(self.values, self.fps)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        write_amc(self.motion, self.path)
+        write_amc_elbows(self.source, self.path, self.asf, self.fps,
+                         AngleStream.from_angles(curve[:, 0], curve[:, 1], self.fps))
         log.info("amc plugin: wrote %s (%d cleaned frames)", self.path, len(self.take))

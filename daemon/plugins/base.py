@@ -141,18 +141,18 @@ class CleanTake:
                 out[seq] = row[1:3]
         return out
 
-    def at_source_rate(self, fps: float, n: int) -> np.ndarray:
-        """Cleaned ``(n, 2)`` for the ``n`` frames of a source at ``fps`` that the daemon replayed.
+    def at_source_frames(self, values: np.ndarray, fps: float) -> np.ndarray:
+        """Cleaned ``(n, 2)`` at the ``n`` frames of the source at ``fps`` whose elbows are
+        ``values`` ``(n, 2)`` (NaN = missing), as ``mocapfilter clean`` maps a 30-fps cleaning back:
+        seq ``k`` is the source's 30-fps grid frame ``k`` (the daemon's grid starts at its first
+        frame), and the correction it made (cleaned - raw there) is added to the source's own
+        values at their frames (a missing one takes the cleaned curve). NaN where no cleaned frame
+        covers a frame, so a writer keeps the source's value there."""
+        from mocapfilter.models.cleanfile import correction_back
+        from mocapfilter.skeleton.resample import PIPELINE_FPS, resample
 
-        Seq ``k`` is the 30-fps grid frame ``k`` of the source (the daemon's grid starts at its first
-        frame), resampled back as ``mocapfilter clean`` does; NaN where no cleaned frame covers it,
-        so a writer keeps the source's own value there.
-        """
-        from mocapfilter.models.cleanfile import back_to_rate
-        from mocapfilter.skeleton.resample import PIPELINE_FPS, resampled_times
-
-        grid = len(resampled_times(n, fps, PIPELINE_FPS))
-        return back_to_rate(self.cleaned(grid), fps, n)
+        grid = resample(values, fps, PIPELINE_FPS)
+        return correction_back(values, fps, grid, self.cleaned(len(grid)))
 
 
 class TakePlugin(Plugin):

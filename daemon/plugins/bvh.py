@@ -2,9 +2,10 @@
 
 Options: ``source`` (the BVH the daemon replays, required), ``fps`` (override of its Frame Time),
 ``path`` (output, default ``SOURCE_clean.bvh``). Seq ``k`` is grid frame ``k`` of the source at
-30 fps, resampled back to the source rate as ``mocapfilter clean`` does; only the elbow joints'
-rotation channels change (:func:`mocapfilter.skeleton.elbow_edit.set_elbow` keeps twist and plane), and frames
-no cleaned frame reached keep their values exactly.
+30 fps; the correction is read back at the source's own frames as ``mocapfilter clean`` does. Only
+the text of the elbow joints' rotation values changes
+(:func:`mocapfilter.skeleton.elbow_edit.set_elbow` keeps twist and plane; every other byte stays
+as it was), and frames no cleaned frame reached keep their values exactly.
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ from typing import Any
 import numpy as np
 
 from mocapfilter.daemon.plugins.base import PluginError, TakePlugin, float_option
-from mocapfilter.models.cleanfile import set_bvh_elbows
-from mocapfilter.skeleton.angles import SIDES
-from mocapfilter.skeleton.bvh import Bvh, find_arm, read_bvh, write_bvh
+from mocapfilter.models.cleanfile import write_bvh_elbows
+from mocapfilter.skeleton.angles import SIDES, drop_implausible
+from mocapfilter.skeleton.anglestream import AngleStream
+from mocapfilter.skeleton.bvh import Bvh, find_arm, read_bvh
 from mocapfilter.skeleton.elbow_edit import set_elbow
+from mocapfilter.skeleton.sources import native_stream
 
 log = logging.getLogger(__name__)
 
@@ -45,11 +48,13 @@ class BvhPlugin(TakePlugin):
                 set_elbow(probe, side, np.zeros(len(probe)))
             except ValueError as exc:
                 raise PluginError(f"{self.source}: {exc}") from None
+        stream = native_stream(self.source, fps=self.fps)
+        self.values = np.column_stack([drop_implausible(getattr(stream, side))[0] for side in SIDES])
         self.path = Path(path) if path else Path(f"{self.source.stem}_clean.bvh")
 
     def write(self) -> None:
-        curve = self.take.at_source_rate(self.fps, len(self.bvh))
-        set_bvh_elbows(self.bvh, curve)
+        curve = self.take.at_source_frames(self.values, self.fps)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        write_bvh(self.bvh, self.path)
+        write_bvh_elbows(self.source, self.path,
+                         AngleStream.from_angles(curve[:, 0], curve[:, 1], self.fps), None)
         log.info("bvh plugin: wrote %s (%d cleaned frames)", self.path, len(self.take))
