@@ -27,7 +27,7 @@ from mocapfilter.models import windows  # noqa: E402
 from mocapfilter.models.corruption import protocol_paper_gaps  # noqa: E402
 from mocapfilter.models.inference import FLEXION_RANGE, load_model  # noqa: E402
 from mocapfilter.models.training.data import Take, load_takes  # noqa: E402
-from mocapfilter.models.training.evaluate import ROWS, _selected, benchmark_input  # noqa: E402
+from mocapfilter.models.training.evaluate import PROTOCOL_ROWS, _selected, benchmark_input  # noqa: E402
 from mocapfilter.models.training.metrics import smoothness_ratio  # noqa: E402
 from mocapfilter.models.training.train import TrainConfig, fit_bridge_curve  # noqa: E402
 
@@ -73,12 +73,12 @@ def fold_table(takes: list[Take], work: Path, refit: bool) -> None:
         models = {s: replace(m, curve=fit_bridge_curve([t for t in takes if t.subject != s],
                                                        TrainConfig()))
                   for s, m in models.items()}
-    for label, protocol, which in (ROWS[1], ROWS[2], ROWS[4]):
+    for row in (PROTOCOL_ROWS[1], PROTOCOL_ROWS[2], PROTOCOL_ROWS[4]):
         pooled: dict[tuple[int, int], list[tuple[np.ndarray, np.ndarray]]] = {}  # (bridge, seed)
         for held, model in models.items():
-            for take in (t for t in _selected(takes, which) if t.subject == held):
+            for take in (t for t in _selected(takes, row.which) if t.subject == held):
                 for seed in (0, 1, 2):
-                    c = benchmark_input(protocol, seed, take)
+                    c = benchmark_input(row, seed, take)
                     base = model.run_noise(windows.noise_windows(model.gap_outputs(c.raw)))
                     for j, curve in enumerate(((), model.curve)):
                         out = windows.bridge_gaps(c.raw, base, FLEXION_RANGE, model.bridge, curve)
@@ -89,7 +89,7 @@ def fold_table(takes: list[Take], work: Path, refit: bool) -> None:
                     for (k, _), parts in pooled.items() if k == j]
             cells.append((np.sqrt(np.mean(np.concatenate([(o - c).ravel() ** 2 for o, c in runs]))),
                           np.mean([smoothness_ratio(o, c) for o, c in runs])))
-        print(f"| {label} | {cells[0][0]:.3f} | {cells[1][0]:.3f} | {cells[0][1]:.2f} | "
+        print(f"| {row.label} | {cells[0][0]:.3f} | {cells[1][0]:.3f} | {cells[0][1]:.2f} | "
               f"{cells[1][1]:.2f} |")
 
 

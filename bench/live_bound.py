@@ -25,7 +25,7 @@ import numpy as np
 
 from mocapfilter.models.training import baselines  # noqa: E402
 from mocapfilter.models.training.data import load_takes  # noqa: E402
-from mocapfilter.models.training.evaluate import ROWS, _selected, benchmark_input  # noqa: E402
+from mocapfilter.models.training.evaluate import PROTOCOL_ROWS, _selected, benchmark_input  # noqa: E402
 from mocapfilter.models.windows import GAP_LOOKAHEAD, LATENCY, _bounded, _prev_next_valid  # noqa: E402
 
 KINDS = ("seen", "gap end in view", "gap end beyond")
@@ -93,22 +93,22 @@ def fold_table(takes: list, work: Path, seeds: list[int]) -> None:
     from mocapfilter.models.inference import load_model
 
     print("\n" + header(FOLD_KINDS, total=False))
-    for label, protocol, which in ROWS[1:]:
+    for row in PROTOCOL_ROWS[1:]:
         scores = KindScores(["default (held out)", "linear (live, 20 ahead)"], len(FOLD_KINDS))
         for held in sorted({t.subject for t in takes}):
-            test = [t for t in _selected(takes, which) if t.subject == held]
+            test = [t for t in _selected(takes, row.which) if t.subject == held]
             if not test:
                 continue
             model = load_model(work / f"fold-{held}" / "default")
             for seed in seeds:
                 for take in test:
-                    c = benchmark_input(protocol, seed, take)
+                    c = benchmark_input(row, seed, take)
                     kinds = sample_kinds(c.missing)
                     kinds = np.where(kinds == 2, 3, kinds)
                     kinds[(kinds == 1) & (sample_kinds(c.missing, GAP_LOOKAHEAD) == 2)] = 2
                     scores.add(kinds, {"default (held out)": model.clean(c.raw),
                                        "linear (live, 20 ahead)": live_linear(c.raw)}, c.clean)
-        print("\n".join(scores.rows(label, total=False)))
+        print("\n".join(scores.rows(row.label, total=False)))
 
 
 def main() -> int:
@@ -122,11 +122,12 @@ def main() -> int:
                "linear + SG (offline)": lambda r: baselines.BASELINES["linear_savgol"](r, 30.0),
                "linear (live, 20 ahead)": live_linear}
     print(header(KINDS, total=True))
-    for label, protocol, which in ROWS:
+    for row in PROTOCOL_ROWS:
+        label = row.label
         scores = KindScores(list(methods), len(KINDS))
         for seed in args.seeds:
-            for take in _selected(takes, which):
-                c = benchmark_input(protocol, seed, take)
+            for take in _selected(takes, row.which):
+                c = benchmark_input(row, seed, take)
                 scores.add(sample_kinds(c.missing), {m: fn(c.raw) for m, fn in methods.items()},
                            c.clean)
         print("\n".join(scores.rows(label, total=True)))

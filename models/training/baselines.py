@@ -277,13 +277,16 @@ DEFAULT_PARAMS: dict[str, dict[str, Any]] = {
     "kalman": {"lag": 20, "q": 1e4, "r": 4.0},
 }
 
-# Small grids so that tune() takes seconds on a training split; lag stays fixed (latency budget).
+# Grids wide enough for every jitter level of the benchmark (0.5-5 deg, heavy tails: at 5 deg the
+# best SG window is ~40 frames, the best One Euro cutoff ~0.5 Hz), small enough that tune() takes
+# seconds on a training split (no benchmark row picks an edge); lag stays fixed (latency budget).
 DEFAULT_GRIDS: dict[str, dict[str, Sequence[Any]]] = {
     "corrupt": {},
     "linear": {},
-    "linear_savgol": {"window": [5, 9, 13, 17, 21, 31, 41], "order": [2, 3, 4]},
-    "one_euro": {"min_cutoff": [0.5, 1.0, 2.0, 5.0, 10.0], "beta": [0.0, 0.03, 0.1, 0.3, 1.0]},
-    "kalman": {"q": [1e2, 1e3, 3e3, 1e4, 3e4, 1e5]},  # only q / r matters: r stays fixed
+    "linear_savgol": {"window": [5, 7, 9, 11, 13, 17, 21, 25, 31, 41, 51, 61], "order": [0, 2, 3, 4]},
+    "one_euro": {"min_cutoff": [0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0],
+                 "beta": [0.0, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0]},
+    "kalman": {"q": [3.0, 1e1, 3e1, 1e2, 3e2, 1e3, 3e3, 1e4, 3e4, 1e5, 3e5, 1e6, 3e6]},  # q / r
 }
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -10,53 +11,102 @@ import numpy as np
 from mocapfilter.models.inference import MODELS_DIR, available_models, load_model
 from mocapfilter.models.plot import Curve, plot_panels
 from mocapfilter.models.training.card import write_card
-from mocapfilter.models.training.data import Take
-from mocapfilter.models.training.evaluate import METHODS, evaluate, format_table, kinect_report, to_json
+from mocapfilter.models.training.data import Take, load_takes
+from mocapfilter.models.training.evaluate import (
+    METHODS,
+    PROTOCOL_ROWS,
+    ROWS,
+    best_baseline,
+    evaluate,
+    format_params,
+    format_table,
+    to_json,
+)
+from mocapfilter.models.training.realdata import real_report
 from mocapfilter.models.training.trainrun import train_config
 
 FIGURE_TAKES = {"07_01", "35_01", "79_01", "49_18", "09_06"}  # one figure per protocol for these
+FIGURE_ROWS = {"3 deg": "3deg", "3 deg + gaps": "3deg_gaps", "heavy tails + spikes": "heavy",
+               "changing level": "changing"} | {r.label: r.label.split()[0] for r in PROTOCOL_ROWS}
+
+
+CONDITIONS = (
+    "Conditions: the five protocols (Gaussian jitter of 0.59 deg: 1 jitter only, 2 the paper's "
+    "gaps, 3 one arm occluded 0.5-1.2 s, 4 one arm missing all take, all on walking; 5 the paper's "
+    "gaps on non-walking motion); the grid on walking, each without and with the paper's gaps: "
+    "Gaussian jitter of 0.5, 1, 2, 3 and 5 deg, heavy tails + spikes (Student-t, 3 degrees of "
+    "freedom, robust SD 2 deg, plus 2 % spikes of 15-30 deg), a changing level (1.5 deg x 1/4-4, "
+    "segments of 3 s on average); and 3 deg on non-walking motion. Methods: linear fill; SG9 = "
+    "linear fill + a 9-tap quadratic Savitzky-Golay; One Euro and the fixed-lag (20 frames) "
+    "Kalman smoother at fixed settings (`_fixed`); the same three tuned for every condition on "
+    "its own (`_tuned`: the window and order, the min cutoff and beta, the noise ratio picked by "
+    "a grid search on the training subjects' takes under that condition, then scored on the "
+    "held-out subject); the paper's networks and the default model, trained without the "
+    "held-out subject. The goal of the live model: RMSE at most 0.9x the best baseline (fixed or "
+    "tuned) in every cell of the grid, at most 1.0x elsewhere.")
 
 
 def _figure_hook(out: Path):
     def hook(row: str, fold: str, take: Take, c, outputs: dict) -> None:
-        if take.name not in FIGURE_TAKES:
+        slug = FIGURE_ROWS.get(row)
+        if take.name not in FIGURE_TAKES or slug is None:
             return
         time = np.arange(len(c.clean)) / 30.0
         panels = []
         for k, side in enumerate(("left", "right")):
             curves = [Curve("corrupt", c.raw[:, k], dotted=True)]
-            curves += [Curve(m, outputs[m][:, k]) for m in ("default", "paper", "linear_savgol")
+            curves += [Curve(m, outputs[m][:, k]) for m in ("default", "paper", "sg_tuned", "sg9")
                        if outputs.get(m) is not None]
             curves.append(Curve("ideal", c.clean[:, k]))
-            panels.append((f"{take.name} {side} elbow, protocol {row} (subject {fold} held out)",
-                           curves))
-        slug = row.split()[0]
+            panels.append((f"{take.name} {side} elbow, {row} (subject {fold} held out)", curves))
         plot_panels(out / "figures" / f"protocol{slug}_{take.name}.png", time, panels)
     return hook
 
 
 def run_eval(data: str, work: Path, out: Path, seeds: tuple[int, ...], subjects: list[str] | None,
              kinect: str | None = None, update_cards: bool = False, quick: bool = False) -> str:
+    """The benchmark (and, with ``kinect``, the real recordings under that folder: Kinect v2
+    labanotation and Kinect v1 PRECOG CSVs, found in it or its subfolders)."""
     cfg = train_config(0, quick)
-    table = evaluate(data, work, seeds, cfg, subjects, on_take=_figure_hook(out))
-    text = format_table(table)
+    start = time.monotonic()
+    results = evaluate(data, work, seeds, cfg, subjects, on_take=_figure_hook(out))
+    text = format_table(results.table)
+    record = to_json(results)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "accuracy.json").write_text(json.dumps(to_json(table), indent=1) + "\n")
     command = (f"mocapfilter eval --data {data} --seeds {' '.join(map(str, seeds))}"
+               + (f" --subjects {' '.join(subjects)}" if subjects else "")
                + (f" --kinect {kinect}" if kinect else ""))
-    sections = [f"Measured with `{command}`; methods: {', '.join(METHODS)}.", "", text]
+    sections = [f"Measured with `{command}`; methods: {', '.join(m for m in METHODS if m != 'corrupt')}"
+                " (RMSE in degrees, held-out subjects, mean over the seeds).", "", CONDITIONS, "",
+                text, "", "Tuned parameters, per condition and fold (grid search on the training "
+                "subjects):", "", format_params(results.params)]
     if kinect:
         shipped = {name: load_model(name) for name in available_models()}
-        sections += ["", "Real Kinect v2 elbows (no ground truth): smoothness = mean |third "
-                     "difference| of the output over that of the linearly filled raw input; range "
-                     "of motion kept = 5-95 % span of the output over that of the input.", "",
-                     kinect_report(kinect, shipped, out / "figures")]
+        summary, record["real"] = real_report(kinect, shipped, load_takes(data, subjects),
+                                              out / "figures")
+        sections += ["", "Real recordings (no ground truth), cleaned by the shipped models: jerk = "
+                     "mean |third difference| of the output, pooled over the curves; range of motion "
+                     "= 5-95 % span of the output, per curve, over SG9's. The tuned baselines are "
+                     "tuned on CMU takes under the heavy-tailed recipe at the set's measured jitter "
+                     "level. Goal: jerk at least 1.5x lower than SG9's, range of motion within 3 % "
+                     "of SG9's.", "", summary]
+    record["seconds"] = time.monotonic() - start
+    (out / "accuracy.json").write_text(json.dumps(record, indent=1) + "\n")
     (out / "accuracy.md").write_text("\n".join(sections) + "\n")
     if update_cards:
         for name in available_models():
-            first_table = text.split("\n\n")[0].splitlines()
-            rows = first_table[:2] + [line for line in first_table[2:] if f"| {name} |" in line]
             write_card(MODELS_DIR / name, f"Leave-one-subject-out on CMU (`{command}`; the full "
                        "comparison with the classic filters is in docs/accuracy.md):\n\n"
-                       + "\n".join(rows))
+                       + card_rows(results.table, name))
     return "\n".join(sections)
+
+
+def card_rows(table: dict, name: str) -> str:
+    """Markdown: model ``name``'s RMSE on every row beside the best baseline's."""
+    lines = ["| condition | RMSE | best baseline (RMSE) |", "|---|---:|---|"]
+    for row in ROWS:
+        cells = table.get(row.label, {})
+        if name in cells:
+            best, value = best_baseline(cells)
+            lines.append(f"| {row.label} | {cells[name].mean('rmse'):.2f} | {best} ({value:.2f}) |")
+    return "\n".join(lines)

@@ -1,15 +1,21 @@
 """The accuracy benchmark: leave-one-subject-out on the CMU data, every method on the same inputs.
 
 For every subject, both networks are trained on the other subjects (cached in a work folder), the
-classic baselines are tuned on the other subjects' corrupted takes, and all methods clean the held-out
-subject's takes, corrupted by each protocol with several seeds:
+classic baselines are tuned on the other subjects' corrupted takes (for every condition on its
+own: each filter's parameters picked by a grid search on the training subjects' takes corrupted
+that way), and all methods clean the held-out subject's takes, corrupted by each condition with
+several seeds:
 
-1. jitter only, 2. the paper's gaps + jitter, 3. one arm occluded for one 0.5-1.2 s stretch + jitter,
-4. one arm missing for the whole take + jitter (protocols 1-4 on walking takes), 5. the paper's gaps
-+ jitter on non-walking motion (everyday actions, running, balancing).
+- the five protocols: 1. jitter only, 2. the paper's gaps + jitter, 3. one arm occluded for one
+  0.5-1.2 s stretch + jitter, 4. one arm missing for the whole take + jitter (1-4 on walking
+  takes), 5. the paper's gaps + jitter on non-walking motion (everyday actions, running,
+  balancing); all with Gaussian jitter of DEFAULT_JITTER_SIGMA (0.59 deg);
+- the noise grid on walking takes: Gaussian jitter of 0.5, 1, 2, 3 and 5 deg, heavy-tailed
+  (Student-t) jitter with outlier spikes, and a jitter level that changes within the take, each
+  without gaps and with the paper's gaps; and 3 deg on non-walking motion, both ways.
 
-Scores are pooled over the takes of all folds per seed; the table shows the mean over seeds (and the
-spread between seeds in the JSON).
+Scores are pooled over the takes of all folds per seed; the tables show the mean over seeds (and
+the spread between seeds in the JSON).
 """
 
 from __future__ import annotations
@@ -22,27 +28,64 @@ from pathlib import Path
 
 import numpy as np
 
-from mocapfilter.models.corruption import PROTOCOLS, CorruptTake
+from mocapfilter.models.corruption import PROTOCOLS, Corruption, CorruptTake
 from mocapfilter.models.inference import CleaningModel, load_model
 from mocapfilter.models.training import baselines
 from mocapfilter.models.training.data import Take, load_takes
-from mocapfilter.models.training.metrics import range_of_motion, score, smoothness_ratio
+from mocapfilter.models.training.metrics import score
 from mocapfilter.models.training.package import save_model
 from mocapfilter.models.training.progress import Progress
 from mocapfilter.models.training.train import TrainConfig, config_dict, train_default, train_paper
 from mocapfilter.models.training.trainrun import bridge_of
 
-ROWS = (  # (label, protocol, which takes)
-    ("1 jitter", "jitter", "walking"),
-    ("2 paper gaps", "paper_gaps", "walking"),
-    ("3 occlusion", "occlusion", "walking"),
-    ("4 arm missing", "arm_missing", "walking"),
-    ("5 non-walking", "paper_gaps", "other"),
+
+@dataclass(frozen=True)
+class Condition:
+    """One row of the benchmark: a protocol on some takes, with a jitter recipe."""
+
+    label: str
+    protocol: str  # a key of corruption.PROTOCOLS
+    which: str  # "walking" or "other" takes
+    noise: Corruption | None = None  # None: the protocol's Gaussian jitter of DEFAULT_JITTER_SIGMA
+    grid: bool = False  # a cell of the jitter x gaps grid (the live model's goal: <= 0.9x there)
+
+
+# Heavy tails as the PRECOG Kinect v1 strikes have them (../shared/README.md: robust SD ~2 deg,
+# plain SD ~5 deg, 5-9 % of the frames beyond 4 robust SDs): Student-t with 3 degrees of freedom
+# at a robust SD of 2 deg, plus 2 % outlier spikes of 15-30 deg.
+HEAVY = Corruption(jitter_sigma=2.0, tail_df=3.0, spike_prob=0.02, spike_deg=30.0)
+# A level that changes within the take: segments of 3 s on average at 1.5 deg x [1/4, 4].
+CHANGING = Corruption(jitter_sigma=1.5, change_s=3.0, change_ratio=4.0)
+GRID_NOISE = (*((f"{s:g} deg", Corruption(jitter_sigma=s)) for s in (0.5, 1.0, 2.0, 3.0, 5.0)),
+              ("heavy tails + spikes", HEAVY), ("changing level", CHANGING))
+
+PROTOCOL_ROWS = (
+    Condition("1 jitter", "jitter", "walking"),
+    Condition("2 paper gaps", "paper_gaps", "walking"),
+    Condition("3 occlusion", "occlusion", "walking"),
+    Condition("4 arm missing", "arm_missing", "walking"),
+    Condition("5 non-walking", "paper_gaps", "other"),
 )
-BASELINE_METHODS = ("corrupt", "linear", "linear_savgol", "one_euro", "kalman")
+GRID_ROWS = tuple(Condition(f"{name}{suffix}", protocol, "walking", noise, grid=True)
+                  for name, noise in GRID_NOISE
+                  for suffix, protocol in (("", "jitter"), (" + gaps", "paper_gaps")))
+OTHER_ROWS = tuple(Condition(f"non-walking 3 deg{suffix}", protocol, "other",
+                             Corruption(jitter_sigma=3.0))
+                   for suffix, protocol in (("", "jitter"), (" + gaps", "paper_gaps")))
+ROWS = PROTOCOL_ROWS + GRID_ROWS + OTHER_ROWS
+
+# The classic filters: fixed settings (SG9 = linear fill + a 9-tap quadratic Savitzky-Golay, the
+# usual first step; the others at their DEFAULT_PARAMS) and tuned per condition ("tuned").
+FIXED = {"linear": ("linear", {}),
+         "sg9": ("linear_savgol", {"window": 9, "order": 2}),
+         "one_euro_fixed": ("one_euro", baselines.DEFAULT_PARAMS["one_euro"]),
+         "kalman_fixed": ("kalman", baselines.DEFAULT_PARAMS["kalman"])}
+TUNED = {"sg_tuned": "linear_savgol", "one_euro_tuned": "one_euro", "kalman_tuned": "kalman"}
+BASELINE_METHODS = ("corrupt", *FIXED, *TUNED)
 NET_METHODS = ("paper", "default")
 METHODS = BASELINE_METHODS + NET_METHODS
 TUNE_FRAMES = 6000  # source frames per training take used for tuning baselines (keeps it quick)
+GRID_GOAL, ROW_GOAL = 0.9, 1.0  # the live model's RMSE over the best baseline's: grid cells, any row
 
 
 @dataclass
@@ -64,11 +107,12 @@ def _seed(*parts: object) -> int:
     return zlib.crc32("/".join(map(str, parts)).encode())
 
 
-def benchmark_input(protocol: str, seed: int, take: Take) -> CorruptTake:
-    """The corrupted take the benchmark scores every method on (the same for a protocol, seed
-    and take in every run)."""
-    return PROTOCOLS[protocol](take.elbows, take.fps, np.random.default_rng(_seed(protocol, seed,
-                                                                                  take.name)))
+def benchmark_input(row: Condition, seed: int, take: Take) -> CorruptTake:
+    """The corrupted take the benchmark scores every method on (the same for a row, seed and take
+    in every run; rows that differ only in their noise share the random stream, so at the same
+    seed plain Gaussian rows have the same gaps and the same jitter draws, scaled)."""
+    rng = np.random.default_rng(_seed(row.protocol, seed, take.name))
+    return PROTOCOLS[row.protocol](take.elbows, take.fps, rng, noise=row.noise)
 
 
 def _selected(takes: list[Take], which: str) -> list[Take]:
@@ -107,30 +151,60 @@ def _knobs(config: dict | None, name: str) -> dict | None:
     return {k: v for k, v in config.items() if not k.startswith(other)}
 
 
-def tuned_baselines(train: list[Take], protocol: str, which: str) -> dict[str, dict]:
-    """Each baseline's best parameters on the training subjects' takes under ``protocol``."""
-    rng = np.random.default_rng(_seed("tune", protocol, which))
+def tuned_baselines(train: list[Take], row: Condition) -> dict[str, dict]:
+    """Each tuned baseline's best parameters (a grid search, baselines.tune) on the training
+    subjects' takes corrupted as ``row`` corrupts the held-out ones."""
+    rng = np.random.default_rng(_seed("tune", row.protocol, row.which, row.label))
     data = []
-    for take in _selected(train, which):
-        c = PROTOCOLS[protocol](take.elbows[:TUNE_FRAMES], take.fps, rng)
+    for take in _selected(train, row.which):
+        c = PROTOCOLS[row.protocol](take.elbows[:TUNE_FRAMES], take.fps, rng, noise=row.noise)
         data.append((c.raw, c.clean))
     if not data:
-        return {m: dict(baselines.DEFAULT_PARAMS.get(m, {})) for m in BASELINE_METHODS}
-    return {m: baselines.tune(m, data) for m in BASELINE_METHODS}
+        return {m: dict(baselines.DEFAULT_PARAMS[name]) for m, name in TUNED.items()}
+    return {m: baselines.tune(name, data) for m, name in TUNED.items()}
+
+
+def _cached_tuning(train: list[Take], row: Condition, folder: Path) -> dict[str, dict]:
+    """:func:`tuned_baselines`, cached in ``folder/tuned.json`` per row (with the grids it used,
+    so new grids retune)."""
+    path = folder / "tuned.json"
+    cache = json.loads(path.read_text()) if path.is_file() else {}
+    key = json.dumps([row.label, row.protocol, row.which, repr(row.noise), TUNE_FRAMES,
+                      baselines.DEFAULT_GRIDS], sort_keys=True)
+    if key not in cache:
+        cache[key] = tuned_baselines(train, row)
+        folder.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(cache, indent=1) + "\n")
+    return cache[key]
 
 
 def run_method(method: str, raw: np.ndarray, params: dict[str, dict],
                models: dict[str, CleaningModel]) -> np.ndarray | None:
+    """One method's output on ``raw``: a network (None when the fold has no such model), a
+    baseline at its fixed settings, or at the row's tuned ``params``."""
     if method in NET_METHODS:
         return models[method].clean(raw).astype(float) if method in models else None
-    return baselines.BASELINES[method](raw, 30.0, **params[method])
+    if method in TUNED:
+        return baselines.BASELINES[TUNED[method]](raw, 30.0, **params[method])
+    name, fixed = FIXED.get(method, (method, {}))
+    return baselines.BASELINES[name](raw, 30.0, **fixed)
+
+
+@dataclass
+class Results:
+    """What :func:`evaluate` measured: ``table[row label][method]`` and the tuned parameters
+    ``params[row label][fold][method]``."""
+
+    table: dict[str, dict[str, Cell]]
+    params: dict[str, dict[str, dict[str, dict]]]
 
 
 def evaluate(data_dir: str | Path, work: str | Path, seeds: tuple[int, ...] = (0, 1, 2),
              cfg: TrainConfig | None = None, subjects: list[str] | None = None,
              progress: bool = True, on_take: Callable[[str, str, Take, CorruptTake, dict], None]
-             | None = None) -> dict[str, dict[str, Cell]]:
-    """Run the benchmark; returns ``{row label: {method: Cell}}``.
+             | None = None, rows: tuple[Condition, ...] = ROWS,
+             methods: tuple[str, ...] = METHODS) -> Results:
+    """Run the benchmark on ``rows`` with ``methods``.
 
     ``on_take(row, fold, take, corrupted, outputs)`` sees every cleaned take (used for the plots).
     """
@@ -139,25 +213,28 @@ def evaluate(data_dir: str | Path, work: str | Path, seeds: tuple[int, ...] = (0
     takes = load_takes(data_dir, subjects)
     folds = sorted({t.subject for t in takes})
     pooled: dict[tuple[str, str, int], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+    params: dict[str, dict[str, dict[str, dict]]] = {}
     bar = Progress(len(folds), "evaluating", enabled=progress)
     for held in folds:
         test = [t for t in takes if t.subject == held]
         train = [t for t in takes if t.subject != held]
         models = fold_models(train, held, cfg, work, progress=False)
-        for label, protocol, which in ROWS:
-            chosen = _selected(test, which)
+        for row in rows:
+            chosen = _selected(test, row.which)
             if not chosen:
                 continue
-            params = tuned_baselines(train, protocol, which)
+            tuned = _cached_tuning(train, row, work / f"fold-{held}")
+            params.setdefault(row.label, {})[held] = tuned
             for seed in seeds:
                 for take in chosen:
-                    c = benchmark_input(protocol, seed, take)
-                    outputs = {m: run_method(m, c.raw, params, models) for m in METHODS}
+                    c = benchmark_input(row, seed, take)
+                    outputs = {m: run_method(m, c.raw, tuned, models) for m in methods}
                     for m, out in outputs.items():
                         if out is not None:
-                            pooled.setdefault((label, m, seed), []).append((out, c.clean, c.missing))
+                            pooled.setdefault((row.label, m, seed), []).append(
+                                (out, c.clean, c.missing))
                     if on_take is not None and seed == seeds[0]:
-                        on_take(label, held, take, c, outputs)
+                        on_take(row.label, held, take, c, outputs)
         bar.step(f"subject {held}")
     bar.close()
     table: dict[str, dict[str, Cell]] = {}
@@ -169,33 +246,63 @@ def evaluate(data_dir: str | Path, work: str | Path, seeds: tuple[int, ...] = (0
         cell = table.setdefault(label, {}).setdefault(method, Cell())
         for name, value in asdict(s).items():
             getattr(cell, name).append(value)
-    return table
+    return Results(table, params)
 
 
-def format_table(table: dict[str, dict[str, Cell]]) -> str:
-    """Markdown: one block per protocol, a row per method, the default's ratio to the best other."""
-    lines = ["| protocol | method | RMSE | RMSE in gaps | p95 | smoothness | coverage |",
-             "|---|---|---:|---:|---:|---:|---:|"]
-    for label, _, _ in ROWS:
-        cells = table.get(label, {})
-        for method in METHODS:
-            if method not in cells:
-                continue
-            c = cells[method]
-            lines.append(f"| {label} | {method} | {c.mean('rmse'):.2f} | {_fmt(c.mean('rmse_gaps'))} | "
-                         f"{c.mean('p95'):.2f} | {c.mean('smoothness'):.2f} | {c.mean('coverage'):.2f} |")
-    lines.append("")
-    lines.append("| protocol | default RMSE | best other | its RMSE | ratio (goal <= 0.75) |")
-    lines.append("|---|---:|---|---:|---:|")
-    for label, _, _ in ROWS:
-        cells = table.get(label, {})
-        if "default" not in cells:
+def best_baseline(cells: dict[str, Cell]) -> tuple[str, float]:
+    """The baseline (fixed or tuned, not the raw input) with the lowest RMSE on a row."""
+    scores = {m: cells[m].mean("rmse") for m in BASELINE_METHODS
+              if m in cells and m != "corrupt" and np.isfinite(cells[m].mean("rmse"))}
+    best = min(scores, key=scores.get)
+    return best, scores[best]
+
+
+def format_table(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] = ROWS,
+                 model: str = "default") -> str:
+    """Markdown: RMSE of every method on every row; then ``model`` against the best baseline and
+    SG9 with the goal of the row; then the detail (gaps, p95, smoothness) of the five protocols."""
+    present = [r for r in rows if r.label in table]
+    methods = [m for m in METHODS if m != "corrupt" and any(m in table[r.label] for r in present)]
+    lines = ["| condition | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+    for r in present:
+        cells = table[r.label]
+        lines.append(f"| {r.label} | " + " | ".join(_fmt(cells[m].mean("rmse")) if m in cells else "-"
+                                                 for m in methods) + " |")
+    lines += ["", f"| condition | {model} | best baseline | its RMSE | {model} / best | "
+              f"{model} / SG9 | goal | met |", "|---|---:|---|---:|---:|---:|---:|---|"]
+    for r in present:
+        cells = table[r.label]
+        if model not in cells:
             continue
-        others = {m: c.mean("rmse") for m, c in cells.items()
-                  if m not in ("default", "corrupt") and np.isfinite(c.mean("rmse"))}
-        best = min(others, key=others.get)
-        d = cells["default"].mean("rmse")
-        lines.append(f"| {label} | {d:.2f} | {best} | {others[best]:.2f} | {d / others[best]:.2f} |")
+        best, value = best_baseline(cells)
+        d = cells[model].mean("rmse")
+        goal = GRID_GOAL if r.grid else ROW_GOAL
+        lines.append(f"| {r.label} | {d:.2f} | {best} | {value:.2f} | {d / value:.2f} | "
+                     f"{d / cells['sg9'].mean('rmse'):.2f} | <= {goal:g} | "
+                     f"{'yes' if d / value <= goal else 'no'} |")
+    lines += ["", "| protocol | method | RMSE | RMSE in gaps | p95 | smoothness | coverage |",
+              "|---|---|---:|---:|---:|---:|---:|"]
+    for r in present:
+        if r not in PROTOCOL_ROWS:
+            continue
+        for method in METHODS:
+            if method in table[r.label]:
+                c = table[r.label][method]
+                lines.append(f"| {r.label} | {method} | {c.mean('rmse'):.2f} | "
+                             f"{_fmt(c.mean('rmse_gaps'))} | {c.mean('p95'):.2f} | "
+                             f"{c.mean('smoothness'):.2f} | {c.mean('coverage'):.2f} |")
+    return "\n".join(lines)
+
+
+def format_params(params: dict[str, dict[str, dict[str, dict]]]) -> str:
+    """Markdown: the tuned parameters of every row, fold by fold."""
+    lines = ["| condition | fold | SG window / order | One Euro min cutoff (Hz) / beta | "
+             "Kalman q (r = 4) |", "|---|---|---|---|---|"]
+    for label, folds in params.items():
+        for held, p in sorted(folds.items()):
+            sg, oe, k = p["sg_tuned"], p["one_euro_tuned"], p["kalman_tuned"]
+            lines.append(f"| {label} | {held} | {sg['window']} / {sg['order']} | "
+                         f"{oe['min_cutoff']:g} / {oe['beta']:g} | {k['q']:g} |")
     return "\n".join(lines)
 
 
@@ -203,31 +310,7 @@ def _fmt(x: float) -> str:
     return "-" if not np.isfinite(x) else f"{x:.2f}"
 
 
-def to_json(table: dict[str, dict[str, Cell]]) -> dict:
-    return {label: {m: asdict(c) for m, c in cells.items()} for label, cells in table.items()}
-
-
-def kinect_report(kinect_dir: str | Path, models: dict[str, CleaningModel],
-                  plot_dir: Path | None = None) -> str:
-    """Clean the real Kinect elbow curves: smoothness (vs the raw input) and range of motion kept."""
-    from mocapfilter.models.plot import Curve, plot_panels
-    from mocapfilter.skeleton.sources import native_stream, to_rate
-
-    lines = ["| file | method | smoothness vs raw | range of motion kept (L / R) |", "|---|---|---:|---:|"]
-    for path in sorted(Path(kinect_dir).glob("*.csv")):
-        stream = to_rate(native_stream(path, kind="kinect"), 30.0)
-        raw = np.stack([stream.left, stream.right], 1)
-        filled = baselines.linear_interpolation(raw)
-        rom_raw = range_of_motion(filled)
-        outputs = {name: m.clean(raw).astype(float) for name, m in models.items()}
-        for name, out in outputs.items():
-            rom = range_of_motion(out) / rom_raw
-            lines.append(f"| {path.stem} | {name} | {smoothness_ratio(out, filled):.2f} | "
-                         f"{rom[0]:.2f} / {rom[1]:.2f} |")
-        if plot_dir is not None:
-            panels = [(f"{path.stem}: {side} elbow (real Kinect v2, no ground truth)",
-                       [Curve("raw", raw[:, k], dotted=True)]
-                       + [Curve(name, out[:, k]) for name, out in outputs.items()])
-                      for k, side in enumerate(("left", "right"))]
-            plot_panels(plot_dir / f"kinect_{path.stem}.png", stream.time - stream.time[0], panels)
-    return "\n".join(lines)
+def to_json(results: Results) -> dict:
+    return {"rows": {label: {m: asdict(c) for m, c in cells.items()}
+                     for label, cells in results.table.items()},
+            "tuned": results.params}
