@@ -1,0 +1,256 @@
+"""Each arm's jitter level, measured from the stream itself, and outlier spikes rejected.
+
+Real sensors differ in how much they jitter (a Kinect v2 arm ~0.6 deg, a Kinect v1 strike ~2 deg
+with heavy tails, an arm in front of the body more than one beside it), so the cleaner measures
+the level as it goes instead of assuming one:
+
+- the residual of a sample t is the third difference of x[t-3..t] over sqrt(20) (white noise of
+  SD s gives residuals of SD s; a smooth motion's third difference is tiny at 30 fps);
+- the level after frame h, ``levels[h]``, is 1.4826 x the median absolute residual (the lower
+  median; the residual's centre is 0) of the last LEVEL_COUNT residuals at or before h within
+  LEVEL_REACH frames: a robust SD, which heavy tails and spikes barely move, over about one
+  second of a seen arm, so a change is followed within about a second. An arm with fewer than
+  LEVEL_MIN residuals in reach takes the other arm's level (the same sensor), and LEVEL_PRIOR
+  when neither has one;
+- a sample s is a spike, and becomes a missing sample, when it lies more than SPIKE_K levels
+  (levels[s + SPIKE_DELAY], at least SPIKE_FLOOR deg) from a straight line through its valid
+  neighbours s-2, s-1, s+1, s+2 (at least two; of four, the three that fit one best), which
+  follows a fast ramp and ignores one spiked neighbour; so its decision is final SPIKE_DELAY
+  frames after it.
+
+Measured on CMU takes (``bench/noise_level.py``, docs/model_experiments.md): from 1 to 3 deg the
+estimate's 10-90 % range is 0.63-1.49x the true level, its median 0.95-1.06x; the clean curves
+themselves read as 0.06 deg (everyday motion) and 0.26 deg (the walks, which carry some
+high-frequency motion of their own); with the floor and threshold here, 0-0.08 % of the samples of
+a clean take under 0.3 deg of jitter are rejected as spikes, and 81-83 % of the samples more than
+10 deg off under the benchmark's heavy tails + spikes.
+
+:func:`levels` and :func:`despike` are the batch functions; :class:`LiveNoise` gives the same
+values one frame at a time (the streaming cleaner), with the same float operations, bit for bit.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+LEVEL_COUNT = 31  # residuals in a level estimate (about one second of a seen arm at 30 fps)
+LEVEL_REACH = 300  # frames back a residual may lie (10 s: under the paper's gaps few survive)
+LEVEL_MIN = 8  # fewer residuals than this: the other arm's level, or LEVEL_PRIOR
+LEVEL_PRIOR = 1.0  # deg: the level when neither arm has been seen enough to measure one
+MAD_TO_SD = 1.4826  # robust SD of a Gaussian from its MAD
+RESIDUAL_NORM = math.sqrt(20.0)  # the third difference's gain on white noise
+SPIKE_K = 4.0  # a sample this many levels from its neighbours' median is a spike ...
+SPIKE_FLOOR = 8.0  # deg: ... and at least this far (a fast real motion bends up to this much)
+SPIKE_DELAY = 2  # frames after a sample its spike decision needs
+
+
+def residuals(x: np.ndarray) -> np.ndarray:
+    """``(n,)`` -> the residual of every sample t (NaN where x[t-3..t] is not all valid)."""
+    x = np.asarray(x, dtype=np.float64)
+    r = np.full(len(x), np.nan)
+    if len(x) > 3:
+        r[3:] = (((x[3:] - 3.0 * x[2:-1]) + 3.0 * x[1:-2]) - x[:-3]) / RESIDUAL_NORM
+    return r
+
+
+def _arm_levels(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One arm: the level after every frame and how many residuals it rests on."""
+    n = len(x)
+    r = np.abs(residuals(x))
+    pos = np.flatnonzero(np.isfinite(r))
+    h = np.arange(n)
+    hi = np.searchsorted(pos, h, side="right")
+    lo = np.maximum(hi - LEVEL_COUNT, np.searchsorted(pos, h - LEVEL_REACH, side="left"))
+    count = hi - lo
+    out = np.full(n, np.nan)
+    rows = np.flatnonzero(count >= 1)
+    if len(rows):
+        padded = np.concatenate([r[pos], np.full(LEVEL_COUNT, np.inf)])
+        win = sliding_window_view(padded, LEVEL_COUNT)[lo[rows]].copy()  # (rows, LEVEL_COUNT)
+        m = count[rows]
+        win[np.arange(LEVEL_COUNT)[None, :] >= m[:, None]] = np.inf  # beyond the row's count
+        win.sort(axis=1)
+        out[rows] = MAD_TO_SD * np.take_along_axis(win, ((m - 1) // 2)[:, None], axis=1)[:, 0]
+    return out, count
+
+
+def levels(raw: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` raw (NaN = missing) -> ``(n, 2)``: each arm's level (deg) after every frame."""
+    x = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+    own = [_arm_levels(x[:, k]) for k in (0, 1)]
+    out = np.empty(x.shape)
+    for k in (0, 1):
+        (mine, count), (theirs, other) = own[k], own[1 - k]
+        out[:, k] = np.where(count >= LEVEL_MIN, mine,
+                             np.where(other >= LEVEL_MIN, theirs, LEVEL_PRIOR))
+    return out
+
+
+# A spike's reference is a straight line through its neighbours at offsets -2, -1, 1, 2 (index
+# 0-3 below), evaluated at the sample: with all four valid, the least-squares line through the
+# three of them that fit one best (so one spiked neighbour is left out); with three, their
+# line; with two, the line through them. A line follows a fast ramp, which a median would not.
+OFFSETS = (-2.0, -1.0, 1.0, 2.0)
+TRIPLES = ((1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2))  # the four leaving one neighbour out
+PAIRS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+
+
+def _fit_weights(index: tuple[int, ...]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Weights of the least-squares line's value at 0 and slope, on the neighbours ``index``."""
+    o = np.array([OFFSETS[i] for i in index])
+    design = np.stack([np.ones(len(o)), o], axis=1)
+    value, slope = np.linalg.pinv(design)
+    return tuple(float(w) for w in value), tuple(float(w) for w in slope)
+
+
+_TRIPLE_FITS = tuple(_fit_weights(t) for t in TRIPLES)
+_PAIR_FITS = tuple(_fit_weights(p)[0] for p in PAIRS)
+
+
+def _triple(near, k: int):
+    """The line of triple ``k`` at 0 and its sum of squared residuals (floats or arrays alike)."""
+    (wa, wb, wc), (va, vb, vc) = _TRIPLE_FITS[k]
+    i, j, m = TRIPLES[k]
+    a, b, c = near[i], near[j], near[m]
+    value = wa * a + wb * b + wc * c
+    slope = va * a + vb * b + vc * c
+    ra = a - (value + slope * OFFSETS[i])
+    rb = b - (value + slope * OFFSETS[j])
+    rc = c - (value + slope * OFFSETS[m])
+    return value, ra * ra + rb * rb + rc * rc
+
+
+def _pair(near, k: int):
+    (wa, wb), (i, j) = _PAIR_FITS[k], PAIRS[k]
+    return wa * near[i] + wb * near[j]
+
+
+def despike(raw: np.ndarray, level: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` raw with its spikes made missing (see the module), given ``levels(raw)``."""
+    x = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+    n = len(x)
+    out = x.copy()
+    if n == 0:
+        return out
+    padded = np.concatenate([np.full((2, 2), np.nan), x, np.full((2, 2), np.nan)])
+    near = [padded[0:n], padded[1:n + 1], padded[3:n + 3], padded[4:n + 4]]
+    fits = [_triple(near, k) for k in range(len(TRIPLES))]
+    ssr = np.stack([np.where(np.isnan(e), np.inf, e) for _, e in fits])  # (4, n, 2)
+    best = np.argmin(ssr, axis=0)  # the first of equal fits, as the live path picks
+    ref = np.choose(best, [v for v, _ in fits])
+    ref = np.where(np.isinf(np.min(ssr, axis=0)), np.nan, ref)
+    for k in range(len(PAIRS)):  # two valid neighbours: exactly one pair line is finite
+        line = _pair(near, k)
+        ref = np.where(np.isnan(ref) & np.isfinite(line), line, ref)
+    threshold = np.maximum(SPIKE_K * level[np.minimum(np.arange(n) + SPIKE_DELAY, n - 1)],
+                           SPIKE_FLOOR)
+    with np.errstate(invalid="ignore"):
+        spike = np.abs(x - ref) > threshold  # False where x or ref is NaN
+    out[spike] = np.nan
+    return out
+
+
+class _ArmLevel:
+    """One arm's residuals in reach, as :func:`_arm_levels` selects them: in arrival order (to
+    drop the oldest) and sorted (for the median)."""
+
+    def __init__(self) -> None:
+        self.recent: deque[tuple[int, float]] = deque()
+        self.ordered: list[float] = []
+
+    def push(self, h: int, last4: list[float]) -> tuple[float, int]:
+        """Frame ``h`` arrived (``last4`` = x[h-3..h], NaN = missing): the level and count."""
+        a, b, c, d = last4
+        r = abs((((d - 3.0 * c) + 3.0 * b) - a) / RESIDUAL_NORM)
+        if r == r:
+            self.recent.append((h, r))
+            bisect.insort(self.ordered, r)
+        recent, ordered = self.recent, self.ordered
+        while recent and (len(recent) > LEVEL_COUNT or recent[0][0] < h - LEVEL_REACH):
+            del ordered[bisect.bisect_left(ordered, recent.popleft()[1])]
+        m = len(ordered)
+        return (MAD_TO_SD * ordered[(m - 1) // 2] if m else math.nan), m
+
+
+class LiveNoise:
+    """:func:`levels` and :func:`despike` one frame at a time: ``push(left, right)`` returns the
+    despiked frame SPIKE_DELAY frames back once it is final (None before), ``flush()`` the last
+    ones; ``level`` holds the levels after every frame pushed from ``level_start`` on (the
+    caller trims it)."""
+
+    def __init__(self) -> None:
+        self.arms = (_ArmLevel(), _ArmLevel())
+        # the last 2 * SPIKE_DELAY + 1 frames of each arm, padded with missing samples before
+        # frame 0: what the next decision and the next residual read
+        self.raw: tuple[list[float], list[float]] = ([math.nan] * 5, [math.nan] * 5)
+        self.level: list[tuple[float, float]] = []
+        self.level_start = 0
+        self.received = 0
+        self.decided = 0
+
+    def push(self, left: float, right: float) -> tuple[float, float] | None:
+        h = self.received
+        cl, cr = self.raw
+        cl.append(left)
+        cr.append(right)
+        del cl[0], cr[0]
+        ml, nl = self.arms[0].push(h, cl[1:])
+        mr, nr = self.arms[1].push(h, cr[1:])
+        lv = (ml if nl >= LEVEL_MIN else mr if nr >= LEVEL_MIN else LEVEL_PRIOR,
+              mr if nr >= LEVEL_MIN else ml if nl >= LEVEL_MIN else LEVEL_PRIOR)
+        self.level.append(lv)
+        self.received += 1
+        if h < SPIKE_DELAY:
+            return None
+        self.decided += 1
+        return _decide(cl, lv[0]), _decide(cr, lv[1])
+
+    def flush(self) -> list[tuple[float, float]]:
+        """The despiked frames not yet returned (samples beyond the stream are missing)."""
+        out = []
+        lv = self.level[-1] if self.level else (LEVEL_PRIOR, LEVEL_PRIOR)
+        cl, cr = list(self.raw[0]), list(self.raw[1])
+        first = self.received - len(cl)  # the frame of cl[0]
+        for s in range(self.decided, self.received):
+            while first < s - SPIKE_DELAY:
+                cl.append(math.nan)
+                cr.append(math.nan)
+                del cl[0], cr[0]
+                first += 1
+            out.append((_decide(cl, lv[0]), _decide(cr, lv[1])))
+        self.decided = self.received
+        return out
+
+    def level_at(self, h: int) -> tuple[float, float]:
+        return self.level[h - self.level_start]
+
+    def trim(self, keep_from: int) -> None:
+        """Forget the levels of frames before ``keep_from``."""
+        drop = keep_from - self.level_start
+        if drop > 0:
+            del self.level[:drop]
+            self.level_start = keep_from
+
+
+def _decide(col: list[float], level: float) -> float:
+    """The final value of the middle sample of the five ``col`` (the rule of :func:`despike`)."""
+    near = (col[0], col[1], col[3], col[4])
+    ref, best = math.nan, math.inf
+    for k in range(len(TRIPLES)):
+        value, ssr = _triple(near, k)
+        if ssr < best:  # NaN never is
+            ref, best = value, ssr
+    if best == math.inf:
+        for k in range(len(PAIRS)):
+            line = _pair(near, k)
+            if line == line:
+                ref = line
+    value = col[2]
+    limit = SPIKE_K * level
+    limit = limit if limit > SPIKE_FLOOR else SPIKE_FLOOR
+    return math.nan if abs(value - ref) > limit else value
