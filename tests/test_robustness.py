@@ -24,7 +24,7 @@ import zmq
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW
+from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS
 from tests.daemonkit import Collector, Running, config_for, free_port, request
 from tests.modelkit import random_models
 
@@ -293,7 +293,7 @@ def test_a_recording_that_runs_out_of_disk_is_an_event_and_the_stream_goes_on(tm
     proc, pub, control = _daemon_process(tmp_path, "replay", "--fast", "--paused", "--keep-running",
                                          limit_bytes=20_000)
     try:
-        sub = Collector(context, pub, topics=(TOPIC_RAW, TOPIC_EVENT))
+        sub = Collector(context, pub, topics=(TOPIC_RAW, TOPIC_EVENT, TOPIC_STATUS))
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:  # the daemon is up once it answers
             try:
@@ -301,6 +301,8 @@ def test_a_recording_that_runs_out_of_disk_is_an_event_and_the_stream_goes_on(tm
                 break
             except zmq.Again:
                 continue
+        # a heartbeat arrived: the subscription has reached the daemon, so no frame passes it by
+        assert sub.wait_for(lambda c: len(c.of(TOPIC_STATUS)) > 0, timeout=30)
         assert request(context, control, {"cmd": "record_start", "path": "take.jsonl"})["ok"]
         assert request(context, control, {"cmd": "start"})["ok"]
         deadline = time.monotonic() + 30
