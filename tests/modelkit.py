@@ -6,9 +6,10 @@ module can import these helpers where torch is missing and mark its model tests 
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
-from mocapfilter.models.inference import CleaningModel, available_models, load_model
+from mocapfilter.models.inference import MODELS_DIR, CleaningModel, available_models, load_model
 
 
 def random_models(folder: Path, seed: int = 0) -> dict[str, CleaningModel]:
@@ -42,6 +43,16 @@ def bridged_model(folder: Path, seed: int = 0) -> CleaningModel:
     save_model(folder / "bridged", "bridged", "masked", gap, ResidualNoiseNet(), 32, {}, bridge=20,
                curve=(0.9, 0.7, 0.5, 0.2))
     return load_model(folder / "bridged")
+
+
+def shipped_copies(folder: Path) -> dict[str, CleaningModel]:
+    """The shipped ``paper`` and ``default`` folders copied into ``folder`` and loaded from there.
+
+    For the daemon's mechanics tests, which need real model files but no torch: they run in the
+    README's first test step, which installs none."""
+    for name in ("paper", "default"):
+        shutil.copytree(MODELS_DIR / name, folder / name)
+    return {name: load_model(folder / name) for name in ("paper", "default")}
 
 
 def shipped_models() -> dict[str, CleaningModel]:

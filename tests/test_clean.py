@@ -24,12 +24,12 @@ from mocapfilter.skeleton.convert import amc_to_bvh
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.resample import resample
 from mocapfilter.skeleton.sources import native_stream
-from tests.modelkit import random_models
+from tests.modelkit import shipped_copies
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    return random_models(tmp_path_factory.mktemp("m"))["default"]
+    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,6 @@ def cmu_angles(cmu, trial: str) -> AngleStream:
 # ------------------------------------------------------------------------------ rates and rows
 
 
-@pytest.mark.train
 @pytest.mark.parametrize("n", [0, 1, 5, 19, 20, 21, 100])
 def test_csv_of_any_length_and_with_a_whole_arm_missing(model, tmp_path, n):
     left = np.linspace(10, 60, n)
@@ -426,7 +425,6 @@ def test_clean_command_reports_bad_input_and_unknown_models(tmp_path, capsys):
     assert "no model 'nope'" in capsys.readouterr().err
 
 
-@pytest.mark.train
 def test_stream_level_cleaning_of_an_empty_stream(model):
     out, rejected = clean_stream(model, AngleStream.from_angles(np.zeros(0), np.zeros(0), 30.0))
     assert len(out) == 0 and rejected == {"left": 0, "right": 0}
@@ -523,7 +521,6 @@ def test_many_files_show_one_progress_bar_on_a_terminal(tmp_path):
     assert b"\r" in seen and b"2/2" in seen and b"clean (model default)" in seen
 
 
-@pytest.mark.train
 @pytest.mark.parametrize("kind", ["amc", "bvh"])
 def test_random_truncations_and_bit_flips_clean_or_fail_cleanly(model, cmu, tmp_path, kind):
     """Damaged real files through `clean`: a written copy that differs only in elbow values, or a

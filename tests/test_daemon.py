@@ -17,12 +17,12 @@ from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOP
 from mocapfilter.replay.capture import read_capture
 from mocapfilter.replay.source import SAMPLE_SESSION
 from tests.daemonkit import Collector, Running, config_for, request
-from tests.modelkit import random_models
+from tests.modelkit import shipped_copies
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    return random_models(tmp_path_factory.mktemp("m"))["default"]
+    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
 
 
 @pytest.fixture
@@ -36,7 +36,6 @@ def ended(c: Collector) -> bool:
     return any(p["event"] == "source.ended" for p in c.of(TOPIC_EVENT))
 
 
-@pytest.mark.train
 def test_replay_reaches_a_subscriber_complete_in_order_and_equal_to_batch_cleaning(model, context):
     config = config_for(daemon={"wait_for_subscribers": 1})
     with Running(config, model) as daemon:
@@ -58,7 +57,6 @@ def test_replay_reaches_a_subscriber_complete_in_order_and_equal_to_batch_cleani
         assert p["schema"] == 1
 
 
-@pytest.mark.train
 def test_a_subscriber_that_never_reads_does_not_stall_the_daemon(model, context, tmp_path):
     from mocapfilter.skeleton.anglestream import AngleStream, write_angle_csv
 
@@ -79,7 +77,6 @@ def test_a_subscriber_that_never_reads_does_not_stall_the_daemon(model, context,
     stuck.close(0)
 
 
-@pytest.mark.train
 def test_control_socket_answers_and_malformed_requests_get_errors(model, context):
     config = config_for()
     with Running(config, model) as daemon:
@@ -97,7 +94,6 @@ def test_control_socket_answers_and_malformed_requests_get_errors(model, context
         assert "status" in request(context, ep, {"cmd": "help"})["commands"]
 
 
-@pytest.mark.train
 def test_daemon_survives_its_source_ending_and_keeps_serving(model, context):
     config = config_for()
     with Running(config, model) as daemon:
@@ -110,7 +106,6 @@ def test_daemon_survives_its_source_ending_and_keeps_serving(model, context):
         assert status["source"]["state"] == "ended" and status["frames_out"] == 600
 
 
-@pytest.mark.train
 def test_malformed_recording_is_an_event_naming_the_line_and_the_daemon_keeps_serving(
         model, context, tmp_path):
     good = SAMPLE_SESSION.read_text().splitlines()[:50]
@@ -127,7 +122,6 @@ def test_malformed_recording_is_an_event_naming_the_line_and_the_daemon_keeps_se
         sub.close()
 
 
-@pytest.mark.train
 def test_recording_the_raw_stream_through_the_control_socket(model, context, tmp_path):
     config = config_for(fast=False, daemon={"recordings_dir": str(tmp_path)})
     with Running(config, model) as daemon:
@@ -143,9 +137,8 @@ def test_recording_the_raw_stream_through_the_control_socket(model, context, tmp
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
 
 
-@pytest.mark.train
 def test_sigterm_mid_stream_loses_no_received_frame(context, tmp_path):
-    from tests.modelkit import random_models as make
+    from tests.modelkit import shipped_copies as make
 
     make(tmp_path / "models")
     cfg = tmp_path / "c.toml"
@@ -180,7 +173,6 @@ def test_bad_config_is_a_clear_error(tmp_path):
     assert "[network].sndhwm" in proc.stderr and "bad.toml" in proc.stderr
 
 
-@pytest.mark.train
 def test_curve_daemon_serves_authorised_clients_and_nobody_else(model, context, tmp_path):
     from mocapfilter.daemon.client import Subscriber, load_curve_keys
     from mocapfilter.daemon.security import create_keys
@@ -203,7 +195,6 @@ def test_curve_daemon_serves_authorised_clients_and_nobody_else(model, context, 
             s.close()
 
 
-@pytest.mark.train
 def test_camera_source_without_a_device_is_an_event_and_the_daemon_keeps_serving(model, context):
     import depthai as dai
 
@@ -234,7 +225,6 @@ class _FlakySource:
             yield RawFrame(i, i / 30, 40.0, 50.0)
 
 
-@pytest.mark.train
 def test_source_events_are_published_in_line_with_the_frames(model, context):
     with Running(config_for(daemon={"paused": True}), model, _FlakySource) as daemon:
         sub = Collector(context, daemon.pub_endpoint)
@@ -304,7 +294,6 @@ def test_raw_frame_is_still_a_frozen_dataclass():
         frame.seq = 5
 
 
-@pytest.mark.train
 def test_pipeline_blocks_are_the_clean_frames_fields(model):
     """feed_block / flush_block (what the daemon publishes from) carry exactly feed_many's frames."""
     import dataclasses
@@ -359,7 +348,6 @@ class _SlowSource:
             yield RawFrame(i, i / 30, 40.0, 50.0)
 
 
-@pytest.mark.train
 def test_an_idle_loop_still_publishes_each_frame_at_once_and_answers_requests(model, context):
     """Between frames the loop waits up to IDLE_WAIT_S for the next one: a frame wakes it at
     once, a control request is answered within that wait."""

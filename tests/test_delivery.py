@@ -19,14 +19,14 @@ from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOP
 from mocapfilter.models.inference import load_model
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
 from tests.daemonkit import Collector, Running, config_for, free_port, request
-from tests.modelkit import random_models
+from tests.modelkit import shipped_copies
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    return random_models(tmp_path_factory.mktemp("m"))["default"]
+    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
 
 
 @pytest.fixture

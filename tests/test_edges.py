@@ -30,7 +30,7 @@ from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.lift import Intrinsics
 from mocapfilter.skeleton.resample import MAX_GAP_S
 from tests.daemonkit import Collector, Running, config_for
-from tests.modelkit import random_models
+from tests.modelkit import shipped_copies
 
 
 @pytest.fixture
@@ -334,7 +334,7 @@ def test_the_grid_stops_at_its_limit_after_long_gaps_and_goes_on_where_it_stoppe
 
 
 def test_a_jump_of_a_trillion_frames_is_capped_not_allocated(tmp_path_factory):
-    model = random_models(tmp_path_factory.mktemp("m"))["default"]
+    model = shipped_copies(tmp_path_factory.mktemp("m"))["default"]
     pipe = Pipeline(model)
     start = time.monotonic()
     out = pipe.feed_many([(RawFrame(0, 0.0, 1.0, 2.0), 0.0), (RawFrame(10**12, 0.1, 1.0, 2.0), 0.0)])
@@ -345,7 +345,7 @@ def test_a_jump_of_a_trillion_frames_is_capped_not_allocated(tmp_path_factory):
 def test_the_daemon_keeps_serving_a_replay_of_long_gaps(tmp_path_factory):
     """Through the daemon, a take of 10-minute gaps is published in full, in blocks of at most
     MAX_BLOCK grid frames (this one makes more than one)."""
-    model = random_models(tmp_path_factory.mktemp("m"))["default"]
+    model = shipped_copies(tmp_path_factory.mktemp("m"))["default"]
     step = MAX_GAP_S - 1.0
     path = capture(tmp_path_factory.mktemp("c") / "gaps.jsonl",
                    [line(k * round(step * 30), k * step) for k in range(5)])

@@ -22,13 +22,13 @@ from mocapfilter.daemon.cli import main
 from mocapfilter.daemon.config import ConfigError, load_config
 from mocapfilter.daemon.security import create_keys
 from tests.daemonkit import Running, config_for, free_port
-from tests.modelkit import random_models
+from tests.modelkit import shipped_copies
 
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("m")
-    random_models(folder)
+    shipped_copies(folder)
     return folder / "default"
 
 
@@ -149,7 +149,7 @@ def test_a_public_key_given_as_the_secret_key_is_a_config_error(tmp_path, model_
 
 
 def test_binding_beyond_loopback_without_curve_warns(tmp_path, caplog):
-    model = random_models(tmp_path)["default"]
+    model = shipped_copies(tmp_path)["default"]
     config = config_for(fast=False, network={"pub": "tcp://0.0.0.0:*"})
     caplog.set_level(logging.WARNING, logger="mocapfilter.daemon.service")
     with Running(config, model):
@@ -211,7 +211,7 @@ def test_listen_until_end_stops_when_the_heartbeat_does(tmp_path, model_dir, cap
 
 
 def test_listen_until_end_says_so_when_the_daemon_is_stopped_first(tmp_path, capsys):
-    model = random_models(tmp_path)["default"]
+    model = shipped_copies(tmp_path)["default"]
     with Running(config_for(fast=False, source={"loop": True}), model) as daemon:
         threading.Timer(1.0, daemon.request_stop).start()
         code = main(["listen", "--until-end", "--pub", daemon.pub_endpoint, "--control",
@@ -220,7 +220,7 @@ def test_listen_until_end_says_so_when_the_daemon_is_stopped_first(tmp_path, cap
 
 
 def test_listen_until_end_of_a_whole_replay_exits_0(tmp_path, model_dir, capsys):
-    model = random_models(tmp_path)["default"]
+    model = shipped_copies(tmp_path)["default"]
     config = config_for(daemon={"wait_for_subscribers": 1})
     with Running(config, model) as daemon:
         code = main(["listen", "--until-end", "--plugin", "csv", f"path={tmp_path / 'x.csv'}",

@@ -10,12 +10,12 @@ import pytest
 from mocapfilter.daemon.pipeline import GridResampler, Pipeline
 from mocapfilter.daemon.protocol import RawFrame
 from mocapfilter.skeleton.resample import resample
-from tests.modelkit import random_models
+from tests.modelkit import shipped_copies
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    return random_models(tmp_path_factory.mktemp("m"))["default"]
+    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
 
 
 def grid_of(frames, source_fps=30.0):
@@ -53,7 +53,6 @@ def test_other_rates_are_resampled_like_the_batch_resampler():
         assert len(want) - len(got) <= 1
 
 
-@pytest.mark.train
 def test_pipeline_emits_every_grid_frame_once_in_order_equal_to_batch(model):
     rng = np.random.default_rng(3)
     seqs = [s for s in range(200) if rng.uniform() > 0.1]  # 10 % of frames dropped by the source

@@ -26,12 +26,12 @@ from hypothesis import strategies as st
 
 from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS
 from tests.daemonkit import Collector, Running, config_for, free_port, request
-from tests.modelkit import random_models
+from tests.modelkit import shipped_copies
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    return random_models(tmp_path_factory.mktemp("m"))["default"]
+    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
 
 
 @pytest.fixture
