@@ -3,7 +3,10 @@
     .venv/bin/python bench/bench_models.py [--frames 200000] [--stream-frames 3000] [--model M ...]
 
 ``--model`` takes shipped names or model folders (default: every shipped model), in that order, so
-an old and a new model folder can be timed alternately in one run.
+an old and a new model folder can be timed alternately in one run. Beside each model, in the same
+run, a bare onnxruntime reference: the same two single-row session calls per frame on a fixed
+input, without any of the cleaner's Python (windows, levels, despiking, bridges); the streaming
+cost over it is the ratio that compares across machines and loads.
 
 Goals (models issue): batch cleaning of both elbows >= 200,000 frames/s on the 2-core machine;
 streaming cost per new frame (both networks, both elbows) median < 0.2 ms.
@@ -51,6 +54,26 @@ def stream_costs(model, raw: np.ndarray) -> np.ndarray:
     return np.array(costs[100:]) * 1e3
 
 
+def bare_costs(model, frames: int) -> np.ndarray:
+    """Per frame: one single-row run of each stage on a fixed input (what onnxruntime alone
+    costs the live path), in ms."""
+    def feed(session) -> dict[str, np.ndarray]:  # one row ("batch" = 1) of every input
+        return {i.name: np.full([d if isinstance(d, int) else 1 for d in i.shape], 20.0)
+                for i in session.get_inputs()}
+
+    gap_feed, noise_feed = feed(model.gap.live), feed(model.noise.live)
+    if model.kind == "paper":  # both elbows in one call of two rows
+        gap_feed = {k: np.repeat(v, 2, axis=0) for k, v in gap_feed.items()}
+        noise_feed = {k: np.repeat(v, 2, axis=0) for k, v in noise_feed.items()}
+    costs = []
+    for _ in range(frames):
+        start = time.perf_counter()
+        model.gap.live.run(None, gap_feed)
+        model.noise.live.run(None, noise_feed)
+        costs.append(time.perf_counter() - start)
+    return np.array(costs[100:]) * 1e3
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200_000)
@@ -63,14 +86,16 @@ def main() -> int:
           f"streaming: {args.stream_frames} frames pushed one at a time")
     width = max(8, *(len(str(m)) for m in args.model or []))
     print(f"| {'model':<{width}} | {'batch frames/s':>14} | {'stream median ms':>16} | "
-          f"{'stream p99 ms':>13} |")
-    print(f"|{'-' * (width + 2)}|{'-' * 16}|{'-' * 18}|{'-' * 15}|")
+          f"{'stream p99 ms':>13} | {'bare ort median ms':>18} | {'stream / bare':>13} |")
+    print(f"|{'-' * (width + 2)}|{'-' * 16}|{'-' * 18}|{'-' * 15}|{'-' * 20}|{'-' * 15}|")
     for name in args.model or available_models():
         model = load_model(name)
         rate = batch_rate(model, raw, args.repeat)
         costs = stream_costs(model, take(args.stream_frames, 1))
+        bare = statistics.median(bare_costs(model, args.stream_frames))
         print(f"| {name:<{width}} | {rate:14,.0f} | {statistics.median(costs):16.3f} | "
-              f"{np.percentile(costs, 99):13.3f} |")
+              f"{np.percentile(costs, 99):13.3f} | {bare:18.3f} | "
+              f"{statistics.median(costs) / bare:13.2f} |")
     return 0
 
 

@@ -79,9 +79,12 @@ def fold_table(takes: list[Take], work: Path, refit: bool) -> None:
             for take in (t for t in _selected(takes, row.which) if t.subject == held):
                 for seed in (0, 1, 2):
                     c = benchmark_input(row, seed, take)
-                    base = model.run_noise(windows.noise_windows(model.gap_outputs(c.raw)))
+                    stream, level = model.prepared(c.raw)
+                    gap = model.gap_outputs(stream, level)[0]
+                    base = model.run_noise(windows.noise_windows(gap), level)
                     for j, curve in enumerate(((), model.curve)):
-                        out = windows.bridge_gaps(c.raw, base, FLEXION_RANGE, model.bridge, curve)
+                        out = windows.bridge_gaps(stream, base, FLEXION_RANGE, model.bridge, curve,
+                                                  level)
                         pooled.setdefault((j, seed), []).append((out, c.clean))
         cells = []
         for j in (0, 1):  # pooled over the takes per seed, as mocapfilter eval does

@@ -15,13 +15,15 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from mocapfilter.models.noise import SPIKE_DELAY, measured
 from mocapfilter.models.windows import (
-    BRIDGE_BINS,
     GAP_LOOKAHEAD,
     LATENCY,
+    NEUTRAL_ANGLE,
     PAPER_OFFSETS,
     bounded_row,
     bridge_gaps,
+    curve_sizes,
     masked_offsets,
     masked_windows,
     noise_windows,
@@ -56,21 +58,40 @@ def available_models(root: Path = MODELS_DIR) -> list[str]:
 @dataclass
 class Stage:
     """One ONNX network with two sessions: 2 threads for batches, 1 for the live path's few rows
-    (a second thread halves batch time but adds wake-up cost to a single row)."""
+    (a second thread halves batch time but adds wake-up cost to a single row). ``takes_level``:
+    the network has a second input, each arm's measured jitter level (deg, ``(batch, 2)``)."""
 
     batch: ort.InferenceSession
     live: ort.InferenceSession
+    takes_level: bool = False
 
     @classmethod
     def load(cls, path: Path) -> Stage:
-        return cls(_session(path, threads=2), _session(path, threads=1))
+        live = _session(path, threads=1)
+        return cls(_session(path, threads=2), live,
+                   any(i.name == "level" for i in live.get_inputs()))
 
-    def run(self, x: np.ndarray) -> np.ndarray:
+    def run(self, x: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
         x = np.ascontiguousarray(x, dtype=np.float64)
+        if self.takes_level:
+            if level is None:
+                raise ValueError("this network needs the measured jitter levels")
+            level = np.ascontiguousarray(level, dtype=np.float64).reshape(-1, 2)
         if len(x) <= _LIVE_ROWS:
-            return self.live.run(None, {"x": x})[0]
-        return np.concatenate([self.batch.run(None, {"x": x[s:s + _BATCH]})[0]
+            return self.live.run(None, self._feeds(x, level, 0, len(x)))[0]
+        return np.concatenate([self.batch.run(None, self._feeds(x, level, s, s + _BATCH))[0]
                                for s in range(0, len(x), _BATCH)])
+
+    def _feeds(self, x: np.ndarray, level: np.ndarray | None, a: int, b: int) -> dict:
+        if self.takes_level:
+            return {"x": x[a:b], "level": level[a:b]}
+        return {"x": x[a:b]}
+
+    def run_row(self, x: np.ndarray, level: tuple[float, float] | None) -> np.ndarray:
+        """One row on the single-threaded session (the live path)."""
+        if self.takes_level:
+            return self.live.run(None, {"x": x, "level": np.array((level,))})[0]
+        return self.live.run(None, {"x": x})[0]
 
 
 def _session(path: Path, threads: int) -> ort.InferenceSession:
@@ -84,7 +105,20 @@ def _session(path: Path, threads: int) -> ort.InferenceSession:
 
 @dataclass
 class CleaningModel:
-    """The two ONNX stages of one model and the layout their inputs take."""
+    """The two ONNX stages of one model and the layout their inputs take.
+
+    A model may measure each arm's jitter level from the stream (``models/noise.py``) and give it
+    to its networks (``Stage.takes_level``), and may reject outlier spikes first (``despike``):
+    then every stage works on the despiked stream, whose frames are final SPIKE_DELAY frames
+    after they arrive, so the gap stage sees that many frames less ahead of it and the latency
+    stays LATENCY. The level a gap-stage row v gets is the one measured after raw frame v +
+    GAP_LOOKAHEAD (the newest it can know; the last frame's at the end of the stream), and the
+    noise stage's row u gets gap row u's.
+
+    Where nothing can be estimated, the output is NaN, never a constant: a frame at which
+    neither arm has a sample within the gap stage's reach (a masked model's window has no known
+    tap of either arm and holds nothing; one arm in view is enough, the other comes from it).
+    """
 
     name: str
     kind: str  # "paper" (interpolated strided windows, one elbow per row) or "masked"
@@ -95,12 +129,39 @@ class CleaningModel:
     bridge: int = 0  # > 0: a missing sample whose gap ends within this many frames is output on
     # a straight line to the gap's end (windows.bridge_gaps), whatever the networks say
     curve: tuple[float, ...] = ()  # the bridges' damping per gap-length bin: curves, not lines
+    despike: bool = False  # outlier spikes become missing samples before the gap stage
+    noise_gate: bool = False  # the noise stage cleans only samples missing in the stages' stream;
+    # a seen one keeps its gap-stage output (which already smoothed it, by the level)
 
-    def bridged(self, raw: np.ndarray, cleaned: np.ndarray) -> np.ndarray:
-        """``cleaned`` (every frame of ``raw``) with the bridged gaps drawn in (windows.bridge_gaps)."""
+    @property
+    def delay(self) -> int:
+        """Frames the despiking holds a raw frame back (0 without it)."""
+        return SPIKE_DELAY if self.despike else 0
+
+    @property
+    def lookahead(self) -> int:
+        """Frames of the (despiked) stream after a gap-stage row that its window sees."""
+        return GAP_LOOKAHEAD - self.delay
+
+    @property
+    def measures(self) -> bool:
+        """Whether the model measures the jitter levels (for its networks or the despiking)."""
+        return self.despike or self.gap.takes_level or self.noise.takes_level
+
+    def prepared(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(n, 2)`` raw -> the stream the stages see (despiked or as it is) and each gap-stage
+        row's level ``(n, 2)`` (None when the model measures none)."""
+        if not self.measures:
+            return raw, None
+        return measured(raw, self.despike, GAP_LOOKAHEAD)
+
+    def bridged(self, raw: np.ndarray, cleaned: np.ndarray, level: np.ndarray | None = None
+                ) -> np.ndarray:
+        """``cleaned`` (every frame of ``raw``) with the bridged gaps drawn in (windows.bridge_gaps;
+        ``level``: each frame's gap-stage level, for damping factors per level)."""
         if not self.bridge:
             return cleaned
-        return bridge_gaps(raw, cleaned, FLEXION_RANGE, self.bridge, self.curve)
+        return bridge_gaps(raw, cleaned, FLEXION_RANGE, self.bridge, self.curve, level)
 
     def gap_inputs(self, raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""
@@ -108,91 +169,114 @@ class CleaningModel:
             rows = np.asarray(rows)
             if self.kind == "paper":
                 return paper_gap_inputs(raw)[:, rows].reshape(-1, 18)
-            return masked_windows(raw, self.past)[rows]
+            return masked_windows(raw, self.past, self.lookahead)[rows]
         if self.kind == "paper":
             return paper_gap_inputs(raw, rows).reshape(-1, 18)  # left rows, then right rows
-        return masked_windows(raw, self.past, rows=rows)
+        return masked_windows(raw, self.past, self.lookahead, rows=rows)
 
     @property
     def reach(self) -> int:
         """Frames of history before an output frame that its gap-stage input depends on."""
         return reach(PAPER_OFFSETS if self.kind == "paper" else masked_offsets(self.past))
 
-    def run_gap(self, inputs: np.ndarray) -> np.ndarray:
-        """Gap-stage outputs ``(n, 2)`` for the rows of :meth:`gap_inputs`."""
-        out = self.gap.run(inputs)
+    def unseen(self, inputs: np.ndarray) -> np.ndarray:
+        """``(n,)``: the gap-stage rows ``inputs`` where neither arm has a known tap and both
+        windows hold nothing (read NEUTRAL_ANGLE): nothing to estimate (paper models: none)."""
         if self.kind == "paper":
-            return out.reshape(2, -1).T
-        return out
+            return np.zeros(len(inputs) // 2, dtype=bool)
+        none = (inputs[:, :, 2:] == 1.0).all(axis=1) & (inputs[:, self.past, :2] == NEUTRAL_ANGLE)
+        return none[:, 0] & none[:, 1]
 
-    def run_noise(self, gap_out: np.ndarray) -> np.ndarray:
+    def run_gap(self, inputs: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
+        """Gap-stage outputs ``(n, 2)`` for the rows of :meth:`gap_inputs` (and their levels)."""
+        if self.kind == "paper":
+            return self.gap.run(inputs).reshape(2, -1).T
+        return self.gap.run(inputs, level)
+
+    def run_noise(self, gap_out: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
         """Cleaned ``(m, 2)`` for windows ``(m, 9, 2)`` of gap outputs, within FLEXION_RANGE."""
         if self.kind == "paper":
             rows = np.concatenate([gap_out[:, :, 0], gap_out[:, :, 1]])  # (2m, 9)
             out = self.noise.run(rows).reshape(2, -1).T
         else:
-            out = self.noise.run(gap_out)
+            out = self.noise.run(gap_out, level)
         return np.clip(out, *FLEXION_RANGE)
 
     @functools.cached_property
     def _row_offsets(self) -> tuple[int, ...]:
-        return tuple(int(o) for o in masked_offsets(self.past))
+        return tuple(int(o) for o in masked_offsets(self.past, self.lookahead))
 
-    def gap_row(self, left: list[float], right: list[float], v: int) -> tuple[float, float]:
-        """The gap stage for the one frame ``v`` of the raw history ``left``, ``right`` (plain
-        lists, NaN = missing, the last item is the newest frame): the values of
-        ``run_gap(gap_inputs(raw, rows=[v]))`` (the same window, the same single-row session),
-        without numpy's per-call overhead on one row. The live path: one call per frame."""
+    def gap_row(self, left: list[float], right: list[float], v: int,
+                level: tuple[float, float] | None = None) -> tuple[float, float, bool]:
+        """The gap stage for the one frame ``v`` of the (despiked) history ``left``, ``right``
+        (plain lists, NaN = missing, the last item is the newest frame) and its level: the values
+        of ``run_gap(gap_inputs(raw, rows=[v]), level)`` (the same window, the same single-row
+        session) and of ``unseen``, without numpy's per-call overhead on one row. The live path:
+        one call per frame."""
         if self.kind == "paper":
             lv = bounded_row(left, v, _PAPER_OFFSETS)[0]
             rv = bounded_row(right, v, _PAPER_OFFSETS)[0]
-            out = self.gap.live.run(None, {"x": np.array((lv + rv, rv + lv))})[0]  # (2, 1)
-            return float(out[0, 0]), float(out[1, 0])
-        offsets = self._row_offsets
-        lv, lm = bounded_row(left, v, offsets)
-        rv, rm = bounded_row(right, v, offsets)
+            out = self.gap.run_row(np.array((lv + rv, rv + lv)), None)  # (2, 1)
+            return float(out[0, 0]), float(out[1, 0]), False
+        offsets, past = self._row_offsets, self.past
+        lv, lm = bounded_row(left, v, offsets, self.lookahead)
+        rv, rm = bounded_row(right, v, offsets, self.lookahead)
         x = np.array((lv, rv, lm, rm)).T.copy()[None]  # (1, past + 1 + lookahead, 4), C order
-        out = self.gap.live.run(None, {"x": x})[0]  # (1, 2)
-        return float(out[0, 0]), float(out[0, 1])
+        out = self.gap.run_row(x, level)  # (1, 2)
+        unseen = (0.0 not in lm and lv[past] == NEUTRAL_ANGLE and 0.0 not in rm
+                  and rv[past] == NEUTRAL_ANGLE)
+        return float(out[0, 0]), float(out[0, 1]), unseen
 
-    def noise_row(self, left: list[float], right: list[float]) -> tuple[float, float]:
-        """``run_noise`` for one window: the 9 gap outputs of each elbow as plain lists; the
-        cleaned (left, right) within FLEXION_RANGE (clipped as ``np.clip`` does, NaN kept)."""
+    def noise_row(self, left: list[float], right: list[float],
+                  level: tuple[float, float] | None = None) -> tuple[float, float]:
+        """``run_noise`` for one window: the 9 gap outputs of each elbow as plain lists (and the
+        level of the centre row); the cleaned (left, right) within FLEXION_RANGE (clipped as
+        ``np.clip`` does, NaN kept)."""
         if self.kind == "paper":
-            out = self.noise.live.run(None, {"x": np.array((left, right))})[0]  # (2, 1)
+            out = self.noise.run_row(np.array((left, right)), None)  # (2, 1)
             a, b = float(out[0, 0]), float(out[1, 0])
         else:
-            out = self.noise.live.run(None, {"x": np.array((left, right)).T.copy()[None]})[0]
+            out = self.noise.run_row(np.array((left, right)).T.copy()[None], level)
             a, b = float(out[0, 0]), float(out[0, 1])
         lo, hi = FLEXION_RANGE
         return (lo if a < lo else hi if a > hi else a), (lo if b < lo else hi if b > hi else b)
 
-    def gap_outputs(self, raw: np.ndarray) -> np.ndarray:
-        """Gap-stage outputs ``(n, 2)`` of every frame of ``raw``, a chunk of frames at a time.
+    def gap_outputs(self, raw: np.ndarray, level: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Gap-stage outputs ``(n, 2)`` of every frame of the (despiked) ``raw`` with its rows'
+        levels, and where nothing is seen (:meth:`unseen`), a chunk of frames at a time.
 
-        A frame's input depends only on the frames from ``reach`` before it to GAP_LOOKAHEAD after
-        it, so each chunk is computed from its own slice of ``raw`` with that much margin: the same
-        values as all at once (tested), with windows that stay in the cache instead of a 300-MB
-        array for a 200,000-frame take.
+        A frame's input depends only on the frames from ``reach`` before it to its lookahead
+        after it, so each chunk is computed from its own slice of ``raw`` with that much margin:
+        the same values as all at once (tested), with windows that stay in the cache instead of
+        a 300-MB array for a 200,000-frame take.
         """
         n = len(raw)
-        if n <= _CHUNK_FRAMES:
-            return self.run_gap(self.gap_inputs(raw))
-        back, ahead = self.reach, GAP_LOOKAHEAD
-        parts = []
+        back, ahead = self.reach, self.lookahead
+        outs, unseen = [], []
         for a in range(0, n, _CHUNK_FRAMES):
             b = min(a + _CHUNK_FRAMES, n)
             lo, hi = max(0, a - back), min(n, b + ahead)
-            g = self.run_gap(self.gap_inputs(raw[lo:hi]))
-            parts.append(g[a - lo:b - lo])
-        return np.concatenate(parts)
+            inputs = self.gap_inputs(raw[lo:hi], None if n <= _CHUNK_FRAMES else
+                                     np.arange(a - lo, b - lo))
+            outs.append(self.run_gap(inputs, None if level is None else level[a:b]))
+            unseen.append(self.unseen(inputs))
+        return np.concatenate(outs), np.concatenate(unseen)
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
-        """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing)."""
+        """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing;
+        NaN out where nothing can be estimated, see the class)."""
         raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
         if len(raw) == 0:
             return np.zeros((0, 2))
-        return self.bridged(raw, self.run_noise(noise_windows(self.gap_outputs(raw))))
+        stream, level = self.prepared(raw)
+        gap, unseen = self.gap_outputs(stream, level)
+        cleaned = self.run_noise(noise_windows(gap), level)
+        if self.noise_gate:
+            cleaned = np.where(np.isnan(stream), cleaned, np.clip(gap, *FLEXION_RANGE))
+        out = self.bridged(stream, cleaned, level)
+        out[unseen] = np.nan
+        return out
 
 
 def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR) -> CleaningModel:
@@ -216,11 +300,14 @@ def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR
     except ValueError:
         raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge is not a frame count "
                          f"(got {meta['mocapfilter.bridge']!r})") from None
-    if not 0 <= bridge <= LATENCY:
-        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge {bridge} is outside 0..{LATENCY}"
-                         " (the cleaner's latency)")
+    despiked = meta.get("mocapfilter.despike", "0") == "1"
+    limit = LATENCY - (SPIKE_DELAY if despiked else 0)
+    if not 0 <= bridge <= limit:
+        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge {bridge} is outside 0..{limit}"
+                         " (the cleaner's latency after despiking)")
     return CleaningModel(meta.get("mocapfilter.name", folder.name), kind, past, gap,
-                         Stage.load(folder / "noise.onnx"), folder, bridge, _curve(folder, meta))
+                         Stage.load(folder / "noise.onnx"), folder, bridge, _curve(folder, meta),
+                         despiked, meta.get("mocapfilter.noise_gate", "0") == "1")
 
 
 def _curve(folder: Path, meta: dict[str, str]) -> tuple[float, ...]:
@@ -232,7 +319,9 @@ def _curve(folder: Path, meta: dict[str, str]) -> tuple[float, ...]:
         curve = tuple(float(d) for d in text.split(","))
     except ValueError:
         curve = ()
-    if len(curve) != len(BRIDGE_BINS) + 1 or not all(0.0 <= d <= 1.0 for d in curve):
-        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge_curve must be "
-                         f"{len(BRIDGE_BINS) + 1} comma-separated factors in 0..1 (got {text!r})")
+    per_gap, per_level = curve_sizes()
+    if len(curve) not in (per_gap, per_level) or not all(0.0 <= d <= 1.0 for d in curve):
+        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge_curve must be {per_gap} "
+                         f"(per gap length) or {per_level} (per gap length and jitter level) "
+                         f"comma-separated factors in 0..1 (got {text!r})")
     return curve

@@ -237,20 +237,43 @@ class LiveNoise:
             self.level_start = keep_from
 
 
+# Every fit reproduces a straight line exactly and its weights sum to 1, so for any line L,
+# ref - L(0) = sum of w_i (x_i - L(o_i)); hence |ref - x| <= _TRIPLE_GAIN x max |x_i - L(o_i)|
+# for the line L through x with the slope of the nearest neighbours: when that bound is within
+# the limit the sample cannot be a spike, and the live path need not fit (the same decision).
+_TRIPLE_GAIN = max(sum(abs(w) for w in fit[0]) for fit in _TRIPLE_FITS)
+
+
 def _decide(col: list[float], level: float) -> float:
     """The final value of the middle sample of the five ``col`` (the rule of :func:`despike`)."""
-    near = (col[0], col[1], col[3], col[4])
+    a, b, value, c, d = col
+    limit = SPIKE_K * level
+    limit = limit if limit > SPIKE_FLOOR else SPIKE_FLOOR
+    slope = (c - b) * 0.5
+    bound = max(abs(a - value + 2.0 * slope), abs(b - value + slope), abs(c - value - slope),
+                abs(d - value - 2.0 * slope))
+    if bound == bound and _TRIPLE_GAIN * bound * (1.0 + 1e-9) + 1e-9 < limit:
+        return value  # all four neighbours valid (else bound is NaN) and no fit can be that far
+    near = (a, b, c, d)
     ref, best = math.nan, math.inf
     for k in range(len(TRIPLES)):
-        value, ssr = _triple(near, k)
+        line, ssr = _triple(near, k)
         if ssr < best:  # NaN never is
-            ref, best = value, ssr
+            ref, best = line, ssr
     if best == math.inf:
         for k in range(len(PAIRS)):
             line = _pair(near, k)
             if line == line:
                 ref = line
-    value = col[2]
-    limit = SPIKE_K * level
-    limit = limit if limit > SPIKE_FLOOR else SPIKE_FLOOR
     return math.nan if abs(value - ref) > limit else value
+
+
+def measured(raw: np.ndarray, despiking: bool, lookahead: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(n, 2)`` raw -> the stream a cleaner's stages see (despiked when ``despiking``) and the
+    level each row v gets: the one after raw frame v + ``lookahead`` (the newest it can know),
+    or after the last frame near the end."""
+    x = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+    level = levels(x)
+    stream = despike(x, level) if despiking else x
+    n = len(x)
+    return stream, level[np.minimum(np.arange(n) + lookahead, n - 1)]

@@ -1,11 +1,15 @@
 """The streaming cleaner: raw frames in, each frame's cleaned value LATENCY (20) frames later out.
 
 When frame t arrives, the gap stage runs for frame t - 16 (its lookahead is now complete) and the
-noise stage for frame t - 20 (its 4 gap outputs ahead are now known). At the end of the stream,
-:meth:`StreamingCleaner.flush` computes the remaining frames as if missing samples followed. Both
-stages use the same window rules as batch cleaning, on a bounded history, so the output equals
-``CleaningModel.clean`` on the whole take, first and last frames included. Frames may be pushed one
-at a time (live) or many at once (fast replay): the result is the same, only cheaper per frame.
+noise stage for frame t - 20 (its 4 gap outputs ahead are now known). A model that rejects spikes
+first (``CleaningModel.despike``) sees each frame's despiked value 2 frames after it arrives, so
+its gap stage looks 2 frames less ahead (:class:`~mocapfilter.models.noise.LiveNoise` does the
+measuring and despiking one frame at a time). At the end of the stream,
+:meth:`StreamingCleaner.flush` computes the remaining frames as if missing samples followed. Every
+stage uses the same rules as batch cleaning, on a bounded history, so the output equals
+``CleaningModel.clean`` on the whole take, first and last frames included (NaN where nothing can
+be estimated, as there). Frames may be pushed one at a time (live) or many at once (fast
+replay): the result is the same, only cheaper per frame.
 
 The history is kept in plain lists: one live frame computes one window row in plain Python
 (:meth:`CleaningModel.gap_row`, :meth:`CleaningModel.noise_row`), where numpy's per-call overhead
@@ -15,10 +19,13 @@ vectorised batch window code.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mocapfilter.models.inference import FLEXION_RANGE, CleaningModel
-from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, LATENCY, NOISE_HALF, LiveBridge
+from mocapfilter.models.noise import LiveNoise
+from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, NOISE_HALF, LiveBridge
 
 _NOISE_OFFSETS = np.arange(-NOISE_HALF, NOISE_HALF + 1)
 _NOISE_SPAN = 2 * NOISE_HALF + 1
@@ -30,22 +37,27 @@ class StreamingCleaner:
 
     def __init__(self, model: CleaningModel) -> None:
         self.model = model
+        self.lookahead = model.lookahead  # frames of the stages' stream ahead of a gap row
+        self.latency = self.lookahead + NOISE_HALF  # ... and of an output frame
+        self.noise = LiveNoise() if model.measures else None
         # raw history kept before the newest gap-stage frame: its window's, and the bridges'
         self._reach = max(model.reach, NOISE_HALF + BRIDGE_HISTORY if model.bridge else 0)
-        self.raw_left: list[float] = []  # recent raw frames; raw_left[0] is frame raw_start
-        self.raw_right: list[float] = []
+        self.raw_left: list[float] = []  # recent frames the stages see (despiked, if the model
+        self.raw_right: list[float] = []  # despikes); raw_left[0] is frame raw_start
         self.raw_start = 0
         self.gap_left: list[float] = []  # recent gap outputs; gap_left[0] is frame gap_start
         self.gap_right: list[float] = []
+        self.gap_level: list[tuple[float, float] | None] = []  # ... their rows' levels
+        self.gap_unseen: list[bool] = []  # ... and whether nothing was seen there
         self.gap_start = 0
-        self.received = 0  # frames pushed so far
+        self.received = 0  # frames the stages have received so far
         self.gap_done = 0  # frames whose gap output exists
         self.emitted = 0  # frames whose cleaned value was returned
         self._bridge = LiveBridge(FLEXION_RANGE, model.bridge, model.curve) if model.bridge else None
 
     @property
     def raw(self) -> np.ndarray:
-        """The raw history ``(k, 2)``; row 0 is frame raw_start."""
+        """The history the stages see ``(k, 2)``; row 0 is frame raw_start."""
         return np.array((self.raw_left, self.raw_right), dtype=np.float64).T.reshape(-1, 2)
 
     @property
@@ -59,33 +71,60 @@ class StreamingCleaner:
             left, right = float(left), float(right)
         except TypeError:  # e.g. None: whatever numpy makes of it, as push_many does
             return self.push_many(np.array([[left, right]], dtype=np.float64))
+        if self.noise is not None:
+            despiked = self.noise.push(left, right)
+            if despiked is None:  # the first frames: not final yet
+                return []
+            left, right = despiked
         self.raw_left.append(left)
         self.raw_right.append(right)
         self.received += 1
-        v = self.received - GAP_LOOKAHEAD - 1  # the frame whose lookahead just became complete
+        v = self.received - self.lookahead - 1  # the frame whose lookahead just became complete
         if v != self.gap_done:  # not the steady state (the first frames, or after push_many)
-            self._gap_until(self.received - GAP_LOOKAHEAD)
-            out = self._noise_until(self.received - LATENCY)
+            self._gap_until(self.received - self.lookahead)
+            out = self._noise_until(self.received - self.latency)
         else:
-            gl, gr = self.model.gap_row(self.raw_left, self.raw_right, v - self.raw_start)
+            level = self._level(v)
+            gl, gr, unseen = self.model.gap_row(self.raw_left, self.raw_right, v - self.raw_start,
+                                                level)
             self.gap_left.append(gl)
             self.gap_right.append(gr)
+            self.gap_level.append(level)
+            self.gap_unseen.append(unseen)
             self.gap_done = v + 1
             u = v - NOISE_HALF  # its noise window, gap outputs u - 4 .. u + 4, is now complete
             lo = u - NOISE_HALF - self.gap_start
             if u == self.emitted and lo >= 0:
-                cl, cr = self.model.noise_row(self.gap_left[lo:lo + _NOISE_SPAN],
-                                              self.gap_right[lo:lo + _NOISE_SPAN])
+                cl, cr = self._noise_row(u, lo)
                 if self._bridge is not None:
                     v = u - self.raw_start
-                    cl = self._bridge.apply(self.raw_left, v, u, cl, 0)
-                    cr = self._bridge.apply(self.raw_right, v, u, cr, 1)
+                    level = self.gap_level[lo + NOISE_HALF] or (math.nan, math.nan)
+                    cl = self._bridge.apply(self.raw_left, v, u, cl, 0, level[0])
+                    cr = self._bridge.apply(self.raw_right, v, u, cr, 1, level[1])
+                if self.gap_unseen[lo + NOISE_HALF]:
+                    cl = cr = math.nan
                 self.emitted = u + 1
                 out = [(u, np.array((cl, cr)))]
             else:  # the first frames: their windows reach before frame 0
                 out = self._noise_until(u + 1)
         self._trim()
         return out
+
+    def _noise_row(self, u: int, lo: int) -> tuple[float, float]:
+        """The noise stage's output for frame ``u`` (its gap outputs from index ``lo``); with the
+        model's noise gate, a seen sample keeps its gap output (clipped as run_noise clips)."""
+        c = lo + NOISE_HALF
+        if self.model.noise_gate:
+            seen_l = self.raw_left[u - self.raw_start] == self.raw_left[u - self.raw_start]
+            seen_r = self.raw_right[u - self.raw_start] == self.raw_right[u - self.raw_start]
+            if seen_l and seen_r:  # no network call at all
+                return _clip(self.gap_left[c]), _clip(self.gap_right[c])
+        cl, cr = self.model.noise_row(self.gap_left[lo:lo + _NOISE_SPAN],
+                                      self.gap_right[lo:lo + _NOISE_SPAN], self.gap_level[c])
+        if self.model.noise_gate:
+            cl = _clip(self.gap_left[c]) if seen_l else cl
+            cr = _clip(self.gap_right[c]) if seen_r else cr
+        return cl, cr
 
     def push_many(self, values: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add ``(k, 2)`` frames at once."""
@@ -99,13 +138,10 @@ class StreamingCleaner:
         """:meth:`push_many` for many frames, its result as one array: ``(first, cleaned)``, the
         cleaned values ``(m, 2)`` of frames first .. first + m - 1 (m may be 0)."""
         values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
-        self.raw_left.extend(values[:, 0].tolist())
-        self.raw_right.extend(values[:, 1].tolist())
-        self.received += len(values)
-        self._gap_until(self.received - GAP_LOOKAHEAD)
-        out = self._noise_block(self.received - LATENCY)
-        self._trim()
-        return out
+        if self.noise is not None:
+            final = [self.noise.push(a, b) for a, b in values.tolist()]
+            values = np.array([f for f in final if f is not None], dtype=np.float64).reshape(-1, 2)
+        return self._block(values, self.received + len(values) - self.latency)
 
     def flush(self) -> list[tuple[int, np.ndarray]]:
         """End of stream: the cleaned values of every frame not yet returned, in order."""
@@ -114,19 +150,40 @@ class StreamingCleaner:
 
     def flush_block(self) -> tuple[int, np.ndarray]:
         """:meth:`flush` as one array, like :meth:`push_block`."""
-        self._gap_until(self.received)
-        out = self._noise_block(self.received)
+        rest = np.array(self.noise.flush() if self.noise is not None else [],
+                        dtype=np.float64).reshape(-1, 2)
+        return self._block(rest, self.received + len(rest), final=True)
+
+    def _block(self, values: np.ndarray, end: int, final: bool = False) -> tuple[int, np.ndarray]:
+        """Frames ``values`` (of the stages' stream) in; the cleaned frames up to ``end`` out."""
+        self.raw_left.extend(values[:, 0].tolist())
+        self.raw_right.extend(values[:, 1].tolist())
+        self.received += len(values)
+        self._gap_until(self.received if final else self.received - self.lookahead)
+        out = self._noise_block(end)
         self._trim()
         return out
+
+    def _level(self, v: int) -> tuple[float, float] | None:
+        """The level of gap row ``v``: measured after raw frame v + GAP_LOOKAHEAD, or after the
+        newest one (CleaningModel.prepared)."""
+        if self.noise is None:
+            return None
+        return self.noise.level_at(min(v + GAP_LOOKAHEAD, self.noise.received - 1))
 
     def _gap_until(self, end: int) -> None:
         """Gap outputs for frames gap_done .. end-1 (their raw windows are complete, or final)."""
         if end <= self.gap_done:
             return
+        frames = range(self.gap_done, end)
         rows = np.arange(self.gap_done, end) - self.raw_start
-        g = self.model.run_gap(self.model.gap_inputs(self.raw, rows))
+        inputs = self.model.gap_inputs(self.raw, rows)
+        level = [self._level(v) for v in frames]
+        g = self.model.run_gap(inputs, None if self.noise is None else np.array(level))
         self.gap_left.extend(g[:, 0].tolist())
         self.gap_right.extend(g[:, 1].tolist())
+        self.gap_level.extend(level)
+        self.gap_unseen.extend(self.model.unseen(inputs).tolist())
         self.gap_done = end
 
     def _noise_until(self, end: int) -> list[tuple[int, np.ndarray]]:
@@ -141,11 +198,20 @@ class StreamingCleaner:
             return first, np.zeros((0, 2))
         frames = np.arange(first, end)
         index = np.clip(frames[:, None] + _NOISE_OFFSETS, 0, self.gap_done - 1) - self.gap_start
-        cleaned = self.model.run_noise(self.gap[index])
+        rows = frames - self.gap_start
+        level = None if self.noise is None else np.array([self.gap_level[r] for r in rows])
+        cleaned = self.model.run_noise(self.gap[index], level)
+        if self.model.noise_gate:
+            a, b = first - self.raw_start, end - self.raw_start
+            seen = ~np.isnan(np.array((self.raw_left[a:b], self.raw_right[a:b])).T)
+            cleaned = np.where(seen, np.clip(self.gap[rows], *FLEXION_RANGE), cleaned)
         if self._bridge is not None:
             v = first - self.raw_start
-            self._bridge.apply_block(self.raw_left, v, first, cleaned[:, 0], 0)
-            self._bridge.apply_block(self.raw_right, v, first, cleaned[:, 1], 1)
+            self._bridge.apply_block(self.raw_left, v, first, cleaned[:, 0], 0,
+                                     None if level is None else level[:, 0])
+            self._bridge.apply_block(self.raw_right, v, first, cleaned[:, 1], 1,
+                                     None if level is None else level[:, 1])
+        cleaned[np.array([self.gap_unseen[r] for r in rows], dtype=bool)] = np.nan
         self.emitted = end
         return first, cleaned
 
@@ -160,4 +226,14 @@ class StreamingCleaner:
         if keep_gap > 0:
             del self.gap_left[:keep_gap]
             del self.gap_right[:keep_gap]
+            del self.gap_level[:keep_gap]
+            del self.gap_unseen[:keep_gap]
             self.gap_start += keep_gap
+        if self.noise is not None:
+            self.noise.trim(min(self.gap_done + GAP_LOOKAHEAD, self.noise.received - 1))
+
+
+def _clip(value: float) -> float:
+    """``value`` within FLEXION_RANGE, as ``np.clip`` gives it (NaN kept)."""
+    lo, hi = FLEXION_RANGE
+    return lo if value < lo else hi if value > hi else value

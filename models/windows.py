@@ -227,9 +227,28 @@ BRIDGE_BINS = (6, 15, 25)  # missing frames: upper edges of the gap-length bins 
 BRIDGE_HISTORY = BRIDGE_BACK + 1 + BRIDGE_SLOPE  # raw frames before an output frame a bridge reads
 
 
+BRIDGE_LEVELS = (1.0, 2.5)  # deg: upper edges of the jitter-level bins a model may have its
+# damping factors for (one more bin above): noisy end slopes call for less bend
+
+
 def bridge_bin(missing_frames: np.ndarray | int) -> np.ndarray | int:
     """Index of the gap-length bin (BRIDGE_BINS) of a gap of ``missing_frames`` frames."""
     return np.searchsorted(BRIDGE_BINS, missing_frames, side="left")
+
+
+def curve_index(missing_frames: np.ndarray, level: np.ndarray | None) -> np.ndarray:
+    """Index of a damping factor: the gap-length bin, plus len(BRIDGE_BINS) + 1 times the
+    jitter-level bin (BRIDGE_LEVELS) of ``level`` when the factors are per level too."""
+    index = np.asarray(bridge_bin(missing_frames))
+    if level is None:
+        return index
+    return index + (len(BRIDGE_BINS) + 1) * np.searchsorted(BRIDGE_LEVELS, level, side="right")
+
+
+def curve_sizes() -> tuple[int, int]:
+    """How many damping factors a curve has: per gap length, or per gap length and level."""
+    per_gap = len(BRIDGE_BINS) + 1
+    return per_gap, per_gap * (len(BRIDGE_LEVELS) + 1)
 
 
 def _hermite(s: np.ndarray | float, dm0: np.ndarray | float, dm1: np.ndarray | float
@@ -280,23 +299,26 @@ def _slope_excess(x: np.ndarray, valid: np.ndarray, u: np.ndarray, p: np.ndarray
     return np.where(np.isnan(m0), 0.0, m0 - chord), np.where(np.isnan(m1), 0.0, m1 - chord)
 
 
-def bridge_curve_terms(raw: np.ndarray, lookahead: int = LATENCY
+def bridge_curve_terms(raw: np.ndarray, lookahead: int = LATENCY, level: np.ndarray | None = None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """For fitting a curved bridge's damping factors on one column ``raw`` ``(n,)``: the bridged
     samples (those whose gap's last valid sample is known), their straight line, the curve's
-    offset from it at damping 1, and their gap-length bin; the bridge adds damping x offset."""
+    offset from it at damping 1, and their factor's index (:func:`curve_index`, with the level
+    ``(n,)`` of each frame when given); the bridge adds damping x offset."""
     x = np.asarray(raw, dtype=np.float64)
     valid = np.isfinite(x)
-    u, _, p, q, has_p = _runs(valid, lookahead)
-    u, p, q = u[has_p], p[has_p], q[has_p]
+    u, a, p, q, has_p = _runs(valid, lookahead)
+    u, a, p, q = u[has_p], a[has_p], p[has_p], q[has_p]
     xp, xq = x[p], x[q]
     s = (u - p) / (q - p)
     dm0, dm1 = _slope_excess(x, valid, u, p, q, lookahead)
-    return u, xp + s * (xq - xp), (q - p) * _hermite(s, dm0, dm1), np.asarray(bridge_bin(q - p - 1))
+    index = curve_index(q - p - 1, None if level is None else level[a + 1])
+    return u, xp + s * (xq - xp), (q - p) * _hermite(s, dm0, dm1), index
 
 
 def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, limits: tuple[float, float],
-                lookahead: int = LATENCY, curve: tuple[float, ...] = ()) -> np.ndarray:
+                lookahead: int = LATENCY, curve: tuple[float, ...] = (),
+                level: np.ndarray | None = None) -> np.ndarray:
     """``cleaned`` ``(n, k)`` with every missing sample whose gap ends at most ``lookahead`` frames
     later (within the stream) drawn on the straight line between the gap's ends, clipped to
     ``limits``; with ``curve`` (a damping factor per gap-length bin, BRIDGE_BINS) on a cubic
@@ -310,8 +332,9 @@ def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, limits: tuple[float, float
     the bridge fades in over BRIDGE_FADE frames from the output just before the run of bridged
     samples, so the output does not jump; where the gap began more than BRIDGE_BACK frames before
     the run (or before the stream), a line starts at that output instead. A run at frame 0 has no
-    output before it and is left as it is. :class:`LiveBridge` gives the same values, one frame at
-    a time.
+    output before it and is left as it is. With a damping factor per gap length and jitter level
+    (:func:`curve_sizes`), a run takes the factor of the level ``(n, k)`` of its first sample.
+    :class:`LiveBridge` gives the same values, one frame at a time.
     """
     x = np.asarray(raw, dtype=np.float64).reshape(len(cleaned), -1)
     out = np.array(cleaned, dtype=np.float64).reshape(len(cleaned), -1)
@@ -327,7 +350,8 @@ def bridge_gaps(raw: np.ndarray, cleaned: np.ndarray, limits: tuple[float, float
             w = np.flatnonzero(has_p)
             uw, pw, qw = u[w], p[w], q[w]
             dm0, dm1 = _slope_excess(x[:, k], valid, uw, pw, qw, lookahead)
-            scale = damping[bridge_bin(qw - pw - 1)] * (qw - pw)
+            by_level = None if len(damping) == curve_sizes()[0] else level[a[w] + 1, k]
+            scale = damping[curve_index(qw - pw - 1, by_level)] * (qw - pw)
             line_u[w] += scale * _hermite((uw - pw) / (qw - pw), dm0, dm1)
             line_a[w] += scale * _hermite((a[w] - pw) / (qw - pw), dm0, dm1)
         faded = line_u + (anchor - line_a) * np.maximum(0.0, 1.0 - (u - a) / BRIDGE_FADE)
@@ -344,13 +368,16 @@ class LiveBridge:
     def __init__(self, limits: tuple[float, float], lookahead: int = LATENCY,
                  curve: tuple[float, ...] = ()) -> None:
         self.lookahead, self.limits, self.curve = lookahead, limits, tuple(float(d) for d in curve)
-        self.runs: list[tuple[int, float, int, float, float] | None] = [None, None]
+        self.by_level = len(self.curve) > curve_sizes()[0]  # factors per jitter level too
+        self.runs: list[tuple[int, float, int, float, float, int] | None] = [None, None]
         self.last = [math.nan, math.nan]  # the last output of each arm
 
-    def apply(self, col: list[float], v: int, frame: int, value: float, arm: int) -> float:
-        """The output of ``frame`` for ``arm``, given its cleaned ``value``; ``frame`` is at index
-        ``v`` of the raw history ``col``, which holds the ``lookahead`` frames after it (or ends
-        with the stream) and the BRIDGE_HISTORY before it (or starts with the stream)."""
+    def apply(self, col: list[float], v: int, frame: int, value: float, arm: int,
+              level: float = math.nan) -> float:
+        """The output of ``frame`` for ``arm``, given its cleaned ``value`` (and the arm's jitter
+        level at ``frame``, for factors per level); ``frame`` is at index ``v`` of the raw history
+        ``col``, which holds the ``lookahead`` frames after it (or ends with the stream) and the
+        BRIDGE_HISTORY before it (or starts with the stream)."""
         if col[v] == col[v]:  # seen: no run
             self.runs[arm] = None
             self.last[arm] = value
@@ -362,15 +389,16 @@ class LiveBridge:
             self.runs[arm] = None
         else:
             if self.runs[arm] is None:
-                self.runs[arm] = self._start(col, v, frame, arm)
-            a, anchor, p, xp, m0 = self.runs[arm]  # type: ignore[misc]
+                self.runs[arm] = self._start(col, v, frame, arm, level)
+            a, anchor, p, xp, m0, offset = self.runs[arm]  # type: ignore[misc]
             if a >= 0:
                 qf, xq = frame + q - v, col[q]
                 if p >= 0:
                     line_u = xp + (frame - p) / (qf - p) * (xq - xp)
                     line_a = xp + (a - p) / (qf - p) * (xq - xp)
                     if self.curve:
-                        bend_u, bend_a = self._bend(col, q, last, (p, xp, m0), (qf, xq), frame, a)
+                        bend_u, bend_a = self._bend(col, q, last, (p, xp, m0), (qf, xq), frame, a,
+                                                    offset)
                         line_u, line_a = line_u + bend_u, line_a + bend_a
                     line = line_u + (anchor - line_a) * max(0.0, 1.0 - (frame - a) / BRIDGE_FADE)
                 else:
@@ -381,10 +409,11 @@ class LiveBridge:
         return value
 
     def _bend(self, col: list[float], q: int, last: int, start: tuple[int, float, float],
-              end: tuple[int, float], frame: int, a: int) -> tuple[float, float]:
+              end: tuple[int, float], frame: int, a: int, offset: int) -> tuple[float, float]:
         """The curve's offsets from the line at ``frame`` and at ``a`` (the frame before the run):
         the gap runs from frame p (value xp, slope in m0) to frame qf (value xq, at index q of
-        ``col``), whose slope out is read up to index ``last``."""
+        ``col``), whose slope out is read up to index ``last``; ``offset``: where the run's
+        level's factors start in the curve."""
         (p, xp, m0), (qf, xq) = start, end
         m1 = math.nan
         for j in range(BRIDGE_SLOPE, 0, -1):  # the farthest valid sample it can know
@@ -394,31 +423,35 @@ class LiveBridge:
         chord = (xq - xp) / (qf - p)
         dm0 = 0.0 if m0 != m0 else m0 - chord
         dm1 = 0.0 if m1 != m1 else m1 - chord
-        scale = self.curve[bisect.bisect_left(BRIDGE_BINS, qf - p - 1)] * (qf - p)
+        scale = self.curve[offset + bisect.bisect_left(BRIDGE_BINS, qf - p - 1)] * (qf - p)
         return (scale * _hermite((frame - p) / (qf - p), dm0, dm1),
                 scale * _hermite((a - p) / (qf - p), dm0, dm1))
 
-    def _start(self, col: list[float], v: int, frame: int, arm: int
-               ) -> tuple[int, float, int, float, float]:
+    def _start(self, col: list[float], v: int, frame: int, arm: int, level: float
+               ) -> tuple[int, float, int, float, float, int]:
         """A new run at ``frame`` (index ``v`` of ``col``): the frame before it and the output
-        there, the gap's last valid sample within BRIDGE_BACK (frame -1: none) and the slope into
-        the gap (NaN: none)."""
+        there, the gap's last valid sample within BRIDGE_BACK (frame -1: none), the slope into
+        the gap (NaN: none) and where the factors of its jitter level start in the curve."""
+        offset = (len(BRIDGE_BINS) + 1) * bisect.bisect_right(BRIDGE_LEVELS, level) \
+            if self.by_level else 0
         j = v - 1
         while j >= 0 and j >= v - 1 - BRIDGE_BACK and col[j] != col[j]:
             j -= 1
         if not (j >= 0 and j >= v - 1 - BRIDGE_BACK):
-            return frame - 1, self.last[arm], -1, math.nan, math.nan
+            return frame - 1, self.last[arm], -1, math.nan, math.nan, offset
         m0 = math.nan
         for i in range(BRIDGE_SLOPE, 0, -1):  # the farthest valid sample it may read
             if j - i >= 0 and col[j - i] == col[j - i]:
                 m0 = (col[j] - col[j - i]) / i
                 break
-        return frame - 1, self.last[arm], frame - v + j, col[j], m0
+        return frame - 1, self.last[arm], frame - v + j, col[j], m0, offset
 
-    def apply_block(self, col: list[float], v: int, frame: int, values: np.ndarray, arm: int) -> None:
+    def apply_block(self, col: list[float], v: int, frame: int, values: np.ndarray, arm: int,
+                    levels: np.ndarray | None = None) -> None:
         """:meth:`apply` for ``len(values)`` consecutive frames from ``frame`` (at index ``v`` of
-        ``col``), in place; only the missing samples go through Python (a seen one just ends the
-        run and becomes the last output)."""
+        ``col``), in place, with the arm's ``levels`` at those frames (for factors per level);
+        only the missing samples go through Python (a seen one just ends the run and becomes the
+        last output)."""
         m = len(values)
         if m == 0:
             return
@@ -428,7 +461,8 @@ class LiveBridge:
                 if not missing[r - 1]:
                     self.runs[arm] = None
                 self.last[arm] = float(values[r - 1])
-            values[r] = self.apply(col, v + r, frame + r, float(values[r]), arm)
+            level = math.nan if levels is None else float(levels[r])
+            values[r] = self.apply(col, v + r, frame + r, float(values[r]), arm, level)
         if not missing[-1]:
             self.runs[arm] = None
         self.last[arm] = float(values[-1])

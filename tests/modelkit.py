@@ -26,12 +26,33 @@ def bridged_model(folder: Path, seed: int = 0) -> CleaningModel:
     torch.manual_seed(seed)
     gap = MaskedGapNet(49, 32, seen_bound=2.0, smoother=True, regression=True, linear_bridges=True)
     with torch.no_grad():
-        gap.smoother_w.uniform_(0.0, 2.0 / 49)
+        gap.smoother_w.uniform_(0.0, 2.0 / 49)  # (1, 49): one smoother
         gap.regression_w.normal_(0.0, 0.02)
         gap.regression_b.fill_(25.0)
     save_model(folder / "bridged", "bridged", "masked", gap, ResidualNoiseNet(), 32, {}, bridge=20,
                curve=(0.9, 0.7, 0.5, 0.2))
     return load_model(folder / "bridged")
+
+
+def adaptive_model(folder: Path, seed: int = 0) -> CleaningModel:
+    """A default-layout model that measures the jitter levels and rejects spikes: level inputs to
+    both networks, a bank of four smoothers as the gap stage's base at every seen centre, the
+    regression, a noise stage on a bank of three filters for missing samples only (the gate),
+    the bridges with damping factors per gap length and jitter level (random weights)."""
+    torch.manual_seed(seed)
+    gap = MaskedGapNet(47, 32, seen_bound=2.0, smoother=True, regression=True, linear_bridges=True,
+                       jitter_input=True, bank=4, smoother_seen=True, bound_level=1.5)
+    noise = ResidualNoiseNet(jitter_input=True, bank=3)
+    with torch.no_grad():
+        gap.smoother_w.uniform_(0.0, 2.0 / 47)
+        gap.regression_w.normal_(0.0, 0.02)
+        gap.regression_b.fill_(25.0)
+        noise.filter_w.uniform_(0.0, 2.0 / 9)
+        noise.body[-1].weight.normal_(0.0, 0.05)
+    curve = (0.9, 0.7, 0.5, 0.2, 0.6, 0.5, 0.3, 0.1, 0.3, 0.2, 0.1, 0.0)
+    save_model(folder / "adaptive", "adaptive", "masked", gap, noise, 32, {}, bridge=18,
+               curve=curve, despike=True, noise_gate=True)
+    return load_model(folder / "adaptive")
 
 
 def shipped_models() -> dict[str, CleaningModel]:

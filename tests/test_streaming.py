@@ -12,13 +12,14 @@ from mocapfilter.models.streaming import StreamingCleaner
 from mocapfilter.models.training.nets import MaskedGapNet, ResidualNoiseNet
 from mocapfilter.models.training.package import save_model
 from mocapfilter.models.windows import LATENCY, bridge_gaps
-from tests.modelkit import bridged_model, random_models, shipped_models
+from tests.modelkit import adaptive_model, bridged_model, random_models, shipped_models
 
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     found = random_models(tmp_path_factory.mktemp("models"))
     found["bridged"] = bridged_model(tmp_path_factory.mktemp("bridged"))
+    found["adaptive"] = adaptive_model(tmp_path_factory.mktemp("adaptive"))
     found.update({f"shipped-{k}": v for k, v in shipped_models().items()})
     return found
 
@@ -33,7 +34,12 @@ def stream(model, raw):
 
 
 def random_take(rng, n, gap_chance):
-    raw = rng.uniform(0, 150, (n, 2))
+    if rng.uniform() < 0.5:
+        raw = rng.uniform(0, 150, (n, 2))
+    else:  # a smooth motion with jitter and spikes, as the level measure and despiking see it
+        t = np.arange(n)[:, None] / 30.0
+        raw = 60 + 40 * np.sin(t * rng.uniform(1, 8, 2)) + rng.standard_t(3, (n, 2)) * rng.uniform(0.2, 5)
+        raw[rng.uniform(size=raw.shape) < 0.05] += 30.0
     raw[rng.uniform(size=raw.shape) < gap_chance] = np.nan
     if n > 40 and rng.uniform() < 0.5:
         start = int(rng.integers(0, n - 30))
@@ -83,8 +89,9 @@ def bridged_model_without_bridge(model):
     return replace(model, bridge=0)
 
 
-def test_a_frame_is_final_exactly_latency_frames_after_it_arrives(models):
-    cleaner = StreamingCleaner(models["default"])
+@pytest.mark.parametrize("name", ["default", "adaptive"])
+def test_a_frame_is_final_exactly_latency_frames_after_it_arrives(models, name):
+    cleaner = StreamingCleaner(models[name])
     emitted = []
     for t in range(60):
         for frame, _ in cleaner.push(10.0 + t, 20.0):
@@ -113,12 +120,30 @@ def test_pushing_many_frames_at_once_gives_the_same_output(models, n, chunk, see
         np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=1e-5)
 
 
-def test_history_stays_bounded_on_a_long_stream(models):
-    cleaner = StreamingCleaner(models["default"])
+@pytest.mark.parametrize("name", ["default", "adaptive"])
+def test_history_stays_bounded_on_a_long_stream(models, name):
+    cleaner = StreamingCleaner(models[name])
     for t in range(2000):
         cleaner.push(float(t % 90), np.nan if t % 7 == 0 else 30.0)
     assert len(cleaner.raw) <= cleaner.model.reach + 1 + 16 + 1
     assert len(cleaner.gap) <= 2 * 4 + 1 + 16
+    if cleaner.noise is not None:
+        assert len(cleaner.noise.level) <= 2
+
+
+@pytest.mark.parametrize("name", ["default", "bridged", "adaptive", "shipped-default"])
+def test_nothing_seen_gives_nan_never_a_constant(models, name):
+    """Both arms out of reach: NaN (live and in batch); one arm in view: both estimated."""
+    model = models[name]
+    t = np.arange(400) / 30.0
+    raw = np.column_stack([60 + 30 * np.sin(2 * t), 50 + 20 * np.cos(3 * t)])
+    raw[100:300] = np.nan  # both arms gone for 6.7 s
+    raw[:, 1][300:] = np.nan  # then only the left arm back
+    for got in (model.clean(raw), np.array([v for _, v in stream(model, raw)])):
+        assert np.isfinite(got[:100]).all()
+        assert np.isnan(got[180:280]).all()  # beyond the history a window reaches
+        assert np.isfinite(got[320:]).all()  # the right arm from the left one
+    assert np.isnan(model.clean(np.full((30, 2), np.nan))).all()
 
 
 @settings(max_examples=200, deadline=None)
@@ -143,16 +168,22 @@ def test_the_live_row_is_the_batch_row_bit_for_bit(n, gap_chance, seed, layout, 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(1, 120), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1))
 def test_the_live_stages_give_the_batch_stages_values_exactly(models, n, gap_chance, seed):
-    """gap_row / noise_row (one frame, plain lists) equal run_gap / run_noise on the same row."""
+    """gap_row / noise_row (one frame, plain lists) equal run_gap / run_noise on the same row,
+    and the gap row's 'nothing seen' flag equals ``unseen``."""
     raw = random_take(np.random.default_rng(seed), n, gap_chance)
     v = int(np.random.default_rng(seed).integers(0, n))
+    level = tuple(np.random.default_rng(seed).uniform(0.1, 8.0, 2))
     for name, model in models.items():
-        want = model.run_gap(model.gap_inputs(raw, np.array([v])))[0]
-        got = model.gap_row(raw[:, 0].tolist(), raw[:, 1].tolist(), v)
+        lv = level if model.measures else None
+        rows = np.array([v])
+        inputs = model.gap_inputs(raw, rows)
+        want = model.run_gap(inputs, None if lv is None else np.array([lv]))[0]
+        *got, unseen = model.gap_row(raw[:, 0].tolist(), raw[:, 1].tolist(), v, lv)
         np.testing.assert_array_equal(got, want, err_msg=name)
+        assert unseen == bool(model.unseen(inputs)[0]), name
         window = np.random.default_rng(seed).uniform(-20, 200, (1, 9, 2))
-        want = model.run_noise(window)[0]
-        got = model.noise_row(window[0, :, 0].tolist(), window[0, :, 1].tolist())
+        want = model.run_noise(window, None if lv is None else np.array([lv]))[0]
+        got = model.noise_row(window[0, :, 0].tolist(), window[0, :, 1].tolist(), lv)
         np.testing.assert_array_equal(got, want, err_msg=name)
 
 
@@ -182,7 +213,7 @@ def test_many_rows_at_once_take_the_all_frames_window_path_with_the_same_values(
         if model.kind == "paper":
             want = paper_gap_inputs(raw, rows).reshape(-1, 18)
         else:
-            want = masked_windows(raw, model.past, rows=rows)
+            want = masked_windows(raw, model.past, model.lookahead, rows=rows)
         np.testing.assert_array_equal(model.gap_inputs(raw, rows), want, err_msg=name)
         cleaner = StreamingCleaner(model)
         out = cleaner.push_many(raw[:1200]) + cleaner.push_many(raw[1200:]) + cleaner.flush()

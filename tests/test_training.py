@@ -47,11 +47,25 @@ def test_default_training_loss_falls(walks):
     assert log["gap_loss"][-1] < 0.8 * log["gap_loss"][0]
 
 
+def _noise_bank(bank: int) -> ResidualNoiseNet:
+    """A noise stage on a bank of linear filters (random weights, a random correction)."""
+    torch.manual_seed(5)
+    net = ResidualNoiseNet(jitter_input=True, bank=bank)
+    with torch.no_grad():
+        net.filter_w.copy_(torch.rand(bank, 9) / 9)
+        net.filter_b.copy_(torch.arange(bank) * 0.5)
+        net.body[-1].weight.normal_(0.0, 0.1)
+    return net
+
+
 @pytest.mark.parametrize("net, shape", [
     (PaperGapNet(), (64, 18)), (PaperNoiseNet(), (64, 9)),
     (MaskedGapNet(49, 32), (64, 49, 4)), (MaskedGapNet(49, 32, relative=False), (64, 49, 4)),
     (MaskedGapNet(49, 32, level=False), (64, 49, 4)),
-    (MaskedGapNet(49, 32, level_gate=False), (64, 49, 4)), (ResidualNoiseNet(), (64, 9, 2))])
+    (MaskedGapNet(49, 32, level_gate=False), (64, 49, 4)), (ResidualNoiseNet(), (64, 9, 2)),
+    (MaskedGapNet(47, 32, jitter_input=True), (64, 47, 4)),
+    (ResidualNoiseNet(jitter_input=True), (64, 9, 2)), (_noise_bank(1), (64, 9, 2)),
+    (_noise_bank(5), (64, 9, 2))])
 def test_onnx_export_matches_torch(net, shape):
     import onnxruntime as ort
 
@@ -59,20 +73,23 @@ def test_onnx_export_matches_torch(net, shape):
     x = torch.rand(shape, dtype=torch.float64) * 150
     if len(shape) == 3 and shape[2] == 4:
         x[:, :, 2:] = (x[:, :, 2:] > 75).double()
+    level = torch.exp(torch.rand((shape[0], 2), dtype=torch.float64) * 4 - 2)  # 0.14-7.4 deg
     session = ort.InferenceSession(to_onnx(net, {}).SerializeToString())
-    got = session.run(None, {"x": x.numpy()})[0]
-    want = net.double()(x).detach().numpy()
+    uses_level = getattr(net, "uses_level", False)
+    feeds = {"x": x.numpy()} | ({"level": level.numpy()} if uses_level else {})
+    got = session.run(None, feeds)[0]
+    want = (net.double()(x, level) if uses_level else net.double()(x)).detach().numpy()
     assert np.abs(got - want).max() <= 1e-5
 
 
-def _with_bases() -> MaskedGapNet:
+def _with_bases(bank: int = 1, seen: bool = False) -> MaskedGapNet:
     """A gap stage with the seen bound and both fitted estimates (random weights)."""
     torch.manual_seed(2)
     net = MaskedGapNet(49, 32, 16, seen_bound=2.0, smoother=True, regression=True,
-                       linear_bridges=True)
+                       linear_bridges=True, jitter_input=bank > 1, bank=bank, smoother_seen=seen)
     with torch.no_grad():
-        net.smoother_w.copy_(torch.rand(49) / 49)
-        net.smoother_b.fill_(1.5)
+        net.smoother_w.copy_(torch.rand(bank, 49) / 49)
+        net.smoother_b.copy_(torch.arange(bank) + 1.5)
         net.regression_w.copy_(torch.randn(49) * 0.02)
         net.regression_b.fill_(30.0)
     return net.double()
@@ -91,17 +108,24 @@ def _gated_batch() -> torch.Tensor:
     return x
 
 
-def test_onnx_export_of_the_seen_bound_and_fitted_estimates_matches_torch():
+@pytest.mark.parametrize("bank, seen", [(1, False), (5, False), (5, True)])
+def test_onnx_export_of_the_seen_bound_and_fitted_estimates_matches_torch(bank, seen):
     """In one batch with every kind of row (a first export used Transpose + MatMul, which
-    onnxruntime's optimiser turned into wrong values for exactly such batches)."""
+    onnxruntime's optimiser turned into wrong values for exactly such batches); with a bank of
+    smoothers blended by levels below, between and beyond the members'."""
     import onnxruntime as ort
 
-    net, x = _with_bases(), _gated_batch()
+    net, x = _with_bases(bank, seen), _gated_batch()
+    level = torch.exp(torch.linspace(-2.5, 2.5, 2 * len(x), dtype=torch.float64)).reshape(-1, 2)
     session = ort.InferenceSession(to_onnx(net, {}).SerializeToString())
-    got = session.run(None, {"x": x.numpy()})[0]
-    want = net(x).detach().numpy()
+
+    def feeds(rows: slice) -> dict:
+        return {"x": x[rows].numpy()} | ({"level": level[rows].numpy()} if bank > 1 else {})
+
+    got = session.run(None, feeds(slice(None)))[0]
+    want = net(x, level).detach().numpy()
     assert np.abs(got - want).max() <= 1e-9
-    single = np.concatenate([session.run(None, {"x": x[i:i + 1].numpy()})[0] for i in range(len(x))])
+    single = np.concatenate([session.run(None, feeds(slice(i, i + 1)))[0] for i in range(len(x))])
     assert np.abs(single - got).max() <= 1e-9
 
 
@@ -109,7 +133,7 @@ def test_fitted_estimates_replace_the_network_where_they_apply():
     net, x = _with_bases(), _gated_batch()
     y = net(x).detach().numpy()
     xs = x.numpy()
-    smooth = xs[0:10, :, 0] @ net.smoother_w.numpy() + float(net.smoother_b)
+    smooth = xs[0:10, :, 0] @ net.smoother_w.numpy()[0] + float(net.smoother_b[0])
     assert np.allclose(y[0:10, 0], smooth, atol=1e-9)
     regress = xs[10:20, :, 1] @ net.regression_w.numpy() + float(net.regression_b)
     assert np.allclose(y[10:20, 0], regress, atol=1e-9)
@@ -138,7 +162,7 @@ def test_fitted_smoother_and_regression_beat_the_naive_estimates(walks):
     from mocapfilter.models.corruption import protocol_arm_missing, protocol_jitter
 
     cfg = TrainConfig(**(TINY.__dict__ | {"max_frames_per_take": 0}))
-    w, b = fit_smoother(walks[:3], cfg)
+    (w,), (b,) = fit_smoother(walks[:3], cfg)
     assert abs(w.sum() - 1.0) < 0.05  # a smoother keeps the level
     c = protocol_jitter(walks[3].elbows, walks[3].fps, np.random.default_rng(0))
     win = masked_windows(c.raw, cfg.default_past)
@@ -153,6 +177,42 @@ def test_fitted_smoother_and_regression_beat_the_naive_estimates(walks):
     guess = win[:, :, 1 - arm] @ w + b
     assert np.sqrt(np.mean((guess - c.clean[:, arm]) ** 2)) < \
         0.7 * np.sqrt(np.mean((NEUTRAL_ANGLE - c.clean[:, arm]) ** 2))
+
+
+def test_a_bank_of_smoothers_follows_the_measured_level(walks):
+    """Fitted on a spread of jitter, the bank blended by the measured level beats one smoother
+    fitted on the old 0.59-deg jitter at 4 deg (on held-out 07_04, fitted on the other walks of
+    07), and stays as good at 0.5."""
+    from mocapfilter.models.corruption import Corruption, protocol_jitter
+    from mocapfilter.models.training.nets import bank_weights
+    from mocapfilter.models.training.train import stage_stream
+    from tests.conftest import CMU
+
+    others = [t for t in load_takes(CMU, ["07"]) if t.name != "07_04"]
+
+    base = TINY.__dict__ | {"max_frames_per_take": 0}
+    one = TrainConfig(**base)
+    bank = TrainConfig(**(base | {"default_noise_spread": True, "default_despike": True,
+                                  "default_bank": 6}))
+    (w1,), (b1,) = fit_smoother(others, one)
+    wk, bk = fit_smoother(others, bank, draws=6)
+    assert wk.shape == (6, 47) and np.allclose(wk.sum(axis=1), 1.0, atol=0.05)
+    errors = {}
+    for sigma in (0.5, 4.0):
+        c = protocol_jitter(walks[3].elbows, walks[3].fps, np.random.default_rng(0),
+                            noise=Corruption(jitter_sigma=sigma))
+        win = masked_windows(c.raw, 32)
+        full = win[:, :, 2].max(axis=1) == 0
+        single = win[full, :, 0] @ w1 + b1
+        stream, level = stage_stream(c.raw, bank)
+        bwin = masked_windows(stream, 32, 14)
+        bfull = bwin[:, :, 2].max(axis=1) == 0
+        weights = bank_weights(torch.from_numpy(level[bfull, :1]), 6)[:, 0].numpy()
+        blended = ((bwin[bfull, :, 0] @ wk.T + bk) * weights).sum(axis=1)
+        errors[sigma] = (np.sqrt(np.mean((single - c.clean[full, 0]) ** 2)),
+                         np.sqrt(np.mean((blended - c.clean[bfull, 0]) ** 2)))
+    assert errors[4.0][1] < 0.9 * errors[4.0][0]  # (fitted at 4 deg alone: 1.80 against 2.02)
+    assert errors[0.5][1] < 1.05 * errors[0.5][0]
 
 
 def test_fitted_bridge_curve_fills_held_out_gaps_better_than_the_line():
@@ -221,6 +281,19 @@ def test_scaled_conjugate_gradient_solves_least_squares():
     w, history = scg(fun, torch.zeros(6, dtype=torch.float64), 100)
     best = torch.linalg.lstsq(a, b.unsqueeze(1)).solution.squeeze(1)
     assert history[-1] <= float(((a @ best - b) ** 2).mean()) + 1e-9
+
+
+def test_bridge_curve_factors_per_jitter_level(walks):
+    """With factors per level, one per gap length and level bin, all in 0..1; without, the
+    fit per gap length alone."""
+    from mocapfilter.models.windows import curve_sizes
+
+    base = TINY.__dict__ | {"default_noise_spread": True, "default_despike": True,
+                            "default_jitter_input": True}
+    plain = fit_bridge_curve(walks, TrainConfig(**base), draws=2)
+    levels = fit_bridge_curve(walks, TrainConfig(**(base | {"default_bridge_levels": True})), draws=2)
+    assert (len(plain), len(levels)) == curve_sizes()
+    assert all(0.0 <= d <= 1.0 for d in plain + levels)
 
 
 def test_bridge_curve_fit_without_shrinkage_leaves_an_empty_bin_straight(walks):

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from mocapfilter.models.training.package import sha256
-from mocapfilter.models.windows import BRIDGE_BINS
+from mocapfilter.models.windows import BRIDGE_BINS, BRIDGE_LEVELS
 
 DESCRIPTIONS = {
     "paper": "The source paper's two networks (Lynch, 'Utilizing Neural Networks for the Correction "
@@ -71,8 +71,7 @@ def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
         f"- Seed: {cfg.get('seed')}; configuration: `{json.dumps(cfg, sort_keys=True)}`",
         f"- Training windows: {log.get('windows', '?')}; final training loss: gap "
         f"{_last(log.get('gap_loss'))}, noise {_last(log.get('noise_loss'))}",
-        *([f"- Bridge curve damping per gap length ({_bins()} missing frames): "
-           f"{', '.join(f'{d:g}' for d in log['bridge_curve'])}"] if log.get("bridge_curve") else []),
+        *(_curve_lines(log["bridge_curve"]) if log.get("bridge_curve") else []),
         f"- Reproduce: `{record.get('command', 'mocapfilter train')}` "
         f"({record.get('seconds', 0):.0f} s on {record.get('machine', 'the development machine')}).",
         f"- Environment: {json.dumps(record.get('environment', {}))}",
@@ -89,6 +88,21 @@ def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
     path = folder / "MODEL_CARD.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _curve_lines(curve: list[float]) -> list[str]:
+    """The bridges' damping factors, per gap length (and per jitter level when there are more)."""
+    per_gap = len(BRIDGE_BINS) + 1
+    if len(curve) == per_gap:
+        return [f"- Bridge curve damping per gap length ({_bins()} missing frames): "
+                f"{', '.join(f'{d:g}' for d in curve)}"]
+    edges = (0.0, *BRIDGE_LEVELS)
+    names = [f"{a:g}-{b:g} deg" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    names.append(f"over {BRIDGE_LEVELS[-1]:g} deg")
+    return [f"- Bridge curve damping per gap length ({_bins()} missing frames), per measured "
+            "jitter level: " + "; ".join(
+                f"{name}: {', '.join(f'{d:g}' for d in curve[k * per_gap:(k + 1) * per_gap])}"
+                for k, name in enumerate(names))]
 
 
 def _bins() -> str:

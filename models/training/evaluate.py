@@ -36,7 +36,7 @@ from mocapfilter.models.training.metrics import score
 from mocapfilter.models.training.package import save_model
 from mocapfilter.models.training.progress import Progress
 from mocapfilter.models.training.train import TrainConfig, config_dict, train_default, train_paper
-from mocapfilter.models.training.trainrun import bridge_of
+from mocapfilter.models.training.trainrun import model_options
 
 
 @dataclass(frozen=True)
@@ -127,17 +127,20 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path,
         folder = work / f"fold-{held}" / name
         record = folder / "training.json"
         wanted = config_dict(cfg)
-        if record.is_file() and _knobs(json.loads(record.read_text()).get("config"), name) == \
-                _knobs(wanted, name):
-            out[name] = load_model(folder)
-            continue
+        subjects = sorted({t.subject for t in train})
+        if record.is_file():
+            saved = json.loads(record.read_text())
+            if _knobs(saved.get("config"), name) == _knobs(wanted, name) and \
+                    saved.get("subjects") == subjects:
+                out[name] = load_model(folder)
+                continue
         trainable = [t for t in train if t.walking] if name == "paper" else train
         if not trainable:
             continue
         gap, noise, log = trainer(train, cfg, progress=progress)
         save_model(folder, name, kind, gap, noise, cfg.default_past if kind == "masked" else 0,
                    {"config": wanted, "held_out": held, "log": log,
-                    "subjects": sorted({t.subject for t in train})}, *bridge_of(cfg, kind, log))
+                    "subjects": subjects}, **model_options(cfg, kind, log))
         out[name] = load_model(folder)
     return out
 
@@ -203,15 +206,17 @@ def evaluate(data_dir: str | Path, work: str | Path, seeds: tuple[int, ...] = (0
              cfg: TrainConfig | None = None, subjects: list[str] | None = None,
              progress: bool = True, on_take: Callable[[str, str, Take, CorruptTake, dict], None]
              | None = None, rows: tuple[Condition, ...] = ROWS,
-             methods: tuple[str, ...] = METHODS) -> Results:
-    """Run the benchmark on ``rows`` with ``methods``.
+             methods: tuple[str, ...] = METHODS, folds: list[str] | None = None) -> Results:
+    """Run the benchmark on ``rows`` with ``methods``, on the takes of ``subjects`` (default:
+    all), holding out each of ``folds`` in turn (default: every subject; a few for screening,
+    still trained on all the others).
 
     ``on_take(row, fold, take, corrupted, outputs)`` sees every cleaned take (used for the plots).
     """
     cfg = cfg or TrainConfig()
     work = Path(work)
     takes = load_takes(data_dir, subjects)
-    folds = sorted({t.subject for t in takes})
+    folds = sorted({t.subject for t in takes} & set(folds or {t.subject for t in takes}))
     pooled: dict[tuple[str, str, int], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
     params: dict[str, dict[str, dict[str, dict]]] = {}
     bar = Progress(len(folds), "evaluating", enabled=progress)

@@ -15,7 +15,9 @@ from onnx import TensorProto, helper, numpy_helper
 from torch import nn
 
 from mocapfilter.models.training.nets import (
+    BANK_BASE,
     CENTER,
+    LEVEL_SCALE,
     REL_SCALE,
     SCALE,
     MaskedGapNet,
@@ -67,6 +69,32 @@ class _Graph:
     def normalise(self, x: str) -> str:
         return self.op("Div", [self.op("Sub", [x, self.const(CENTER)]), self.const(SCALE)])
 
+    def level_features(self) -> str:
+        """:func:`~mocapfilter.models.training.nets.level_features` of the ``level`` input."""
+        return self.op("Div", [self.op("Log", ["level"]), self.const(LEVEL_SCALE)])
+
+    def blend(self, members: str, bank: int) -> str:
+        """``(B, 2 bank)`` members (arm-major) -> ``(B, 2)`` blended by each arm's level, as
+        :func:`~mocapfilter.models.training.nets.bank_weights`."""
+        members = self.op("Reshape", [members, self.index([-1, 2, bank])])
+        t = self.op("Div", [self.op("Log", [self.op("Div", ["level", self.const(BANK_BASE)])]),
+                            self.const(np.log(2.0))])
+        t = self.op("Unsqueeze", [self.op("Clip", [t, self.const(0.0), self.const(bank - 1.0)]),
+                                  self.index([2])])
+        grid = self.const(np.arange(bank, dtype=np.float64))
+        weights = self.op("Relu", [self.op("Sub", [self.const(1.0), self.op(
+            "Abs", [self.op("Sub", [t, grid])])])])
+        return self.op("ReduceSum", [self.op("Mul", [members, weights]), self.index([2])],
+                       keepdims=0)
+
+    def first_layer(self, x: str, layer: nn.Linear, columns: int) -> str:
+        """``layer`` on ``x`` (its first ``columns`` inputs) and the level features (the rest)."""
+        w = layer.weight.detach().cpu().double().numpy()
+        b = layer.bias.detach().cpu().double().numpy()
+        pre = self.op("Gemm", [x, self.const(w[:, :columns], "w"), self.const(b, "b")], transB=1)
+        return self.op("Add", [pre, self.op("MatMul", [self.level_features(),
+                                                        self.const(w[:, columns:].T, "w")])])
+
     def mlp(self, x: str, body: nn.Sequential) -> str:
         for layer in body:
             if isinstance(layer, nn.Linear):
@@ -95,19 +123,26 @@ def to_onnx(net: nn.Module, metadata: dict[str, str]) -> onnx.ModelProto:
         outputs = 2
     elif isinstance(net, ResidualNoiseNet):
         x_info = helper.make_tensor_value_info("x", ONNX_DTYPE, ["batch", 9, 2])
-        centre = g.gather("x", 4)
+        centre = g.gather("x", 4) if not net.bank else _noise_bank(g, net)
         if net.relative:
             rel = g.op("Div", [g.op("Sub", ["x", g.gather("x", [4])]), g.const(REL_SCALE)])
-            hidden = g.mlp(g.op("Flatten", [rel], axis=1), net.body)
+            flat = g.op("Flatten", [rel], axis=1)
         else:
-            hidden = g.mlp(g.op("Flatten", [g.normalise("x")], axis=1), net.body)
+            flat = g.op("Flatten", [g.normalise("x")], axis=1)
+        if net.jitter_input:
+            hidden = g.mlp(g.first_layer(flat, net.body[0], 18), net.body[1:])
+        else:
+            hidden = g.mlp(flat, net.body)
         y = g.op("Add", [centre, g.op("Mul", [hidden, g.const(SCALE)])])
         outputs = 2
     else:
         raise TypeError(f"no ONNX export for {type(net).__name__}")
     g.nodes.append(helper.make_node("Identity", [y], ["y"]))
     y_info = helper.make_tensor_value_info("y", ONNX_DTYPE, ["batch", outputs])
-    graph = helper.make_graph(g.nodes, type(net).__name__, [x_info], [y_info], g.inits)
+    inputs = [x_info]
+    if getattr(net, "uses_level", False):  # each arm's measured jitter level (deg)
+        inputs.append(helper.make_tensor_value_info("level", ONNX_DTYPE, ["batch", 2]))
+    graph = helper.make_graph(g.nodes, type(net).__name__, inputs, [y_info], g.inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
                               producer_name="mocapfilter")
     model.ir_version = 8
@@ -127,24 +162,34 @@ def _masked_gap(g: _Graph, net: MaskedGapNet) -> str:
     tensors, reductions over the window) cost batch cleaning 10-40 % of its speed and a live row
     30 us (measured: ``bench/bench_models.py``).
     """
-    taps, past = net.taps, net.past
+    taps, past, bank = net.taps, net.past, net.bank
     xf = g.op("Flatten", ["x"], axis=1)  # (B, 4T)
-    aux_w = np.zeros((4 * taps, 12))
-    aux_b = np.zeros(12)
+    # columns: centre 0-1, gone 2-3, smoother members (arm-major, bank each), regression 2,
+    # missing taps 2, missing taps after the centre 2
+    s0, r0 = 4, 4 + 2 * bank
+    n0 = r0 + 2
+    aux_w = np.zeros((4 * taps, n0 + 4))
+    aux_b = np.zeros(n0 + 4)
+    sw = net.smoother_w.detach().cpu().double().numpy()  # (bank, T)
+    sb = net.smoother_b.detach().cpu().double().numpy()
+    rw = net.regression_w.detach().cpu().double().numpy()
     for a in (0, 1):
         aux_w[4 * past + a, a] = 1.0  # centre value
         aux_w[4 * past + 2 + a, 2 + a] = 1.0  # centre missing
-        aux_w[2 + a::4, 8 + a] = 1.0  # missing taps in the window
-        aux_w[4 * (past + 1) + 2 + a::4, 10 + a] = 1.0  # ... after the centre
-    sw = net.smoother_w.detach().cpu().double().numpy()
-    rw = net.regression_w.detach().cpu().double().numpy()
-    aux_w[0::4, 4], aux_w[1::4, 5] = sw, sw  # smoother: each arm from its own taps
-    aux_w[1::4, 6], aux_w[0::4, 7] = rw, rw  # regression: each arm from the other arm's taps
-    aux_b[4:6], aux_b[6:8] = float(net.smoother_b), float(net.regression_b)
+        aux_w[2 + a::4, n0 + a] = 1.0  # missing taps in the window
+        aux_w[4 * (past + 1) + 2 + a::4, n0 + 2 + a] = 1.0  # ... after the centre
+        for k in range(bank):  # smoother: each arm from its own taps
+            aux_w[a::4, s0 + a * bank + k] = sw[k]
+            aux_b[s0 + a * bank + k] = sb[k]
+    aux_w[1::4, r0], aux_w[0::4, r0 + 1] = rw, rw  # regression: each arm from the other's taps
+    aux_b[r0:r0 + 2] = float(net.regression_b)
     aux = g.op("Gemm", [xf, g.const(aux_w, "aux_w"), g.const(aux_b, "aux_b")])
     names = [g.name(n) for n in ("centre", "gone", "smooth", "regress", "n_all", "n_after")]
-    g.nodes.append(helper.make_node("Split", [aux, g.index([2] * 6)], names, axis=1))
+    g.nodes.append(helper.make_node("Split", [aux, g.index([2, 2, 2 * bank, 2, 2, 2])], names,
+                                    axis=1))
     centre, gone = names[0], names[1]
+    if bank > 1:  # blend the members by each arm's level: nets.bank_weights
+        names[2] = g.blend(names[2], bank)
 
     first = net.body[0]
     w1 = first.weight.detach().cpu().double().numpy()  # (H, 4T [+ 2])
@@ -166,7 +211,11 @@ def _masked_gap(g: _Graph, net: MaskedGapNet) -> str:
         level = g.normalise(centre)
         if net.level_gate:
             level = g.op("Mul", [level, g.op("Max", [gone, g.gather(gone, [1, 0])])])
-        pre = g.op("Add", [pre, g.op("MatMul", [level, g.const(w1[:, 4 * taps:].T, "w")])])
+        pre = g.op("Add", [pre, g.op("MatMul", [level, g.const(w1[:, 4 * taps:4 * taps + 2].T,
+                                                                "w")])])
+    if net.jitter_input:
+        pre = g.op("Add", [pre, g.op("MatMul", [g.level_features(),
+                                                 g.const(w1[:, -2:].T, "w")])])
     delta = g.op("Mul", [g.mlp(pre, net.body[1:]), g.const(SCALE)])
     return _masked_output(g, net, *names, delta)
 
@@ -181,6 +230,8 @@ def _masked_output(g: _Graph, net: MaskedGapNet, centre: str, gone: str, smooth:
     missing = g.op("Greater", [gone, g.const(0.5)])
     if net.seen_bound > 0:  # a seen centre: b * tanh(d / b)
         b = g.const(net.seen_bound)
+        if net.bound_level:
+            b = g.op("Max", [g.op("Mul", ["level", g.const(net.bound_level)]), b])
         squashed = g.op("Mul", [g.op("Tanh", [g.op("Div", [delta, b])]), b])
         delta = g.op("Where", [missing, delta, squashed])
     y = g.op("Add", [centre, delta])
@@ -188,6 +239,8 @@ def _masked_output(g: _Graph, net: MaskedGapNet, centre: str, gone: str, smooth:
         after = net.taps - net.past - 1
         bridged = g.op("And", [missing, g.op("Less", [n_after, g.const(after - 0.5)])])
         y = g.op("Where", [bridged, centre, y])
+    if net.smoother and net.smoother_seen:  # a seen centre: the smoother plus the correction
+        y = g.op("Where", [missing, y, g.op("Add", [smooth, delta])])
     if net.smoother:  # an arm known at every tap
         y = g.op("Where", [g.op("Less", [n_all, g.const(0.5)]), smooth, y])
     if net.regression:  # no known tap and nothing held (NEUTRAL), the other arm not so
@@ -197,6 +250,22 @@ def _masked_output(g: _Graph, net: MaskedGapNet, centre: str, gone: str, smooth:
         out = g.op("And", [none, g.op("Not", [g.gather(none, [1, 0])])])
         y = g.op("Where", [out, regress, y])
     return y
+
+
+def _noise_bank(g: _Graph, net: ResidualNoiseNet) -> str:
+    """:meth:`ResidualNoiseNet.base` with a bank: one Gemm gives every member of both arms
+    (arm-major), blended by each arm's level as in the gap stage's smoother bank."""
+    w = net.filter_w.detach().cpu().double().numpy()  # (bank, 9)
+    b = net.filter_b.detach().cpu().double().numpy()
+    bank = net.bank
+    gemm_w = np.zeros((18, 2 * bank))  # flattened x: tap t, arm a at column 2t + a
+    for a in (0, 1):
+        gemm_w[a::2, a * bank:(a + 1) * bank] = w.T
+    members = g.op("Gemm", [g.op("Flatten", ["x"], axis=1), g.const(gemm_w, "w"),
+                            g.const(np.tile(b, 2), "b")])
+    if bank == 1:
+        return members
+    return g.blend(members, bank)
 
 
 def save_onnx(net: nn.Module, path: str | Path, metadata: dict[str, str]) -> Path:

@@ -22,6 +22,21 @@ from mocapfilter.models.windows import NEUTRAL_ANGLE
 
 CENTER = 40.0  # deg: input/output normalisation, (x - CENTER) / SCALE
 SCALE = 40.0
+LEVEL_SCALE = 2.0  # a measured jitter level (deg) enters a network as ln(level) / LEVEL_SCALE
+BANK_BASE = 0.25  # deg: the smoother bank's levels are BANK_BASE x 2^k, k = 0 .. bank - 1
+
+
+def level_features(level: torch.Tensor) -> torch.Tensor:
+    """``(B, 2)`` measured levels (deg) -> the two network inputs."""
+    return torch.log(level) / LEVEL_SCALE
+
+
+def bank_weights(level: torch.Tensor, bank: int) -> torch.Tensor:
+    """``(B, 2)`` levels -> ``(B, 2, bank)``: each arm's weights on the smoother bank, linear in
+    log2(level / BANK_BASE) between the two nearest members (all on the end member beyond)."""
+    t = torch.clamp(torch.log2(level / BANK_BASE), 0.0, bank - 1.0)
+    k = torch.arange(bank, dtype=level.dtype)
+    return torch.relu(1.0 - torch.abs(t.unsqueeze(-1) - k))
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -80,24 +95,42 @@ class MaskedGapNet(nn.Module):
     and the hold reach) while the other arm is in view is a linear regression on the other arm's
     window (the paper's Fig. 7 case, where the network alone guesses badly). ``linear_bridges``:
     a missing centre sample whose gap ends within the window keeps its linear interpolation.
+
+    The measured jitter level of both arms (``noise.levels``, deg) may enter too:
+    ``jitter_input`` adds it to the MLP's inputs (:func:`level_features`), and ``bank`` > 1 makes
+    the smoother a bank of that many fixed-lag smoothers, fitted for levels BANK_BASE x 2^k and
+    blended by each arm's level (:func:`bank_weights`). Either makes ``level`` a second input.
+    ``bound_level`` (> 0): the seen bound grows with the measured level, to at least that many
+    levels (a noisy seen sample may need a larger correction).
+    ``smoother_seen``: the smoother is the base wherever the centre sample was seen (its window's
+    missing taps filled as the window reads them), the network's bounded correction on top; an
+    arm known at every tap is the smoother alone.
     """
 
     def __init__(self, taps: int, past: int, hidden: int = 64, layers: int = 2,
                  relative: bool = True, level: bool = True, level_gate: bool = True,
                  seen_bound: float = 0.0, smoother: bool = False, regression: bool = False,
-                 linear_bridges: bool = False) -> None:
+                 linear_bridges: bool = False, jitter_input: bool = False, bank: int = 1,
+                 smoother_seen: bool = False, bound_level: float = 0.0) -> None:
         super().__init__()
+        self.smoother_seen, self.bound_level = smoother_seen, float(bound_level)
         self.linear_bridges = linear_bridges
         self.taps, self.past = taps, past
         self.relative, self.level, self.level_gate = relative, level, level_gate
         self.seen_bound, self.smoother, self.regression = float(seen_bound), smoother, regression
-        inputs = taps * 4 + (2 if relative and level else 0)
+        self.jitter_input, self.bank = jitter_input, int(bank)
+        inputs = taps * 4 + (2 if relative and level else 0) + (2 if jitter_input else 0)
         self.body = mlp([inputs, *([hidden] * layers), 2])
-        for name in ("smoother", "regression"):  # weights over the taps, and an offset (deg)
-            self.register_buffer(f"{name}_w", torch.zeros(taps))
-            self.register_buffer(f"{name}_b", torch.zeros(()))
+        self.register_buffer("smoother_w", torch.zeros(self.bank, taps))  # per member, over taps
+        self.register_buffer("smoother_b", torch.zeros(self.bank))  # and an offset (deg)
+        self.register_buffer("regression_w", torch.zeros(taps))
+        self.register_buffer("regression_b", torch.zeros(()))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    @property
+    def uses_level(self) -> bool:
+        return self.jitter_input or self.bank > 1 or self.bound_level > 0
+
+    def forward(self, x: torch.Tensor, jitter: torch.Tensor | None = None) -> torch.Tensor:
         values, missing = x[:, :, :2], x[:, :, 2:]
         centre, gone = values[:, self.past, :], missing[:, self.past, :]  # gone: centre missing
         if self.relative:
@@ -111,18 +144,27 @@ class MaskedGapNet(nn.Module):
             features = torch.cat(parts, dim=1)
         else:
             features = torch.cat([((values - CENTER) / SCALE).flatten(1), missing.flatten(1)], dim=1)
+        if self.jitter_input:
+            features = torch.cat([features, level_features(jitter)], dim=1)
         delta = self.body(features) * SCALE
         if self.seen_bound > 0:
             b = self.seen_bound
+            if self.bound_level:  # at least this many measured levels
+                b = torch.clamp(jitter * self.bound_level, min=self.seen_bound)
             delta = gone * delta + (1.0 - gone) * b * torch.tanh(delta / b)
         if self.linear_bridges:  # a missing centre with a known tap after it: interpolated
             delta = delta * (1.0 - gone * (1.0 - missing[:, self.past + 1:, :].amin(dim=1)))
         base = centre
         if self.smoother:
-            known = 1.0 - missing.amax(dim=1)  # (B, 2): 1 where an arm is known at every tap
-            est = values.transpose(1, 2) @ self.smoother_w + self.smoother_b
-            base = base + known * (est - base)
-            delta = delta * (1.0 - known)
+            full = 1.0 - missing.amax(dim=1)  # (B, 2): 1 where an arm is known at every tap
+            members = values.transpose(1, 2) @ self.smoother_w.T + self.smoother_b  # (B, 2, bank)
+            weights = bank_weights(jitter, self.bank) if self.bank > 1 else 1.0
+            est = (members * weights).sum(-1)
+            # the smoother's estimate is the base there, or (smoother_seen) at any seen centre,
+            # with the network's bounded correction where the window is not all known
+            based = torch.maximum(full, 1.0 - gone) if self.smoother_seen else full
+            base = base + based * (est - base)
+            delta = delta * (1.0 - full)
         if self.regression:
             out = out_of_view(missing, centre)
             est = values.flip(2).transpose(1, 2) @ self.regression_w + self.regression_b
@@ -143,18 +185,42 @@ def out_of_view(missing: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
 
 class ResidualNoiseNet(nn.Module):
     """9 adjacent gap outputs of both elbows ``(B, 9, 2)`` -> centre + a learned correction
-    (``relative``: the inputs taken relative to the centre values)."""
+    (``relative``: the inputs taken relative to the centre values; ``jitter_input``: both arms'
+    measured jitter levels as two more inputs). ``bank`` > 0: the base is not the centre value
+    but a bank of that many linear filters of each arm's own 9 gap outputs, blended by the
+    arm's level (fitted in closed form, :func:`~mocapfilter.models.training.train.fit_noise_bank`),
+    and the correction starts at zero."""
 
-    def __init__(self, hidden: int = 16, relative: bool = True) -> None:
+    def __init__(self, hidden: int = 16, relative: bool = True, jitter_input: bool = False,
+                 bank: int = 0) -> None:
         super().__init__()
-        self.relative = relative
-        self.body = mlp([18, hidden, 2])
+        self.relative, self.jitter_input, self.bank = relative, jitter_input, int(bank)
+        self.body = mlp([18 + (2 if jitter_input else 0), hidden, 2])
+        self.register_buffer("filter_w", torch.zeros(max(self.bank, 1), 9))
+        self.register_buffer("filter_b", torch.zeros(max(self.bank, 1)))
+        if self.bank:
+            with torch.no_grad():
+                self.body[-1].weight.zero_()
+                self.body[-1].bias.zero_()
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    @property
+    def uses_level(self) -> bool:
+        return self.jitter_input or self.bank > 1
+
+    def base(self, x: torch.Tensor, jitter: torch.Tensor | None) -> torch.Tensor:
+        """``(B, 2)``: the centre values, or the level-blended linear filters of them."""
+        if not self.bank:
+            return x[:, x.shape[1] // 2, :]
+        members = x.transpose(1, 2) @ self.filter_w.T + self.filter_b  # (B, 2, bank)
+        weights = bank_weights(jitter, self.bank) if self.bank > 1 else 1.0
+        return (members * weights).sum(-1)
+
+    def forward(self, x: torch.Tensor, jitter: torch.Tensor | None = None) -> torch.Tensor:
         mid = x.shape[1] // 2
-        centre = x[:, mid, :]
         if self.relative:
             features = ((x - x[:, mid:mid + 1, :]) / REL_SCALE).flatten(1)
         else:
             features = ((x - CENTER) / SCALE).flatten(1)
-        return centre + self.body(features) * SCALE
+        if self.jitter_input:
+            features = torch.cat([features, level_features(jitter)], dim=1)
+        return self.base(x, jitter) + self.body(features) * SCALE

@@ -16,7 +16,7 @@ out-of-view arm on the other arm.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import torch
@@ -31,18 +31,25 @@ from mocapfilter.models.corruption import (
     paper_augmentations,
     source_start_prob,
 )
+from mocapfilter.models.noise import SPIKE_DELAY, measured
 from mocapfilter.models.training.data import Take
-from mocapfilter.models.training.nets import MaskedGapNet, PaperGapNet, PaperNoiseNet, ResidualNoiseNet
+from mocapfilter.models.training.nets import (
+    MaskedGapNet,
+    PaperGapNet,
+    PaperNoiseNet,
+    ResidualNoiseNet,
+    bank_weights,
+)
 from mocapfilter.models.training.progress import Progress
 from mocapfilter.models.training.scg import scg
 from mocapfilter.models.windows import (
-    BRIDGE_BINS,
     GAP_LOOKAHEAD,
     LATENCY,
     NOISE_HALF,
     PAPER_STRIDE,
     PAPER_TAPS,
     bridge_curve_terms,
+    curve_sizes,
     masked_windows,
     noise_windows,
 )
@@ -78,6 +85,18 @@ class TrainConfig:
     default_bridge: int = 20  # frames: a gap ending within this many is output interpolated (<= 20)
     default_bridge_curve: bool = True  # ... on a fitted curve through the gap's end slopes, not a line
     default_bridge_prior: int = 50  # gaps: a curve bin fitted on this many keeps half its fitted bend
+    # Noise adaptivity (issue 11; models/noise.py, docs/model_experiments.md):
+    default_noise_spread: bool = False  # train on a spread of jitter (log-uniform 0.2-6 deg,
+    # heavy tails, spikes, wobble, a level changing within the take), not one Gaussian size
+    default_despike: bool = False  # reject outlier spikes before the gap stage (2 frames of delay)
+    default_jitter_input: bool = False  # the measured levels as inputs of both networks
+    default_bank: int = 1  # > 1: this many fixed-lag smoothers, blended by the measured level
+    default_bridge_levels: bool = False  # the bridges' damping factors per jitter level too
+    default_smoother_seen: bool = False  # the smoother is the gap stage's base at any seen centre
+    default_bound_level: float = 0.0  # > 0: the seen bound is at least this many measured levels
+    default_noise_gate: bool = False  # the noise stage only where the centre sample is missing
+    default_noise_bank: int = 0  # > 0: the noise stage's base is this many linear filters of the
+    # gap outputs blended by the level (not the centre value), its network a correction of it
     batch: int = 1024
     lr: float = 2e-3
     max_frames_per_take: int = 0  # 0 = all; tests use a small cap
@@ -196,14 +215,39 @@ def _assign(params: list[torch.Tensor], shapes: list[torch.Size], w: torch.Tenso
 JITTER_RANGE = (0.5, 2.0)  # training jitter: DEFAULT_JITTER_SIGMA times a uniform draw from this
 
 
-def random_corruption(take_fps: float, rng: np.random.Generator) -> Corruption:
-    """One draw from the default model's training mix of jitter and the paper's gaps."""
+def random_corruption(take_fps: float, rng: np.random.Generator, spread: bool = False
+                      ) -> Corruption:
+    """One draw from the default model's training mix of jitter and the paper's gaps (with
+    ``spread``, the jitter of :func:`random_noise`)."""
     scale = take_fps / PAPER_FPS
     gap_max = int(round(rng.uniform(0, 100) * scale))
     placement = rng.choice(np.array([None, "top", "middle", "bottom"], dtype=object))
-    return Corruption(jitter_sigma=DEFAULT_JITTER_SIGMA * rng.uniform(*JITTER_RANGE),
-                      gap_start_prob=source_start_prob(rng.uniform(0.0, 0.10), take_fps),
-                      gap_mean=gap_max / 3.0, gap_max=gap_max, placement=placement)
+    noise = random_noise(rng) if spread else \
+        Corruption(jitter_sigma=DEFAULT_JITTER_SIGMA * rng.uniform(*JITTER_RANGE))
+    return replace(noise, gap_start_prob=source_start_prob(rng.uniform(0.0, 0.10), take_fps),
+                   gap_mean=gap_max / 3.0, gap_max=gap_max, placement=placement)
+
+
+SPREAD_SIGMA = (0.2, 6.0)  # deg: the spread's jitter level, log-uniform
+SPREAD_SHARE = 0.35  # the share of draws with each of: heavy tails, spikes, wobble, a changing level
+
+
+def random_noise(rng: np.random.Generator) -> Corruption:
+    """A jitter recipe from the training spread: a level log-uniform in SPREAD_SIGMA, and each
+    with chance SPREAD_SHARE, Student-t tails (2-6 degrees of freedom), spikes (0.5-3 % of the
+    frames, 10-40 deg), a slow wobble (up to 0.5 deg RMS), a level changing in segments of 1-5 s
+    by up to 1.5-4x."""
+    lo, hi = np.log(SPREAD_SIGMA)
+    sigma = float(np.exp(rng.uniform(lo, hi)))
+    on = rng.uniform(size=4) < SPREAD_SHARE
+    values = rng.uniform(size=6)  # drawn whatever is on, so one choice does not shift the others
+    return Corruption(jitter_sigma=sigma,
+                      tail_df=float(2.0 + 4.0 * values[0]) if on[0] else 0.0,
+                      spike_prob=float(0.005 + 0.025 * values[1]) if on[1] else 0.0,
+                      spike_deg=float(10.0 + 30.0 * values[2]),
+                      wobble_deg=float(0.5 * values[3]) if on[2] else 0.0,
+                      change_s=float(1.0 + 4.0 * values[4]) if on[3] else 0.0,
+                      change_ratio=float(1.5 + 2.5 * values[5]))
 
 
 def occlude(raw: np.ndarray, rng: np.random.Generator, arm_missing: float = 0.12,
@@ -245,20 +289,42 @@ def _speed(fps: float, cfg: TrainConfig, rng: np.random.Generator) -> float:
     return fps
 
 
+def measures(cfg: TrainConfig) -> bool:
+    """Whether the default model of ``cfg`` measures the jitter levels (CleaningModel.measures)."""
+    return cfg.default_despike or cfg.default_jitter_input or cfg.default_bank > 1
+
+
+def delay(cfg: TrainConfig) -> int:
+    """Frames the despiking of ``cfg``'s default model holds a raw frame back."""
+    return SPIKE_DELAY if cfg.default_despike else 0
+
+
+def stage_stream(raw: np.ndarray, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """What the default model's stages see of ``raw`` (n, 2): the (despiked) stream, and each gap
+    row's measured level (ones when the model measures none), as CleaningModel.prepared."""
+    if not measures(cfg):
+        return raw, np.ones(np.shape(raw))
+    return measured(raw, cfg.default_despike, GAP_LOOKAHEAD)
+
+
 def default_training_set(takes: list[Take], cfg: TrainConfig
-                         ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
-    """Windows ``(N, past+1+16, 4)`` of corrupted input, clean targets ``(N, 2)``, and the
-    [start, end) row range of every corrupted take (the noise stage needs whole takes)."""
-    xs, ys, spans = [], [], []
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, int]]]:
+    """Windows ``(N, past+1+lookahead, 4)`` of corrupted input, their rows' levels ``(N, 2)``,
+    clean targets ``(N, 2)``, and the [start, end) row range of every corrupted take (the noise
+    stage needs whole takes)."""
+    xs, levels, ys, spans = [], [], [], []
     row = 0
+    lookahead = GAP_LOOKAHEAD - delay(cfg)
     for raw, clean in _training_draws(takes, cfg, cfg.default_draws, _seeded(cfg.seed)):
         for flip in (False, True):  # left/right mirror: the model must treat both alike
             r, y = (raw[:, ::-1], clean[:, ::-1]) if flip else (raw, clean)
-            xs.append(masked_windows(r, cfg.default_past).astype(np.float32))
+            stream, level = stage_stream(np.ascontiguousarray(r), cfg)
+            xs.append(masked_windows(stream, cfg.default_past, lookahead).astype(np.float32))
+            levels.append(level.astype(np.float32))
             ys.append(y.astype(np.float32))
             spans.append((row, row + len(y)))
             row += len(y)
-    return np.concatenate(xs), np.concatenate(ys), spans
+    return np.concatenate(xs), np.concatenate(levels), np.concatenate(ys), spans
 
 
 def _training_draws(takes: list[Take], cfg: TrainConfig, base_draws: int, rng: np.random.Generator
@@ -274,15 +340,15 @@ def _training_draws(takes: list[Take], cfg: TrainConfig, base_draws: int, rng: n
             n_draws = int(round(n_draws * cfg.default_walk_weight))
         for _ in range(n_draws):
             fps = _speed(take.fps, cfg, rng)
-            c = corrupt(clean_src, fps, random_corruption(fps, rng), rng)
+            c = corrupt(clean_src, fps, random_corruption(fps, rng, cfg.default_noise_spread), rng)
             yield occlude(c.raw, rng, cfg.default_arm_missing, cfg.default_occlusion), c.clean
 
 
-def _minibatch_train(net: nn.Module, x: np.ndarray, y: np.ndarray, epochs: int, cfg: TrainConfig,
-                     label: str, progress: bool) -> list[float]:
+def _minibatch_train(net: nn.Module, x: np.ndarray, level: np.ndarray, y: np.ndarray, epochs: int,
+                     cfg: TrainConfig, label: str, progress: bool) -> list[float]:
     """Adam with a cosine learning-rate decay; returns the mean loss of every epoch."""
     generator = torch.Generator().manual_seed(cfg.seed)
-    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    xt, lt, yt = torch.from_numpy(x), torch.from_numpy(level), torch.from_numpy(y)
     optimiser = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     steps = epochs * ((len(x) + cfg.batch - 1) // cfg.batch)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, max(steps, 1))
@@ -294,7 +360,7 @@ def _minibatch_train(net: nn.Module, x: np.ndarray, y: np.ndarray, epochs: int, 
         for start in range(0, len(x), cfg.batch):
             index = order[start:start + cfg.batch]
             optimiser.zero_grad()
-            loss = nn.functional.smooth_l1_loss(net(xt[index]), yt[index], beta=1.0)
+            loss = nn.functional.smooth_l1_loss(net(xt[index], lt[index]), yt[index], beta=1.0)
             loss.backward()
             optimiser.step()
             schedule.step()
@@ -308,68 +374,130 @@ def _minibatch_train(net: nn.Module, x: np.ndarray, y: np.ndarray, epochs: int, 
 def train_default(takes: list[Take], cfg: TrainConfig, progress: bool = True
                   ) -> tuple[MaskedGapNet, ResidualNoiseNet, dict]:
     """Train the default model's gap stage, then its noise stage on the gap stage's outputs."""
-    x, y, spans = default_training_set(takes, cfg)
-    taps = cfg.default_past + 1 + GAP_LOOKAHEAD
+    x, level, y, spans = default_training_set(takes, cfg)
+    taps = cfg.default_past + 1 + GAP_LOOKAHEAD - delay(cfg)
     gap = MaskedGapNet(taps, cfg.default_past, cfg.default_hidden, cfg.default_layers,
                        cfg.default_relative, cfg.default_level, cfg.default_level_gate,
                        cfg.default_seen_bound, cfg.default_smoother, cfg.default_regression,
-                       cfg.default_linear_bridges)
+                       cfg.default_linear_bridges, cfg.default_jitter_input, cfg.default_bank,
+                       cfg.default_smoother_seen, cfg.default_bound_level)
     with torch.no_grad():
         if cfg.default_smoother:
             _set_linear(gap.smoother_w, gap.smoother_b, *fit_smoother(takes, cfg))
         if cfg.default_regression:
             _set_linear(gap.regression_w, gap.regression_b, *fit_regression(takes, cfg))
-    gap_losses = _minibatch_train(gap, x, y, cfg.default_epochs, cfg, "default gap", progress)
+    gap_losses = _minibatch_train(gap, x, level, y, cfg.default_epochs, cfg, "default gap",
+                                  progress)
     with torch.no_grad():
-        g = np.concatenate([gap(torch.from_numpy(x[s:s + 65536])).numpy()
+        g = np.concatenate([gap(torch.from_numpy(x[s:s + 65536]),
+                                torch.from_numpy(level[s:s + 65536])).numpy()
                             for s in range(0, len(x), 65536)])
     nx = np.concatenate([noise_windows(g[a:b]).astype(np.float32) for a, b in spans])
-    noise = ResidualNoiseNet(cfg.default_noise_hidden, cfg.default_relative)
-    noise_losses = _minibatch_train(noise, nx, y, cfg.default_noise_epochs, cfg, "default noise",
-                                    progress)
+    noise = ResidualNoiseNet(cfg.default_noise_hidden, cfg.default_relative,
+                             cfg.default_jitter_input, cfg.default_noise_bank)
+    rows = np.flatnonzero(x[:, cfg.default_past, 2:].max(axis=1) > 0) if cfg.default_noise_gate \
+        else np.arange(len(x))  # gated: it cleans only the rows with a missing centre
+    nx, level, y = nx[rows], level[rows], y[rows]
+    if cfg.default_noise_bank:  # both arms pooled, each with its own level
+        fit = fit_bank(np.concatenate([nx[:, :, 0], nx[:, :, 1]]).astype(np.float64),
+                       np.concatenate([level[:, 0], level[:, 1]]).astype(np.float64),
+                       np.concatenate([y[:, 0], y[:, 1]]).astype(np.float64),
+                       cfg.default_noise_bank, centre=NOISE_HALF)
+        with torch.no_grad():
+            _set_linear(noise.filter_w, noise.filter_b, *fit)
+    noise_losses = _minibatch_train(noise, nx, level, y, cfg.default_noise_epochs, cfg,
+                                    "default noise", progress)
     log = {"gap_loss": gap_losses, "noise_loss": noise_losses, "windows": int(len(x))}
     if cfg.default_bridge and cfg.default_bridge_curve:
         log["bridge_curve"] = list(fit_bridge_curve(takes, cfg))
     return gap, noise, log
 
 
-def _set_linear(w: torch.Tensor, b: torch.Tensor, weights: np.ndarray, offset: float) -> None:
-    w.copy_(torch.from_numpy(weights.astype(np.float32)))
-    b.fill_(offset)
+def _set_linear(w: torch.Tensor, b: torch.Tensor, weights: np.ndarray,
+                offset: float | np.ndarray) -> None:
+    w.copy_(torch.from_numpy(np.asarray(weights, dtype=np.float32).reshape(w.shape)))
+    b.copy_(torch.from_numpy(np.asarray(offset, dtype=np.float32).reshape(b.shape)))
 
 
 def _jittered_draws(takes: list[Take], cfg: TrainConfig, draws: int, stream: int
                     ) -> Iterator[CorruptTake]:
-    """``draws`` jitter-only corruptions of every take (training speeds and jitter range), from
-    their own random stream so that fitting does not shift the networks' training data."""
+    """``draws`` jitter-only corruptions of every take (training speeds and jitter range or
+    spread), from their own random stream so that fitting does not shift the networks' data."""
     rng = np.random.default_rng([cfg.seed, stream])
     for take in takes:
         for _ in range(draws):
             fps = _speed(take.fps, cfg, rng)
-            sigma = DEFAULT_JITTER_SIGMA * rng.uniform(*JITTER_RANGE)
-            yield corrupt(_capped(take, cfg), fps, Corruption(jitter_sigma=sigma), rng)
+            noise = random_noise(rng) if cfg.default_noise_spread else \
+                Corruption(jitter_sigma=DEFAULT_JITTER_SIGMA * rng.uniform(*JITTER_RANGE))
+            yield corrupt(_capped(take, cfg), fps, noise, rng)
 
 
-def ridge(x: np.ndarray, y: np.ndarray, penalty: float) -> tuple[np.ndarray, float]:
-    """Least squares ``y ~ x @ w + b`` with an L2 penalty of ``penalty`` per row on ``w``."""
-    mx, my = x.mean(axis=0), float(y.mean())
+def ridge(x: np.ndarray, y: np.ndarray, penalty: float, weight: np.ndarray | None = None
+          ) -> tuple[np.ndarray, float]:
+    """Least squares ``y ~ x @ w + b`` with an L2 penalty of ``penalty`` per row on ``w``
+    (``weight``: per-row weights, the penalty per unit of weight)."""
+    if weight is None:
+        mx, my = x.mean(axis=0), float(y.mean())
+        xc = x - mx
+        w = np.linalg.solve(xc.T @ xc + penalty * len(x) * np.eye(x.shape[1]), xc.T @ (y - my))
+        return w, my - float(mx @ w)
+    total = float(weight.sum())
+    mx, my = weight @ x / total, float(weight @ y) / total
     xc = x - mx
-    w = np.linalg.solve(xc.T @ xc + penalty * len(x) * np.eye(x.shape[1]), xc.T @ (y - my))
+    w = np.linalg.solve(xc.T @ (weight[:, None] * xc) + penalty * total * np.eye(x.shape[1]),
+                        xc.T @ (weight * (y - my)))
     return w, my - float(mx @ w)
 
 
-def fit_smoother(takes: list[Take], cfg: TrainConfig, draws: int = 2) -> tuple[np.ndarray, float]:
+def fit_smoother(takes: list[Take], cfg: TrainConfig, draws: int = 2
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """The fixed-lag linear smoother of :class:`MaskedGapNet`: an elbow's clean value from its own
     jittered window where every tap is known, fitted on jitter-only draws of every take, both
-    arms pooled. Measured: it beats every network trained here on jitter (docs/model_experiments.md)."""
-    past, xs, ys = cfg.default_past, [], []
+    arms pooled. Measured: it beats every network trained here on jitter (docs/model_experiments.md).
+    With ``default_bank`` > 1, a bank of smoothers blended by the arm's measured level
+    (:func:`fit_bank`). Returns the weights ``(bank, taps)`` and offsets ``(bank,)``."""
+    past, lookahead, xs, ws, ys = cfg.default_past, GAP_LOOKAHEAD - delay(cfg), [], [], []
     for c in _jittered_draws(takes, cfg, draws, stream=1):
-        win = masked_windows(c.raw, past)
+        stream, level = stage_stream(c.raw, cfg)
+        win = masked_windows(stream, past, lookahead)
         for arm in (0, 1):
             full = win[:, :, 2 + arm].max(axis=1) == 0
             xs.append(win[full, :, arm])
+            ws.append(level[full, arm:arm + 1])  # the arm's own level
             ys.append(c.clean[full, arm])
-    return ridge(np.concatenate(xs), np.concatenate(ys), 1e-3)
+    return fit_bank(np.concatenate(xs), np.concatenate(ws)[:, 0], np.concatenate(ys),
+                    cfg.default_bank)
+
+
+BANK_MIN_WEIGHT = 500.0  # windows (summed blend weight) a bank member is fitted on
+
+
+def fit_bank(x: np.ndarray, level: np.ndarray, y: np.ndarray, bank: int,
+             centre: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A bank of ``bank`` linear filters ``y ~ x @ w_k + b_k`` blended by ``level`` ``(n,)``
+    (nets.bank_weights): member k fitted by ridge regression on the rows weighted by its blend
+    weight (those measured within a factor 2 of its level); a member the data hardly reaches
+    (summed weight under BANK_MIN_WEIGHT) is the pooled fit. With ``centre`` (a tap), every
+    filter keeps the level (weights summing to 1, no offset: fitted on the taps' differences
+    from it), so rows whose inputs are poor guesses cannot pull the output toward a mean.
+    Returns ``(bank, taps)``, ``(bank,)``."""
+    weights = [None] + [bank_weights(torch.from_numpy(level[:, None]), bank)[:, 0, k].numpy()
+                        for k in range(bank if bank > 1 else 0)]
+    fits = []
+    for weight in weights:
+        if weight is not None and weight.sum() < BANK_MIN_WEIGHT:
+            fits.append(fits[0])
+        elif centre is None:
+            fits.append(ridge(x, y, 1e-3, weight))
+        else:
+            others = np.delete(np.arange(x.shape[1]), centre)
+            d = x[:, others] - x[:, centre:centre + 1]
+            w = weight if weight is not None else np.ones(len(x))
+            gram = d.T @ (w[:, None] * d) + 1e-3 * w.sum() * np.eye(d.shape[1])
+            rest = np.linalg.solve(gram, d.T @ (w * (y - x[:, centre])))
+            fits.append((np.insert(rest, centre, 1.0 - rest.sum()), 0.0))
+    members = fits[1:] or fits
+    return np.stack([m[0] for m in members]), np.array([m[1] for m in members])
 
 
 def fit_regression(takes: list[Take], cfg: TrainConfig, draws: int = 4) -> tuple[np.ndarray, float]:
@@ -378,11 +506,13 @@ def fit_regression(takes: list[Take], cfg: TrainConfig, draws: int = 4) -> tuple
     symmetry); on walking takes only when ``default_regression_walking`` (and there are any)."""
     chosen = [t for t in takes if t.walking] if cfg.default_regression_walking else []
     xs, ys = [], []
+    lookahead = GAP_LOOKAHEAD - delay(cfg)
     for c in _jittered_draws(chosen or takes, cfg, draws, stream=2):
         for arm in (0, 1):
             raw = c.raw.copy()
             raw[:, arm] = np.nan
-            xs.append(masked_windows(raw, cfg.default_past)[:, :, 1 - arm])
+            stream = stage_stream(raw, cfg)[0]
+            xs.append(masked_windows(stream, cfg.default_past, lookahead)[:, :, 1 - arm])
             ys.append(c.clean[:, arm])
     return ridge(np.concatenate(xs), np.concatenate(ys), 1.0)
 
@@ -397,10 +527,14 @@ def fit_bridge_curve(takes: list[Take], cfg: TrainConfig, draws: int = 12) -> tu
     is shrunk toward the straight line by n / (n + ``default_bridge_prior``) for its n gaps. Clipped to
     [0, 1] (from the line to the measured end slopes) and rounded to 3 decimals, the precision
     they are stored with."""
-    num, den, gaps = (np.zeros(len(BRIDGE_BINS) + 1) for _ in range(3))
+    per_gap, per_level = curve_sizes()
+    by_level = cfg.default_bridge_levels and measures(cfg)
+    num, den, gaps = (np.zeros(per_level if by_level else per_gap) for _ in range(3))
     for raw, clean in _training_draws(takes, cfg, draws, np.random.default_rng([cfg.seed, 3])):
+        stream, level = stage_stream(raw, cfg)
         for arm in (0, 1):
-            u, line, offset, bins = bridge_curve_terms(raw[:, arm], cfg.default_bridge)
+            u, line, offset, bins = bridge_curve_terms(stream[:, arm], cfg.default_bridge - delay(cfg),
+                                                       level[:, arm] if by_level else None)
             np.add.at(num, bins, offset * (clean[u, arm] - line))
             np.add.at(den, bins, offset * offset)
             np.add.at(gaps, bins[np.diff(u, prepend=-2) > 1], 1)  # a run's first sample

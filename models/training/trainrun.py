@@ -11,7 +11,13 @@ import torch
 from mocapfilter.models.training.card import write_card
 from mocapfilter.models.training.data import load_takes
 from mocapfilter.models.training.package import save_model
-from mocapfilter.models.training.train import TrainConfig, config_dict, train_default, train_paper
+from mocapfilter.models.training.train import (
+    TrainConfig,
+    config_dict,
+    delay,
+    train_default,
+    train_paper,
+)
 
 QUICK = dict(paper_gap_epochs=20, paper_noise_iterations=20, default_epochs=2, default_draws=1,
              default_noise_epochs=1, max_frames_per_take=400)
@@ -22,12 +28,15 @@ def train_config(seed: int = 0, quick: bool = False) -> TrainConfig:
     return TrainConfig(seed=seed, **(QUICK if quick else {}))
 
 
-def bridge_of(cfg: TrainConfig, kind: str, log: dict) -> tuple[int, tuple[float, ...]]:
-    """The bridges a model of ``kind`` ships with (frames, curve; see ``save_model``): the default
-    model's setting and the curve fitted in its training (``log``); the paper's none."""
+def model_options(cfg: TrainConfig, kind: str, log: dict) -> dict:
+    """What a model of ``kind`` ships with beside its networks (``save_model``'s options): the
+    default model's bridges (frames of the despiked stream, the curve fitted in its training,
+    ``log``), despiking and noise-stage gate; the paper's none."""
     if kind != "masked":
-        return 0, ()
-    return cfg.default_bridge, tuple(log.get("bridge_curve", ()))
+        return {}
+    return {"bridge": cfg.default_bridge - delay(cfg) if cfg.default_bridge else 0,
+            "curve": tuple(log.get("bridge_curve", ())), "despike": cfg.default_despike,
+            "noise_gate": cfg.default_noise_gate}
 
 
 def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 0,
@@ -58,6 +67,7 @@ def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 
         "seconds": time.monotonic() - start,
         "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
     }
-    folder = save_model(folder, name, kind, gap, noise, past, record, *bridge_of(cfg, kind, log))
+    folder = save_model(folder, name, kind, gap, noise, past, record,
+                        **model_options(cfg, kind, log))
     write_card(folder)
     return folder

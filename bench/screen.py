@@ -1,0 +1,70 @@
+"""Screen a default-model variant on part of the benchmark: ``mocapfilter eval``'s folds and rows.
+
+    .venv/bin/python bench/screen.py NAME [key=value ...] [--subjects 07 35 79] [--seeds 0]
+                                     [--work .mocapfilter-eval] [--base base]
+
+Trains the default model with the TrainConfig overrides ``key=value`` (Python literals) on all
+subjects but each of ``--subjects`` in turn (cached in WORK/NAME; the paper model and the tuned
+baselines are copied from WORK/BASE when there), runs every benchmark row on the held-out
+subject and prints the RMSE table and the default model's ratios to the best baseline, as
+``mocapfilter eval`` does. With all five subjects and seeds 0 1 2 it is the full benchmark.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import shutil
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+os.environ.setdefault("MKL_CBWR", "AUTO,STRICT")  # as mocapfilter train/eval (daemon/cli.py)
+os.environ.setdefault("MKL_DYNAMIC", "FALSE")
+
+from mocapfilter.models.training.evaluate import evaluate, format_table  # noqa: E402
+from mocapfilter.models.training.train import config_dict  # noqa: E402
+from mocapfilter.models.training.trainrun import train_config  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("name")
+    parser.add_argument("overrides", nargs="*", help="TrainConfig key=value")
+    parser.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared/data/cmu"))
+    parser.add_argument("--subjects", nargs="+", default=["07", "79"], help="the folds")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--work", type=Path, default=Path(".mocapfilter-eval"))
+    parser.add_argument("--base", default="base")
+    parser.add_argument("--reuse", action="store_true",
+                        help="score the cached default models of WORK/NAME whatever their config")
+    args = parser.parse_args()
+    cfg = train_config(0)
+    for item in args.overrides:
+        key, value = item.split("=", 1)
+        cfg = replace(cfg, **{key: ast.literal_eval(value)})
+    work = args.work / args.name
+    for subject in args.subjects:
+        base = args.work / args.base / f"fold-{subject}"
+        target = work / f"fold-{subject}"
+        target.mkdir(parents=True, exist_ok=True)
+        if (base / "paper").is_dir() and not (target / "paper").exists():
+            shutil.copytree(base / "paper", target / "paper")
+        if (base / "tuned.json").is_file() and not (target / "tuned.json").exists():
+            shutil.copy(base / "tuned.json", target / "tuned.json")
+    if args.reuse:  # as if each cached model had been trained with this config
+        for record in work.glob("fold-*/default/training.json"):
+            saved = json.loads(record.read_text())
+            saved["config"] = config_dict(cfg)
+            record.write_text(json.dumps(saved, indent=1) + "\n")
+    results = evaluate(args.data, work, tuple(args.seeds), cfg, folds=args.subjects)
+    print(f"{args.name}: {' '.join(args.overrides)} (subjects {' '.join(args.subjects)}, "
+          f"seeds {' '.join(map(str, args.seeds))})")
+    print(format_table(results.table).split("\n\n| protocol")[0])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
