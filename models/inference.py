@@ -196,8 +196,13 @@ class CleaningModel:
 
 
 def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR) -> CleaningModel:
-    """A shipped model by name (``default``, ``paper``) or a model folder by path."""
+    """A shipped model by name (``default``, ``paper``) or a model folder by path; ``offline`` (or a
+    folder with ``offline.onnx``) is the whole-take model for recorded files (models/offline.py)."""
     folder = Path(name_or_path)
+    if str(name_or_path) == "offline" or (folder / "offline.onnx").is_file():  # whole takes only
+        from mocapfilter.models.offline import load_offline
+        offline = folder if (folder / "offline.onnx").is_file() else root / "offline"
+        return load_offline(offline)  # type: ignore[return-value]  # .clean(raw) as CleaningModel
     if not (folder / "gap.onnx").is_file():
         folder = root / str(name_or_path)
     if not (folder / "gap.onnx").is_file() or not (folder / "noise.onnx").is_file():

@@ -1,0 +1,414 @@
+"""The whole-take offline cleaner for recorded files: one ONNX network that sees a take in both
+directions, with classical estimates it can lean on.
+
+A recorded take has its whole future, so every gap is filled from both of its ends, seconds of
+context each way, the same phase of the neighbouring cycles of a periodic motion (walking) and the
+other arm. The runtime computes per-frame input channels in numpy (:func:`features`): both elbows
+interpolated across gaps, their missing masks, the distance to the nearest seen sample, a robust
+local noise level, and template fills of each long gap (the best-matching stretch of the same arm
+one cycle away, and of the other arm at any lag, each fitted to the samples around the gap); then a
+non-causal dilated convolutional network (``offline.onnx``) predicts a correction of the
+interpolated curve. The network runs on chunks with margins at least its receptive field, so memory
+stays flat and the output does not depend on the chunking (tested).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+from numpy.lib.stride_tricks import sliding_window_view
+
+from mocapfilter.models.inference import FLEXION_RANGE, ModelError, _session
+
+OFFLINE_MODEL = "offline"
+ONNX_FILE = "offline.onnx"
+LEVEL_CENTER = 40.0  # deg: an elbow value enters as (x - LEVEL_CENTER) / LEVEL_SCALE
+LEVEL_SCALE = 40.0
+DIFF_SCALE = 20.0  # deg: a candidate enters as its difference from the interpolation / DIFF_SCALE
+DIST_CAP = 60  # frames: the distance to the nearest seen sample enters as min(d, cap) / cap
+NOISE_BLOCK = 32  # frames: the noise level is a median per block of this many frames ...
+NOISE_SPAN = 3  # ... over this many blocks around it (about 3 s at 30 fps)
+NOISE_FLOOR = 0.05  # deg: the smallest noise level (enters as log)
+NOISE_DEFAULT = 1.0  # deg: the level of an arm with too few seen samples to measure one
+MIN_RESIDUALS = 8  # second differences a block needs for its own noise level
+TEMPLATE_MIN_GAP = 6  # frames: gaps at least this long get template fills
+TEMPLATE_CONTEXT = 12  # frames each side of a gap that a template is matched on
+TEMPLATE_MAX_LAG = 60  # frames (2 s at 30 fps): the farthest a template may come from
+TEMPLATE_MIN_SOURCE = 0.5  # share of a template's stretch that must be seen samples
+TEMPLATE_SOFTNESS = 0.5  # deg: lags whose fit is within about this of the best one share the fill
+PERIOD_RANGE = (20, 60)  # frames: the cycle lengths looked for (0.67-2 s at 30 fps)
+PERIODIC_MIN = 0.4  # how periodic (cycle_length) an arm must be for its templates to be offered
+RESIDUAL_CAP = 20.0  # noise levels: a raw sample's residual from the base enters clipped to this
+SMOOTHER_HALF = 16  # taps each side of a smoother of the bank
+SMOOTHER_SIGMAS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)  # deg: the jitter levels the bank is fitted for
+# The input rows of one arm (the right arm's follow the left's; a row of ones comes last):
+ROW_BASE, ROW_MISSING, ROW_DISTANCE, ROW_LEVEL, ROW_RESIDUAL = 0, 1, 2, 3, 4
+ROW_SAME, ROW_SAME_FIT, ROW_OTHER, ROW_OTHER_FIT, ROW_HALF, ROW_PERIODIC = 5, 6, 7, 8, 9, 10
+CANDIDATES = ((ROW_SAME, ROW_SAME_FIT), (ROW_OTHER, ROW_OTHER_FIT), (ROW_HALF, ROW_PERIODIC))
+# ... the candidate fills of a missing sample: (its difference from the base, > 0 where it exists)
+CHANNELS_PER_ARM = 11
+CHANNELS = 2 * CHANNELS_PER_ARM + 1
+CHUNK = 16384  # frames per network call (plus margins)
+
+
+# ---------------------------------------------------------------- classical parts (pure numpy)
+
+def interpolate(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Straight lines across gaps, the nearest seen value held at the ends; NaN if none is seen."""
+    if not seen.any():
+        return np.full(len(col), np.nan)
+    frames = np.arange(len(col))
+    return np.interp(frames, frames[seen], col[seen])
+
+
+def seen_distance(seen: np.ndarray) -> np.ndarray:
+    """Frames from each frame to the nearest seen sample (0 where seen; len + 1 if none)."""
+    n = len(seen)
+    idx = np.arange(n)
+    prev = np.maximum.accumulate(np.where(seen, idx, -n - 1))
+    nxt = np.minimum.accumulate(np.where(seen, idx, 2 * n + 1)[::-1])[::-1]
+    return np.minimum(idx - prev, nxt - idx)
+
+
+def noise_level(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """A robust local jitter level (deg) per frame: 1.4826 x the median of the seen samples'
+    residuals from their neighbours over NOISE_SPAN blocks of NOISE_BLOCK frames, between block
+    centres linearly interpolated. A residual is a sample minus the cubic through its two
+    neighbours each side (/ sqrt(70/36), its std for white noise of std 1), where those are seen,
+    else minus the mean of its two neighbours (/ sqrt(1.5)): the cubic lets less of the motion
+    through (measured on the CMU walks: 0.19 deg on a clean take against 0.37). Blocks sit at
+    absolute frame numbers, so the level is a function of the take alone."""
+    n = len(col)
+    d2 = np.full(n, np.nan)
+    if n >= 3:
+        ok = seen[:-2] & seen[1:-1] & seen[2:]
+        d2[1:-1] = np.where(ok, np.abs(col[1:-1] - 0.5 * (col[:-2] + col[2:])) / np.sqrt(1.5), np.nan)
+    if n >= 5:
+        ok = seen[:-4] & seen[1:-3] & seen[2:-2] & seen[3:-1] & seen[4:]
+        cubic = (4.0 * (col[1:-3] + col[3:-1]) - col[:-4] - col[4:]) / 6.0
+        d4 = np.abs(col[2:-2] - cubic) / np.sqrt(70.0 / 36.0)
+        d2[2:-2] = np.where(ok, d4, d2[2:-2])
+    blocks = -(-n // NOISE_BLOCK)
+    pad = NOISE_BLOCK * (NOISE_SPAN // 2)
+    padded = np.full(blocks * NOISE_BLOCK + 2 * pad, np.nan)
+    padded[pad:pad + n] = d2
+    windows = sliding_window_view(padded, NOISE_SPAN * NOISE_BLOCK)[::NOISE_BLOCK][:blocks]
+    counts = np.isfinite(windows).sum(axis=1)
+    level = np.full(blocks, np.nan)
+    enough = counts >= MIN_RESIDUALS
+    if enough.any():
+        level[enough] = np.nanmedian(windows[enough], axis=1) * 1.4826
+    else:
+        return np.full(n, NOISE_DEFAULT)
+    centres = np.arange(blocks) * NOISE_BLOCK + (NOISE_BLOCK - 1) / 2
+    return np.maximum(np.interp(np.arange(n), centres[enough], level[enough]), NOISE_FLOOR)
+
+
+def gap_length(seen: np.ndarray) -> np.ndarray:
+    """The length of the run of missing samples each frame is in (0 where seen)."""
+    n = len(seen)
+    idx = np.arange(n)
+    prev = np.maximum.accumulate(np.where(seen, idx, -1))
+    nxt = np.minimum.accumulate(np.where(seen, idx, n)[::-1])[::-1]
+    return np.where(seen, 0, nxt - prev - 1)
+
+
+def _runs(missing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (exclusive) of every run of missing samples."""
+    edges = np.diff(np.concatenate([[0], missing.astype(np.int8), [0]]))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
+def template_fill(target: np.ndarray, seen: np.ndarray, source: np.ndarray, source_seen: np.ndarray,
+                  lags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fill every gap of ``target`` at least TEMPLATE_MIN_GAP long from a lagged copy of ``source``.
+
+    For each lag L, ``source(t - L)`` plus an offset and a slope is fitted by least squares to the
+    seen samples of ``target`` within TEMPLATE_CONTEXT frames of the gap (offset only when they lie
+    on one side); a lag counts when at least TEMPLATE_MIN_SOURCE of the source stretch (gap and
+    context) is seen. The fill is the average of the fitted copies weighted by
+    exp(-(r / (r_best + TEMPLATE_SOFTNESS))^2) for fit residual r (RMS, deg). Returns the fill (NaN
+    outside filled gaps) and the best residual there (NaN elsewhere). ``target`` and ``source`` are
+    interpolated curves (finite everywhere).
+    """
+    n = len(target)
+    fill, resid = np.full(n, np.nan), np.full(n, np.nan)
+    starts, ends = _runs(~seen)
+    long = (ends - starts) >= TEMPLATE_MIN_GAP
+    starts, ends = starts[long], ends[long]
+    if not len(starts) or not len(lags):
+        return fill, resid
+    k = TEMPLATE_CONTEXT
+    side = np.concatenate([np.arange(-k, 0), np.arange(k)])  # before s, then from e on
+    lags = np.asarray(lags)
+    for a in range(0, len(starts), 256):  # gaps in batches: bounded memory
+        s, e = starts[a:a + 256, None], ends[a:a + 256, None]
+        ctx = np.where(side < 0, s + side, e + side)  # (G, 2k)
+        inside = (ctx >= 0) & (ctx < n)
+        ctx_c = np.clip(ctx, 0, n - 1)
+        w_ctx = inside & seen[ctx_c]
+        half = 0.5 * (e - s + k)
+        tau = (ctx - 0.5 * (s + e - 1)) / half  # positions scaled to about [-1, 1]
+        src = ctx_c[:, None, :] - lags[None, :, None]  # (G, L, 2k)
+        src_in = (src >= 0) & (src < n)
+        src_c = np.clip(src, 0, n - 1)
+        w = w_ctx[:, None, :] & src_in & source_seen[src_c]
+        d = target[ctx_c][:, None, :] - source[src_c]
+        wf = w.astype(np.float64)
+        s0, s1, s2 = wf.sum(-1), (wf * tau[:, None]).sum(-1), (wf * tau[:, None] ** 2).sum(-1)
+        t0, t1 = (wf * d).sum(-1), (wf * d * tau[:, None]).sum(-1)
+        before = (w & (side < 0)).sum(-1)  # (G, L): fitted samples before the gap, after it
+        after = (w & (side >= 0)).sum(-1)
+        sloped = (before >= 2) & (after >= 2)  # a slope only where the fit spans the gap
+        det = np.where(sloped, s0 * s2 - s1 * s1, 1.0)
+        safe0 = np.maximum(s0, 1e-12)
+        alpha = np.where(sloped, (s2 * t0 - s1 * t1) / det, t0 / safe0)
+        beta = np.where(sloped, (s0 * t1 - s1 * t0) / det, 0.0)
+        r = np.sqrt(np.maximum((wf * (d - alpha[..., None] - beta[..., None] * tau[:, None]) ** 2)
+                               .sum(-1) / safe0, 0.0))
+        # the source stretch over the gap must lie inside the take and be mostly seen, and the
+        # fit must use both sides of the gap wherever the gap has seen samples on both sides
+        length = int((e - s).max())
+        g_pos = s + np.arange(length)[None, :]  # (G, lmax)
+        in_gap = g_pos < e
+        g_src = g_pos[:, None, :] - lags[None, :, None]
+        g_in = (g_src >= 0) & (g_src < n)
+        g_c = np.clip(g_src, 0, n - 1)
+        covered = (g_in & source_seen[g_c] & in_gap[:, None, :]).sum(-1)
+        two_sided = (w_ctx & (side < 0)).any(-1) & (w_ctx & (side >= 0)).any(-1)
+        usable = (s0 >= 3) & (covered >= TEMPLATE_MIN_SOURCE * (e - s)) \
+            & (g_in | ~in_gap[:, None, :]).all(-1) & (sloped | ~two_sided[:, None])
+        r = np.where(usable, r, np.inf)
+        best = r.min(axis=1)  # (G,)
+        ok = np.isfinite(best)
+        spread = np.where(ok, best, 0.0)[:, None] + TEMPLATE_SOFTNESS
+        weight = np.where(usable, np.exp(-(np.where(usable, r, 0.0) / spread) ** 2), 0.0)
+        weight /= np.maximum(weight.sum(axis=1, keepdims=True), 1e-300)
+        g_tau = (g_pos - 0.5 * (s + e - 1)) / half
+        copies = source[g_c] + alpha[..., None] + beta[..., None] * g_tau[:, None, :]
+        value = (weight[..., None] * copies).sum(axis=1)  # (G, lmax)
+        for j in np.flatnonzero(ok):
+            lo, hi = int(s[j, 0]), int(e[j, 0])
+            fill[lo:hi] = value[j, :hi - lo]
+            resid[lo:hi] = best[j]
+    return fill, resid
+
+
+def cycle_length(col: np.ndarray, seen: np.ndarray) -> tuple[int, float]:
+    """The cycle length (frames, within PERIOD_RANGE) of a periodic curve and how periodic it is,
+    0..1, from the seen samples; (0, 0.0) when it is not periodic at all.
+
+    From the normalised autocorrelation r: the lag L that maximises (r(L) - min r(1..L)) / 2, the
+    rise back after a dip. A sine scores 1; a slow drift, whose autocorrelation only falls,
+    scores 0 however high r stays (r alone called most everyday motion periodic: measured)."""
+    lo, hi = PERIOD_RANGE
+    if seen.sum() < 2 * lo:
+        return 0, 0.0
+    x = np.where(seen, col - col[seen].mean(), 0.0)
+    m = seen.astype(np.float64)
+    size = 1 << int(np.ceil(np.log2(2 * len(x))))
+    fx, fm = np.fft.rfft(x, size), np.fft.rfft(m, size)
+    xx = np.fft.irfft(fx * np.conj(fx), size)[:hi + 1]
+    mm = np.fft.irfft(fm * np.conj(fm), size)[:hi + 1]
+    energy = xx[0] / max(mm[0], 1.0)
+    if energy <= 1e-9:
+        return 0, 0.0
+    pairs = mm[1:]
+    corr = np.where(pairs >= lo, xx[1:] / np.maximum(pairs, 1.0) / energy, np.nan)  # lags 1..hi
+    if not np.isfinite(corr[lo - 1:]).any():
+        return 0, 0.0
+    dip = np.fmin.accumulate(np.where(np.isfinite(corr), corr, np.inf))
+    score = np.where(np.isfinite(corr), (corr - dip) / 2, -1.0)[lo - 1:]
+    best = int(np.argmax(score))
+    strength = float(np.clip(score[best], 0.0, 1.0))
+    return (lo + best, strength) if strength > 0 else (0, 0.0)
+
+
+def half_cycle_copy(col: np.ndarray, period: int) -> np.ndarray:
+    """``col`` half a cycle earlier and later, averaged (one side at the take's ends): in walking
+    the other arm swings in antiphase, so this is the shape an unseen arm most likely had."""
+    n = len(col)
+    h = max(1, period // 2)
+    idx = np.arange(n)
+    before, after = idx - h, idx + h
+    has_b, has_a = before >= 0, after < n
+    vb, va = col[np.clip(before, 0, n - 1)], col[np.clip(after, 0, n - 1)]
+    both = 0.5 * (vb + va)
+    return np.where(has_b & has_a, both, np.where(has_b, vb, np.where(has_a, va, col)))
+
+
+SAME_LAGS = np.array([lag for lag in range(-TEMPLATE_MAX_LAG, TEMPLATE_MAX_LAG + 1)
+                      if abs(lag) >= TEMPLATE_MIN_GAP])
+OTHER_LAGS = np.arange(-TEMPLATE_MAX_LAG, TEMPLATE_MAX_LAG + 1)
+
+
+@dataclass(frozen=True)
+class Smoothers:
+    """A bank of symmetric linear smoothers, one per jitter level: ``filters[k]`` (2 SMOOTHER_HALF
+    + 1 taps, summing to 1) is the least-squares smoother for Gaussian jitter of ``sigmas[k]`` deg
+    (fitted at training time, stored with the network)."""
+
+    sigmas: tuple[float, ...]
+    filters: np.ndarray  # (K, 2 SMOOTHER_HALF + 1)
+
+    def to_json(self) -> str:
+        return json.dumps({"sigmas": list(self.sigmas), "filters": self.filters.tolist()})
+
+    @classmethod
+    def from_json(cls, text: str) -> Smoothers:
+        data = json.loads(text)
+        filters = np.asarray(data["filters"], dtype=np.float64)
+        sigmas = tuple(float(s) for s in data["sigmas"])
+        if filters.shape != (len(sigmas), 2 * SMOOTHER_HALF + 1) or len(sigmas) < 2 \
+                or sorted(sigmas) != list(sigmas):
+            raise ValueError(f"smoothers: at least 2 increasing levels with "
+                             f"{2 * SMOOTHER_HALF + 1} taps each expected, got {filters.shape}")
+        return cls(sigmas, filters)
+
+
+def adaptive_smooth(v: np.ndarray, seen: np.ndarray, level: np.ndarray, bank: Smoothers) -> np.ndarray:
+    """``v`` smoothed by the bank's filter for each frame's noise ``level`` (between two levels
+    of the bank, the two smooths blended by log level), kept at the seen samples and interpolated
+    across the gaps between them; the windows read the end values beyond the take."""
+    n, h = len(v), SMOOTHER_HALF
+    windows = sliding_window_view(np.concatenate([np.full(h, v[0]), v, np.full(h, v[-1])]), 2 * h + 1)
+    pos = np.interp(np.log(level), np.log(bank.sigmas), np.arange(len(bank.sigmas)))
+    lo = np.minimum(pos.astype(np.int64), len(bank.sigmas) - 2)
+    frac = pos - lo
+    rows = np.arange(n)
+    out = np.empty(n)
+    for a in range(0, n, 65536):  # bounded memory on long takes
+        smooths = windows[a:a + 65536] @ bank.filters.T  # (m, K)
+        i, j = rows[a:a + 65536] - a, lo[a:a + 65536]
+        out[a:a + 65536] = smooths[i, j] * (1.0 - frac[a:a + 65536]) + smooths[i, j + 1] * frac[a:a + 65536]
+    return interpolate(out, seen)
+
+
+@dataclass
+class Features:
+    """The network's input ``(CHANNELS, n)`` float32 and the curve it corrects."""
+
+    x: np.ndarray
+    base: np.ndarray  # (n, 2) float64: the adaptive smooth (an unseen arm: from the other arm)
+    usable: bool  # False when neither arm has a seen sample: nothing can be estimated
+
+
+def features(raw: np.ndarray, bank: Smoothers) -> Features:
+    """The input channels of a whole take ``raw`` ``(n, 2)`` at 30 fps (NaN = missing).
+
+    The base curve of each arm is its noise-adaptive smooth (:func:`adaptive_smooth`), an arm
+    never seen takes the other arm's half a cycle away (or its mean when it is not periodic).
+    Per arm (left, then right), CHANNELS_PER_ARM rows: the base (normalised), the missing mask,
+    the distance to the nearest seen sample, the log noise level, the raw sample's residual from
+    the base in noise levels, the same-arm template fill and its fit, the other-arm template fill
+    and its fit, and where the sample is missing the other arm half a cycle away and how periodic
+    the other arm is; then a row of ones (zero beyond the take, where the convolutions pad)."""
+    raw = np.asarray(raw, dtype=np.float64)
+    n = len(raw)
+    seen = np.isfinite(raw)
+    x = np.zeros((CHANNELS, n), dtype=np.float32)
+    x[-1] = 1.0
+    if not seen.any():
+        return Features(x, np.zeros((n, 2)), False)
+    interp = np.stack([interpolate(raw[:, k], seen[:, k]) for k in (0, 1)], axis=1)
+    levels = [noise_level(raw[:, k], seen[:, k]) if seen[:, k].any() else None for k in (0, 1)]
+    levels = [lv if lv is not None else levels[1 - k] for k, lv in enumerate(levels)]
+    base = interp.copy()
+    for k in (0, 1):
+        if seen[:, k].any():
+            base[:, k] = adaptive_smooth(interp[:, k], seen[:, k], levels[k], bank)
+    cycles = [cycle_length(interp[:, k], seen[:, k]) for k in (0, 1)]
+    periodic = [strength >= PERIODIC_MIN for _, strength in cycles]
+    for k in (0, 1):
+        if not seen[:, k].any():
+            o = 1 - k
+            base[:, k] = (half_cycle_copy(base[:, o], cycles[o][0]) if periodic[o]
+                          else base[seen[:, o], o].mean())
+    for k in (0, 1):
+        o, s = 1 - k, seen[:, k]
+        rows = x[k * CHANNELS_PER_ARM:(k + 1) * CHANNELS_PER_ARM]
+        b = base[:, k]
+        rows[ROW_BASE] = (b - LEVEL_CENTER) / LEVEL_SCALE
+        rows[ROW_MISSING] = ~s
+        rows[ROW_DISTANCE] = np.minimum(seen_distance(s), DIST_CAP) / DIST_CAP
+        rows[ROW_LEVEL] = np.log(levels[k])
+        if s.any():
+            residual = np.clip((interp[:, k] - b) / levels[k], -RESIDUAL_CAP, RESIDUAL_CAP)
+            rows[ROW_RESIDUAL] = np.where(s, residual, 0.0)
+            for lags, arm, (at, fit) in ((SAME_LAGS, k, CANDIDATES[0]), (OTHER_LAGS, o, CANDIDATES[1])):
+                if not periodic[arm]:  # a template of a motion that does not repeat misleads
+                    continue
+                fill, resid = template_fill(interp[:, k], s, interp[:, arm], seen[:, arm], lags)
+                got = np.isfinite(fill)
+                rows[at] = np.where(got, (fill - b) / DIFF_SCALE, 0.0)
+                rows[fit] = np.where(got, 1.0 / (1.0 + resid), 0.0)
+        if periodic[o]:
+            period, strength = cycles[o]
+            long_gap = ~s & (gap_length(s) >= TEMPLATE_MIN_GAP)
+            rows[ROW_HALF] = np.where(long_gap, (half_cycle_copy(base[:, o], period) - b) / DIFF_SCALE, 0.0)
+            rows[ROW_PERIODIC] = np.where(long_gap, strength, 0.0)
+    return Features(x, base, True)
+
+
+# ---------------------------------------------------------------- the network (onnxruntime)
+
+@dataclass
+class OfflineModel:
+    """The offline network and what its ONNX metadata says about it."""
+
+    session: ort.InferenceSession
+    folder: Path
+    reach: int  # frames each way one output frame depends on (the receptive field)
+    smoothers: Smoothers
+    name: str = OFFLINE_MODEL
+    chunk: int = CHUNK
+
+    def corrections(self, x: np.ndarray) -> np.ndarray:
+        """The network's output ``(n, 2)`` (deg) for input channels ``(CHANNELS, n)``, computed
+        ``chunk`` frames at a time from slices with ``reach`` frames of margin each side."""
+        n = x.shape[1]
+        out = np.empty((n, 2))
+        for a in range(0, n, self.chunk):
+            b = min(n, a + self.chunk)
+            lo, hi = max(0, a - self.reach), min(n, b + self.reach)
+            y = self.session.run(None, {"x": np.ascontiguousarray(x[None, :, lo:hi])})[0]
+            out[a:b] = y[0, :, a - lo:b - lo].T
+        return out
+
+    def clean(self, raw: np.ndarray) -> np.ndarray:
+        """Cleaned ``(n, 2)`` elbows (deg) for a whole take ``(n, 2)`` at 30 fps, NaN = missing.
+
+        NaN only where nothing can be estimated: both arms unseen all take. An arm never seen
+        is estimated from the other arm."""
+        raw = np.asarray(raw, dtype=np.float64)
+        if raw.ndim != 2 or raw.shape[1] != 2:
+            raise ValueError(f"raw must be (n, 2) degrees for (left, right), got shape {raw.shape}")
+        raw = np.where(np.isfinite(raw), raw, np.nan)
+        f = features(raw, self.smoothers)
+        if not f.usable:
+            return np.full(raw.shape, np.nan)
+        if len(raw) == 0:
+            return np.zeros((0, 2))
+        return np.clip(f.base + self.corrections(f.x), *FLEXION_RANGE)
+
+
+def load_offline(folder: str | Path) -> OfflineModel:
+    """The offline model in ``folder`` (``offline.onnx``)."""
+    path = Path(folder) / ONNX_FILE
+    if not path.is_file():
+        raise ModelError(f"no offline model: {path} does not exist")
+    session = _session(path, threads=2)
+    meta = session.get_modelmeta().custom_metadata_map
+    try:
+        reach = int(meta["mocapfilter.reach"])
+        channels = int(meta["mocapfilter.channels"])
+        smoothers = Smoothers.from_json(meta["mocapfilter.smoothers"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ModelError(f"{path}: missing or bad mocapfilter metadata ({exc})") from None
+    if channels != CHANNELS:
+        raise ModelError(f"{path}: takes {channels} input channels, this runtime makes {CHANNELS}")
+    return OfflineModel(session, Path(folder), reach, smoothers, meta.get("mocapfilter.name", OFFLINE_MODEL))
