@@ -2,7 +2,7 @@
 filters, and its speed beside a bare onnxruntime run; prints markdown tables.
 
     .venv/bin/python bench/offline_eval.py accuracy --data ../shared/data/cmu [--seeds 0 1 2]
-        [--work .offline-eval] [--folds 07 35 ...] [--fold-live] [--json FILE]
+        [--work .mocapfilter-eval/offline] [--folds 07 35 ...] [--fold-live] [--json FILE]
     .venv/bin/python bench/offline_eval.py speed [--frames 300000] [--repeat 3]
 
 accuracy: leave-one-subject-out on the CMU subjects, the same folds as ``mocapfilter eval``: for
@@ -10,7 +10,8 @@ every held-out subject the offline model is trained on the other four (cached in
 by its configuration), the classic baselines are tuned per condition on the other subjects' takes
 under that condition (Savitzky-Golay window and order, One Euro's cutoff and beta, Kalman's noise
 ratio; ``baselines.tune``), and every method cleans the held-out takes, corrupted by each condition
-with every seed. ``live`` is the shipped default model (``load_model("default")``), trained on all
+with every seed. ``offline_classical`` is the offline model's classical estimate without its
+network. ``live`` is the shipped default model (``load_model("default")``), trained on all
 five subjects, the held-out one included, so the comparison favours it; ``--fold-live`` adds
 ``live_fold``, the default model's recipe trained without the held-out subject, as the benchmark does.
 RMSE (deg) pooled over the takes of all folds per seed, mean over seeds.
@@ -37,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from mocapfilter.models.corruption import PROTOCOLS, CorruptTake
-from mocapfilter.models.inference import load_model
+from mocapfilter.models.inference import FLEXION_RANGE, load_model
 from mocapfilter.models.offline import features, load_offline
 
 CONDITIONS = (  # (label, protocol, jitter sigma (deg), which takes)
@@ -102,6 +103,13 @@ class Scores:
         return float(np.mean(values)) if values else float("nan")
 
 
+def classical(model, raw: np.ndarray) -> np.ndarray:
+    """The offline model's classical estimate alone (its base curve, no network): what the
+    network adds is the difference."""
+    f = features(np.where(np.isfinite(raw), raw, np.nan), model.fitted)
+    return np.clip(f.base, *FLEXION_RANGE) if f.usable else np.full(raw.shape, np.nan)
+
+
 def fold_offline(train: list, held: str, work: Path, seed: int):
     """The offline model trained without subject ``held`` (cached under ``work``)."""
     from mocapfilter.models.training.offline import OfflineConfig, config_dict, train_and_save
@@ -143,7 +151,8 @@ def accuracy(args: argparse.Namespace) -> dict[str, dict[str, Scores]]:
     for held in folds:
         test = [t for t in takes if t.subject == held]
         train = [t for t in takes if t.subject != held]
-        models = {"offline": fold_offline(train, held, Path(args.work), args.train_seed).clean,
+        offline = fold_offline(train, held, Path(args.work), args.train_seed)
+        models = {"offline": offline.clean, "offline_classical": functools.partial(classical, offline),
                   "live": live.clean}
         if args.fold_live:
             models["live_fold"] = fold_live(train, held, Path(args.work)).clean
@@ -221,12 +230,12 @@ def _best(fn, repeat: int) -> float:
 def speed(args: argparse.Namespace) -> str:
     raw = speed_take(args.frames)
     offline, live = load_offline(Path(args.model)), load_model("default")
-    f = features(raw)
+    f = features(raw, offline.fitted)
     x = np.ascontiguousarray(f.x[None])
     offline.clean(raw[:2000])
     rows = [
         ("offline clean (features + network, chunked)", _best(lambda: offline.clean(raw), args.repeat)),
-        ("  of which features (numpy)", _best(lambda: features(raw), args.repeat)),
+        ("  of which features (numpy)", _best(lambda: features(raw, offline.fitted), args.repeat)),
         ("  of which network, chunked", _best(lambda: offline.corrections(f.x), args.repeat)),
         ("reference: onnxruntime alone, one call", _best(lambda: offline.session.run(None, {"x": x}),
                                                          args.repeat)),
@@ -247,7 +256,7 @@ def main() -> int:
     acc = sub.add_parser("accuracy")
     acc.add_argument("--data", required=True)
     acc.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    acc.add_argument("--work", default=".offline-eval")
+    acc.add_argument("--work", default=".mocapfilter-eval/offline")
     acc.add_argument("--folds", nargs="+")
     acc.add_argument("--train-seed", type=int, default=0)
     acc.add_argument("--fold-live", action="store_true")
@@ -258,12 +267,12 @@ def main() -> int:
     spd.add_argument("--model", default=str(Path(__file__).resolve().parents[1] / "models" / "trained"
                                             / "offline"))
     args = parser.parse_args()
-    import torch
-
-    torch.set_num_threads(1)
     if args.what == "speed":
         print(speed(args))
         return 0
+    import torch
+
+    torch.set_num_threads(1)  # the machine is shared; training runs on one thread
     table = accuracy(args)
     print(format_accuracy(table))
     if args.json:

@@ -234,7 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
         "train", help="train the cleaning models from CMU ASF/AMC data (needs the train extra)",
         description="Reproduce the shipped models: same data and seed give the same model files.")
     train.add_argument("--data", required=True, help="CMU folder (07/07.asf, 07/07_01.amc, ...)")
-    train.add_argument("--model", choices=("paper", "default", "all"), default="all")
+    train.add_argument("--model", choices=("paper", "default", "offline", "all"), default="all",
+                       help="all = paper and default; offline (the whole-take model) trains alone")
     train.add_argument("-o", "--output", required=True, help="folder to write MODEL/ into")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--quick", action="store_true", help="a tiny run (tests, smoke checks)")

@@ -1,15 +1,17 @@
-"""The whole-take offline cleaner for recorded files: one ONNX network that sees a take in both
-directions, with classical estimates it can lean on.
+"""The whole-take offline cleaner for recorded files: classical whole-take estimates and one ONNX
+network that sees the take in both directions.
 
-A recorded take has its whole future, so every gap is filled from both of its ends, seconds of
-context each way, the same phase of the neighbouring cycles of a periodic motion (walking) and the
-other arm. The runtime computes per-frame input channels in numpy (:func:`features`): both elbows
-interpolated across gaps, their missing masks, the distance to the nearest seen sample, a robust
-local noise level, and template fills of each long gap (the best-matching stretch of the same arm
-one cycle away, and of the other arm at any lag, each fitted to the samples around the gap); then a
-non-causal dilated convolutional network (``offline.onnx``) predicts a correction of the
-interpolated curve. The network runs on chunks with margins at least its receptive field, so memory
-stays flat and the output does not depend on the chunking (tested).
+A recorded take has its whole future, so every gap is filled from both of its ends, with seconds
+of context, the same phase of the neighbouring cycles of a periodic motion (walking) and the other
+arm. :func:`features` computes, in numpy, the base curve of each arm: outliers dropped, the seen
+samples smoothed by a noise-adaptive bank of fitted linear smoothers (the robust local noise level
+picks the filter), the gaps bridged by the live cleaner's curved bridges with the whole take as
+lookahead, and in the long gaps of a periodic motion the average of that and template fills (the
+best-matching stretch of the same arm one cycle away, of the other arm at any lag, the other arm
+half a cycle away); then a non-causal dilated convolutional network (``offline.onnx``) corrects
+the base where a sample is missing and no template exists. The network runs on chunks with margins
+of its receptive field, so memory stays flat and the output does not depend on the chunking
+(tested, bit for bit). The fitted parts travel in the ONNX file's metadata (:class:`Fitted`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import onnxruntime as ort
 from numpy.lib.stride_tricks import sliding_window_view
 
 from mocapfilter.models.inference import FLEXION_RANGE, ModelError, _session
+from mocapfilter.models.windows import BRIDGE_BINS, bridge_gaps
 
 OFFLINE_MODEL = "offline"
 ONNX_FILE = "offline.onnx"
@@ -41,16 +44,23 @@ TEMPLATE_MAX_LAG = 60  # frames (2 s at 30 fps): the farthest a template may com
 TEMPLATE_MIN_SOURCE = 0.5  # share of a template's stretch that must be seen samples
 TEMPLATE_SOFTNESS = 0.5  # deg: lags whose fit is within about this of the best one share the fill
 PERIOD_RANGE = (20, 60)  # frames: the cycle lengths looked for (0.67-2 s at 30 fps)
+SPIKE_HALF = 3  # samples each side of the running median a spike is measured against
+SPIKE_LEVELS = 6.0  # a seen sample this many noise levels off that median is an outlier ...
+SPIKE_MIN_DEG = 5.0  # ... and at least this far off
 PERIODIC_MIN = 0.4  # how periodic (cycle_length) an arm must be for its templates to be offered
 RESIDUAL_CAP = 20.0  # noise levels: a raw sample's residual from the base enters clipped to this
 SMOOTHER_HALF = 16  # taps each side of a smoother of the bank
-SMOOTHER_SIGMAS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)  # deg: the jitter levels the bank is fitted for
+SMOOTHER_SIGMAS = tuple(round(0.25 * 2 ** (k / 2), 3) for k in range(11))  # deg, 0.25-8: the jitter
+# levels the bank of smoothers is fitted for
+BRIDGE_NOISE_BINS = (0.5, 1.0, 2.0, 4.0)  # deg: upper edges of the noise-level bins of the
+# bridges' damping (one more bin above): noisier end slopes deserve less trust
 # The input rows of one arm (the right arm's follow the left's; a row of ones comes last):
 ROW_BASE, ROW_MISSING, ROW_DISTANCE, ROW_LEVEL, ROW_RESIDUAL = 0, 1, 2, 3, 4
 ROW_SAME, ROW_SAME_FIT, ROW_OTHER, ROW_OTHER_FIT, ROW_HALF, ROW_PERIODIC = 5, 6, 7, 8, 9, 10
 CANDIDATES = ((ROW_SAME, ROW_SAME_FIT), (ROW_OTHER, ROW_OTHER_FIT), (ROW_HALF, ROW_PERIODIC))
 # ... the candidate fills of a missing sample: (its difference from the base, > 0 where it exists)
-CHANNELS_PER_ARM = 11
+ROW_OPEN = 11  # 1 where the network's correction applies: a missing sample with no candidate
+CHANNELS_PER_ARM = 12
 CHANNELS = 2 * CHANNELS_PER_ARM + 1
 CHUNK = 16384  # frames per network call (plus margins)
 
@@ -63,6 +73,21 @@ def interpolate(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
         return np.full(len(col), np.nan)
     frames = np.arange(len(col))
     return np.interp(frames, frames[seen], col[seen])
+
+
+def outliers(col: np.ndarray, seen: np.ndarray, level: np.ndarray) -> np.ndarray:
+    """The seen samples that lie more than max(SPIKE_LEVELS x the noise level, SPIKE_MIN_DEG) off
+    the median of the seen samples within SPIKE_HALF frames (itself included): spikes, and the
+    far tail of heavy-tailed jitter. A smoother would spread them over its window; treated as
+    missing they are filled from their neighbours instead."""
+    n, h = len(col), SPIKE_HALF
+    padded = np.concatenate([np.full(h, np.nan), np.where(seen, col, np.nan), np.full(h, np.nan)])
+    windows = sliding_window_view(padded, 2 * h + 1)
+    median = np.full(n, np.nan)
+    ok = seen & (np.isfinite(windows).sum(axis=1) >= 5)
+    if ok.any():
+        median[ok] = np.nanmedian(windows[ok], axis=1)
+    return ok & (np.abs(col - median) > np.maximum(SPIKE_LEVELS * level, SPIKE_MIN_DEG))
 
 
 def seen_distance(seen: np.ndarray) -> np.ndarray:
@@ -247,45 +272,70 @@ OTHER_LAGS = np.arange(-TEMPLATE_MAX_LAG, TEMPLATE_MAX_LAG + 1)
 
 
 @dataclass(frozen=True)
-class Smoothers:
-    """A bank of symmetric linear smoothers, one per jitter level: ``filters[k]`` (2 SMOOTHER_HALF
-    + 1 taps, summing to 1) is the least-squares smoother for Gaussian jitter of ``sigmas[k]`` deg
-    (fitted at training time, stored with the network)."""
+class Fitted:
+    """The classical parts fitted in closed form at training time and stored with the network.
+
+    ``filters[k]`` (2 SMOOTHER_HALF + 1 taps, summing to 1) is the least-squares symmetric linear
+    smoother for Gaussian jitter of ``sigmas[k]`` deg; ``bridge`` the damping of a curved bridge
+    across a gap per gap-length bin (windows.BRIDGE_BINS): how far the curve follows the motion's
+    end slopes instead of the straight line."""
 
     sigmas: tuple[float, ...]
     filters: np.ndarray  # (K, 2 SMOOTHER_HALF + 1)
+    bridge: np.ndarray  # (len(BRIDGE_NOISE_BINS) + 1, len(BRIDGE_BINS) + 1): per noise level
+
+    def damping(self, level: float) -> tuple[float, ...]:
+        """The bridges' damping per gap length for an arm of median noise ``level`` (deg)."""
+        return tuple(float(d) for d in self.bridge[np.searchsorted(BRIDGE_NOISE_BINS, level)])
 
     def to_json(self) -> str:
-        return json.dumps({"sigmas": list(self.sigmas), "filters": self.filters.tolist()})
+        return json.dumps({"sigmas": list(self.sigmas), "filters": self.filters.tolist(),
+                           "bridge": self.bridge.tolist()})
 
     @classmethod
-    def from_json(cls, text: str) -> Smoothers:
+    def from_json(cls, text: str) -> Fitted:
         data = json.loads(text)
         filters = np.asarray(data["filters"], dtype=np.float64)
         sigmas = tuple(float(s) for s in data["sigmas"])
+        bridge = np.asarray(data["bridge"], dtype=np.float64)
         if filters.shape != (len(sigmas), 2 * SMOOTHER_HALF + 1) or len(sigmas) < 2 \
                 or sorted(sigmas) != list(sigmas):
             raise ValueError(f"smoothers: at least 2 increasing levels with "
                              f"{2 * SMOOTHER_HALF + 1} taps each expected, got {filters.shape}")
-        return cls(sigmas, filters)
+        shape = (len(BRIDGE_NOISE_BINS) + 1, len(BRIDGE_BINS) + 1)
+        if bridge.shape != shape or not ((bridge >= 0) & (bridge <= 1)).all():
+            raise ValueError(f"bridge: {shape[0]} x {shape[1]} damping factors in 0..1 expected, "
+                             f"got {bridge.tolist()}")
+        return cls(sigmas, filters, bridge)
 
 
-def adaptive_smooth(v: np.ndarray, seen: np.ndarray, level: np.ndarray, bank: Smoothers) -> np.ndarray:
-    """``v`` smoothed by the bank's filter for each frame's noise ``level`` (between two levels
-    of the bank, the two smooths blended by log level), kept at the seen samples and interpolated
-    across the gaps between them; the windows read the end values beyond the take."""
+def adaptive_smooth(v: np.ndarray, seen: np.ndarray, level: np.ndarray, fitted: Fitted) -> np.ndarray:
+    """The seen samples of ``v`` smoothed by the bank's filter for each frame's noise ``level``
+    (between two levels of the bank, the two smooths blended by log level); NaN where not seen.
+    ``v`` is interpolated across gaps; the windows read the end values beyond the take."""
     n, h = len(v), SMOOTHER_HALF
     windows = sliding_window_view(np.concatenate([np.full(h, v[0]), v, np.full(h, v[-1])]), 2 * h + 1)
-    pos = np.interp(np.log(level), np.log(bank.sigmas), np.arange(len(bank.sigmas)))
-    lo = np.minimum(pos.astype(np.int64), len(bank.sigmas) - 2)
+    pos = np.interp(np.log(level), np.log(fitted.sigmas), np.arange(len(fitted.sigmas)))
+    lo = np.minimum(pos.astype(np.int64), len(fitted.sigmas) - 2)
     frac = pos - lo
     rows = np.arange(n)
     out = np.empty(n)
     for a in range(0, n, 65536):  # bounded memory on long takes
-        smooths = windows[a:a + 65536] @ bank.filters.T  # (m, K)
+        smooths = windows[a:a + 65536] @ fitted.filters.T  # (m, K)
         i, j = rows[a:a + 65536] - a, lo[a:a + 65536]
         out[a:a + 65536] = smooths[i, j] * (1.0 - frac[a:a + 65536]) + smooths[i, j + 1] * frac[a:a + 65536]
-    return interpolate(out, seen)
+    return np.where(seen, out, np.nan)
+
+
+def bridged(values: np.ndarray, damping: tuple[float, ...]) -> np.ndarray:
+    """``values`` (NaN = missing) with every gap between two seen samples filled by the curved
+    bridge of the live cleaner (:func:`mocapfilter.models.windows.bridge_gaps`: a cubic through
+    the gap's ends whose end slopes are the motion's, damped by ``damping`` per gap length), here
+    with the whole take as lookahead; before the first and after the last seen sample the
+    nearest is held."""
+    seen = np.isfinite(values)
+    line = interpolate(values, seen)
+    return bridge_gaps(values[:, None], line[:, None], FLEXION_RANGE, len(values) + 1, damping)[:, 0]
 
 
 @dataclass
@@ -297,16 +347,19 @@ class Features:
     usable: bool  # False when neither arm has a seen sample: nothing can be estimated
 
 
-def features(raw: np.ndarray, bank: Smoothers) -> Features:
+def features(raw: np.ndarray, fitted: Fitted) -> Features:
     """The input channels of a whole take ``raw`` ``(n, 2)`` at 30 fps (NaN = missing).
 
-    The base curve of each arm is its noise-adaptive smooth (:func:`adaptive_smooth`), an arm
-    never seen takes the other arm's half a cycle away (or its mean when it is not periodic).
+    The base curve of each arm, the classical whole-take estimate the network corrects: its
+    noise-adaptive smooth (:func:`adaptive_smooth`) at the seen samples, a curved bridge
+    (:func:`bridged`) across the gaps, and in the long gaps of a periodic motion the average of
+    that and the candidate fills that exist there (:func:`_candidates`); an arm never seen starts
+    from the other arm half a cycle away (or its mean when the other arm is not periodic).
     Per arm (left, then right), CHANNELS_PER_ARM rows: the base (normalised), the missing mask,
     the distance to the nearest seen sample, the log noise level, the raw sample's residual from
-    the base in noise levels, the same-arm template fill and its fit, the other-arm template fill
-    and its fit, and where the sample is missing the other arm half a cycle away and how periodic
-    the other arm is; then a row of ones (zero beyond the take, where the convolutions pad)."""
+    the base in noise levels, each candidate's difference from the base and its quality, and
+    where the network's correction applies (a missing sample without candidates); then a row of
+    ones (zero beyond the take, where the convolutions pad)."""
     raw = np.asarray(raw, dtype=np.float64)
     n = len(raw)
     seen = np.isfinite(raw)
@@ -314,13 +367,16 @@ def features(raw: np.ndarray, bank: Smoothers) -> Features:
     x[-1] = 1.0
     if not seen.any():
         return Features(x, np.zeros((n, 2)), False)
-    interp = np.stack([interpolate(raw[:, k], seen[:, k]) for k in (0, 1)], axis=1)
     levels = [noise_level(raw[:, k], seen[:, k]) if seen[:, k].any() else None for k in (0, 1)]
     levels = [lv if lv is not None else levels[1 - k] for k, lv in enumerate(levels)]
+    for k in (0, 1):
+        seen[:, k] &= ~outliers(raw[:, k], seen[:, k], levels[k])
+    interp = np.stack([interpolate(raw[:, k], seen[:, k]) for k in (0, 1)], axis=1)
     base = interp.copy()
     for k in (0, 1):
         if seen[:, k].any():
-            base[:, k] = adaptive_smooth(interp[:, k], seen[:, k], levels[k], bank)
+            smooth = adaptive_smooth(interp[:, k], seen[:, k], levels[k], fitted)
+            base[:, k] = bridged(smooth, fitted.damping(float(np.median(levels[k]))))
     cycles = [cycle_length(interp[:, k], seen[:, k]) for k in (0, 1)]
     periodic = [strength >= PERIODIC_MIN for _, strength in cycles]
     for k in (0, 1):
@@ -328,10 +384,14 @@ def features(raw: np.ndarray, bank: Smoothers) -> Features:
             o = 1 - k
             base[:, k] = (half_cycle_copy(base[:, o], cycles[o][0]) if periodic[o]
                           else base[seen[:, o], o].mean())
+    candidates = [_candidates(k, interp, seen, base, cycles, periodic) for k in (0, 1)]
     for k in (0, 1):
-        o, s = 1 - k, seen[:, k]
+        s, fills = seen[:, k], candidates[k]
+        exists = np.stack([e > 0 for _, e in fills])
+        total = base[:, k] + sum(np.where(ok, f, 0.0) for (f, _), ok in zip(fills, exists, strict=True))
+        b = total / (1.0 + exists.sum(axis=0))  # the candidates and the bridge, averaged
+        base[:, k] = b
         rows = x[k * CHANNELS_PER_ARM:(k + 1) * CHANNELS_PER_ARM]
-        b = base[:, k]
         rows[ROW_BASE] = (b - LEVEL_CENTER) / LEVEL_SCALE
         rows[ROW_MISSING] = ~s
         rows[ROW_DISTANCE] = np.minimum(seen_distance(s), DIST_CAP) / DIST_CAP
@@ -339,19 +399,37 @@ def features(raw: np.ndarray, bank: Smoothers) -> Features:
         if s.any():
             residual = np.clip((interp[:, k] - b) / levels[k], -RESIDUAL_CAP, RESIDUAL_CAP)
             rows[ROW_RESIDUAL] = np.where(s, residual, 0.0)
-            for lags, arm, (at, fit) in ((SAME_LAGS, k, CANDIDATES[0]), (OTHER_LAGS, o, CANDIDATES[1])):
-                if not periodic[arm]:  # a template of a motion that does not repeat misleads
-                    continue
-                fill, resid = template_fill(interp[:, k], s, interp[:, arm], seen[:, arm], lags)
-                got = np.isfinite(fill)
-                rows[at] = np.where(got, (fill - b) / DIFF_SCALE, 0.0)
-                rows[fit] = np.where(got, 1.0 / (1.0 + resid), 0.0)
-        if periodic[o]:
-            period, strength = cycles[o]
-            long_gap = ~s & (gap_length(s) >= TEMPLATE_MIN_GAP)
-            rows[ROW_HALF] = np.where(long_gap, (half_cycle_copy(base[:, o], period) - b) / DIFF_SCALE, 0.0)
-            rows[ROW_PERIODIC] = np.where(long_gap, strength, 0.0)
+        for (fill, quality), ok, (at, fit) in zip(fills, exists, CANDIDATES, strict=True):
+            rows[at] = np.where(ok, (fill - b) / DIFF_SCALE, 0.0)
+            rows[fit] = quality
+        rows[ROW_OPEN] = ~s & ~exists.any(axis=0)
     return Features(x, base, True)
+
+
+def _candidates(k: int, interp: np.ndarray, seen: np.ndarray, base: np.ndarray,
+                cycles: list[tuple[int, float]], periodic: list[bool]
+                ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Arm ``k``'s candidate fills in CANDIDATES' order: (the fill, its quality > 0 where it
+    exists): the same-arm and other-arm templates (quality 1 / (1 + fit residual)) and the other
+    arm half a cycle away in long gaps (quality: how periodic the other arm is); a template only
+    of a periodic arm (one of a motion that does not repeat misleads: measured)."""
+    n, o, s = len(interp), 1 - k, seen[:, k]
+    none = (np.zeros(n), np.zeros(n))
+    fills = []
+    for lags, arm in ((SAME_LAGS, k), (OTHER_LAGS, o)):
+        if not (s.any() and periodic[arm]):
+            fills.append(none)
+            continue
+        fill, resid = template_fill(interp[:, k], s, interp[:, arm], seen[:, arm], lags)
+        got = np.isfinite(fill)
+        fills.append((np.where(got, fill, 0.0), np.where(got, 1.0 / (1.0 + resid), 0.0)))
+    if periodic[o]:
+        long_gap = ~s & (gap_length(s) >= TEMPLATE_MIN_GAP)
+        fills.append((np.where(long_gap, half_cycle_copy(base[:, o], cycles[o][0]), 0.0),
+                      np.where(long_gap, cycles[o][1], 0.0)))
+    else:
+        fills.append(none)
+    return fills
 
 
 # ---------------------------------------------------------------- the network (onnxruntime)
@@ -363,7 +441,7 @@ class OfflineModel:
     session: ort.InferenceSession
     folder: Path
     reach: int  # frames each way one output frame depends on (the receptive field)
-    smoothers: Smoothers
+    fitted: Fitted
     name: str = OFFLINE_MODEL
     chunk: int = CHUNK
 
@@ -388,7 +466,7 @@ class OfflineModel:
         if raw.ndim != 2 or raw.shape[1] != 2:
             raise ValueError(f"raw must be (n, 2) degrees for (left, right), got shape {raw.shape}")
         raw = np.where(np.isfinite(raw), raw, np.nan)
-        f = features(raw, self.smoothers)
+        f = features(raw, self.fitted)
         if not f.usable:
             return np.full(raw.shape, np.nan)
         if len(raw) == 0:
@@ -406,9 +484,9 @@ def load_offline(folder: str | Path) -> OfflineModel:
     try:
         reach = int(meta["mocapfilter.reach"])
         channels = int(meta["mocapfilter.channels"])
-        smoothers = Smoothers.from_json(meta["mocapfilter.smoothers"])
+        fitted = Fitted.from_json(meta["mocapfilter.fitted"])
     except (KeyError, ValueError, TypeError) as exc:
         raise ModelError(f"{path}: missing or bad mocapfilter metadata ({exc})") from None
     if channels != CHANNELS:
         raise ModelError(f"{path}: takes {channels} input channels, this runtime makes {CHANNELS}")
-    return OfflineModel(session, Path(folder), reach, smoothers, meta.get("mocapfilter.name", OFFLINE_MODEL))
+    return OfflineModel(session, Path(folder), reach, fitted, meta.get("mocapfilter.name", OFFLINE_MODEL))

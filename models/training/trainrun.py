@@ -32,11 +32,19 @@ def bridge_of(cfg: TrainConfig, kind: str, log: dict) -> tuple[int, tuple[float,
 
 def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 0,
                    quick: bool = False, command: str = "", progress: bool = True) -> Path:
-    """Train model ``name`` ("paper" or "default") on every take under ``data``; write ``folder``."""
+    """Train model ``name`` ("paper", "default" or "offline") on every take under ``data``; write
+    ``folder``."""
     cfg = train_config(seed, quick)
     takes = load_takes(data)
     if not takes:
         raise FileNotFoundError(f"no CMU takes (NN/NN.asf + NN/NN_*.amc) under {data}")
+    if name == "offline":  # the whole-take model: its own recipe (models/training/offline.py)
+        from mocapfilter.models.training import offline
+        done = offline.train_and_save(takes, folder, offline.OfflineConfig(
+            seed=seed, **(offline.QUICK if quick else {})),
+            command or f"mocapfilter train --data {data} --model offline -o OUT", progress)
+        offline.write_card(done)
+        return done
     used = [t for t in takes if t.walking] if name == "paper" else takes
     start = time.monotonic()
     if name == "paper":
