@@ -48,6 +48,8 @@ SPIKE_HALF = 3  # samples each side of the running median a spike is measured ag
 SPIKE_LEVELS = 6.0  # a seen sample this many noise levels off that median is an outlier ...
 SPIKE_MIN_DEG = 5.0  # ... and at least this far off
 PERIODIC_MIN = 0.4  # how periodic (cycle_length) an arm must be for its templates to be offered
+PERIODIC_SEEN = 0.5  # ... and the share of its samples that must be seen: measured on the paper's
+# sparse gaps (78 % missing), the periodicity is noise and its templates are worse than the bridge
 RESIDUAL_CAP = 20.0  # noise levels: a raw sample's residual from the base enters clipped to this
 SMOOTHER_HALF = 16  # taps each side of a smoother of the bank
 SMOOTHER_SIGMAS = tuple(round(0.25 * 2 ** (k / 2), 3) for k in range(11))  # deg, 0.25-8: the jitter
@@ -378,7 +380,8 @@ def features(raw: np.ndarray, fitted: Fitted) -> Features:
             smooth = adaptive_smooth(interp[:, k], seen[:, k], levels[k], fitted)
             base[:, k] = bridged(smooth, fitted.damping(float(np.median(levels[k]))))
     cycles = [cycle_length(interp[:, k], seen[:, k]) for k in (0, 1)]
-    periodic = [strength >= PERIODIC_MIN for _, strength in cycles]
+    periodic = [strength >= PERIODIC_MIN and seen[:, k].mean() >= PERIODIC_SEEN
+                for k, (_, strength) in enumerate(cycles)]
     for k in (0, 1):
         if not seen[:, k].any():
             o = 1 - k
