@@ -227,9 +227,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _namespaced(checkout: Path) -> bool:
+    """Whether ``checkout`` installs as ``mocapfilter.daemon`` (from be0b2c4 on) or as top-level
+    ``daemon``, ``models``, ... (older commits such as issue 14's 231eab7)."""
+    return "from mocapfilter." in (checkout / "daemon" / "cli.py").read_text()
+
+
 def _tree(checkout: Path, folder: Path) -> Path:
     """A PYTHONPATH folder whose ``mocapfilter`` package is ``checkout``'s (links to its four
-    package folders, the layout the editable install maps)."""
+    package folders, the layout the editable install maps); an older checkout is its own."""
+    if not _namespaced(checkout):
+        return checkout.resolve()
     tree = folder / "tree" / checkout.name / "mocapfilter"
     tree.mkdir(parents=True, exist_ok=True)
     for name in ("daemon", "skeleton", "models", "replay"):
@@ -237,6 +245,10 @@ def _tree(checkout: Path, folder: Path) -> Path:
         if not link.exists():
             link.symlink_to((checkout / name).resolve(), target_is_directory=True)
     return tree.parent
+
+
+def _namespaced_tree(tree: Path) -> bool:
+    return (tree / "mocapfilter").is_dir()
 
 
 def replay_process(recording: Path, folder: Path, tree: Path | None, extra_config: str = "",
@@ -254,7 +266,8 @@ def replay_process(recording: Path, folder: Path, tree: Path | None, extra_confi
                            stdout=subprocess.PIPE, text=True)
     assert sub.stdout.readline().strip() == "ready"
     args = ["--wait-for-subscribers", "1"] if gate else []  # an older daemon has no start gate
-    daemon = subprocess.Popen([sys.executable, "-m", "mocapfilter.daemon.cli", "--config",
+    cli = "daemon.cli" if tree is not None and not _namespaced_tree(tree) else "mocapfilter.daemon.cli"
+    daemon = subprocess.Popen([sys.executable, "-m", cli, "--config",
                                str(config), "--log-level", "WARNING", "replay", str(recording),
                                "--fast", *args], env=env, cwd=folder)
     clean, rate = sub.stdout.readline().split()

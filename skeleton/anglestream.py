@@ -100,13 +100,14 @@ def _tokens(values: np.ndarray) -> list[bytes]:
     """The text of every value as ``repr`` writes it, b'' for NaN (a missing sample).
 
     orjson writes the same shortest round-trip digits as ``repr`` 30x faster; only its form for
-    0 < |x| < 1e-4 differs (``0.00001`` for ``1e-05``), and those few go through ``repr``."""
+    0 < |x| < 1e-4 differs (``0.00001`` for ``1e-05``), and for |x| >= 1e16 in older orjson
+    releases (``1e16`` for ``1e+16``, 3.9), and those few go through ``repr``."""
     values = np.ascontiguousarray(values)
     text = orjson.dumps(values, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1]
     tokens = text.replace(b"null", b"").split(b",") if len(values) else []
     if values.dtype.kind == "f":
         with np.errstate(invalid="ignore"):
-            tiny = np.flatnonzero((np.abs(values) < 1e-4) & (values != 0))
+            tiny = np.flatnonzero(((np.abs(values) < 1e-4) & (values != 0)) | (np.abs(values) >= 1e16))
         for i in tiny.tolist():
             tokens[i] = repr(float(values[i])).encode()
     return tokens

@@ -6,7 +6,7 @@ import contextlib
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from mocapfilter.skeleton.anglestream import (
@@ -219,6 +219,7 @@ def test_a_big_file_reads_in_blocks_like_a_small_one(tmp_path):
 
 
 @given(st.lists(st.floats(allow_nan=True, allow_infinity=False), max_size=50))
+@example([1e16, -1e300, 1e-05, 123.5])  # orjson 3.9 writes 1e16 where repr writes 1e+16
 def test_values_are_written_as_repr_writes_them(values):
     from mocapfilter.skeleton.anglestream import _tokens
 
