@@ -13,11 +13,14 @@ See docs/protocol.md.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import orjson
 
 from mocapfilter.replay.frames import (  # noqa: F401 (re-exported: part of the protocol)
@@ -100,7 +103,6 @@ def clean_payload(frame: CleanFrame, publish_time: float | None = None) -> dict[
 # (1e-05 against 1e-5), so those few go through orjson; a non-finite float is null, as
 # json_number makes it. The session id is hex: it needs no JSON escaping.
 _dumps = orjson.dumps
-_isnan = math.isnan
 _INF = math.inf
 _RAW = ('{"schema":%d,"session":"%s","topic_seq":%d,"seq":%d,"capture_time":%s,'
         '"publish_time":%s,"left":{"angle":%s,"confidence":%s},'
@@ -138,28 +140,50 @@ def raw_message(frame: RawFrame, publish_time: float, session: str, topic_seq: i
                     _value(frame.right), _value(frame.right_confidence))).encode()
 
 
+def _row_tokens(columns: list[np.ndarray]) -> Iterator[tuple[bytes, ...]]:
+    """Per row, orjson's text of each column's value (null where not finite): one orjson call
+    and one split for a whole block, the same text as orjson gives each float alone."""
+    flat = np.column_stack(columns).ravel() if len(columns[0]) else np.zeros(0)
+    tokens = orjson.dumps(flat, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",")
+    return zip(*[iter(tokens)] * len(columns), strict=True)
+
+
+def _block_template(template: str, session: str, publish_time: float) -> bytes:
+    """``template`` with the fields common to a block's messages (schema, session, publish time)
+    filled in and the rest left as ``%d``/``%s`` (a session id is hex: nothing to escape)."""
+    return (template.replace("%d", str(SCHEMA_VERSION), 1)
+            .replace('"session":"%s"', f'"session":"{session}"', 1)
+            .replace('"publish_time":%s', '"publish_time":' + _number(publish_time), 1)).encode()
+
+
 def raw_messages(block: FrameBlock, publish_time: float, session: str, first: int) -> list[bytes]:
     """The ``angles.raw`` payloads of a block's frames, the first with ``topic_seq`` ``first``:
     each the bytes :func:`raw_message` gives its frame."""
-    rows = zip(block.seq.tolist(), block.capture_time.tolist(), block.left.tolist(),
-               block.right.tolist(), block.left_confidence.tolist(),
-               block.right_confidence.tolist(), strict=True)
-    sent, value, number = _number(publish_time), _value, _number
-    return [(_RAW % (SCHEMA_VERSION, session, k, seq, number(t), sent, value(left), value(lc),
-                     value(right), value(rc))).encode()
-            for k, (seq, t, left, right, lc, rc) in enumerate(rows, start=first)]
+    template = _block_template(_RAW, session, publish_time)
+    rows = _row_tokens([block.capture_time, block.left, block.left_confidence, block.right,
+                        block.right_confidence])
+    return [template % (k, seq, *row)
+            for k, seq, row in zip(itertools.count(first), block.seq.tolist(), rows)]
 
 
-def clean_message(seq: int, capture_time: float, left: float, right: float, raw_left: float,
-                  raw_right: float, received_time: float, publish_time: float, session: str,
-                  topic_seq: int) -> bytes:
-    """The ``angles.clean`` payload bytes of the :class:`CleanFrame` with these fields (filled
-    where the raw value is NaN, as the pipeline sets it), sent at ``publish_time``."""
-    return (_CLEAN % (SCHEMA_VERSION, session, topic_seq, seq, _number(capture_time),
-                      _number(publish_time), _number(publish_time - received_time),
-                      _value(left), _value(raw_left), "true" if _isnan(raw_left) else "false",
-                      _value(right), _value(raw_right),
-                      "true" if _isnan(raw_right) else "false")).encode()
+def clean_messages(first: int, cleaned: list[list[float]], grid: list[tuple[float, ...]],
+                   publish_time: float, session: str, first_topic_seq: int) -> list[bytes]:
+    """The ``angles.clean`` payloads of cleaned frames ``first``, ``first + 1``, ... (``grid``:
+    each one's capture time, raw left, raw right and received time), the first with
+    ``topic_seq`` ``first_topic_seq``: each the bytes ``encode(TOPIC_CLEAN, clean_payload(frame,
+    publish_time), session, k)[1]`` gives, built for the whole block at once."""
+    if not cleaned:
+        return []
+    template = _block_template(_CLEAN, session, publish_time)
+    angles = np.asarray(cleaned, dtype=np.float64).reshape(-1, 2)
+    capture, raw_left, raw_right, received = np.asarray(grid, dtype=np.float64).reshape(-1, 4).T
+    rows = _row_tokens([capture, publish_time - received, angles[:, 0], raw_left, angles[:, 1],
+                        raw_right])
+    flag = (b"false", b"true")
+    return [template % (k, seq, t, latency, left, raw_l, flag[fill_l], right, raw_r, flag[fill_r])
+            for k, seq, (t, latency, left, raw_l, right, raw_r), fill_l, fill_r
+            in zip(itertools.count(first_topic_seq), range(first, first + len(cleaned)), rows,
+                   np.isnan(raw_left).tolist(), np.isnan(raw_right).tolist(), strict=False)]
 
 
 def clean_from_payload(payload: dict[str, Any]) -> CleanFrame:

@@ -387,12 +387,8 @@ class Daemon:
         built at one ``publish_time``."""
         if not cleaned:
             return
-        message, now, session = protocol.clean_message, time.time(), self.session
-        k = self.topic_seq[protocol.TOPIC_CLEAN]
-        bodies = [message(seq, capture_time, left, right, raw_left, raw_right, received, now,
-                          session, topic_seq)
-                  for topic_seq, seq, (left, right), (capture_time, raw_left, raw_right, received)
-                  in zip(itertools.count(k), range(first, first + len(cleaned)), cleaned, grid)]
+        now, k = time.time(), self.topic_seq[protocol.TOPIC_CLEAN]
+        bodies = protocol.clean_messages(first, cleaned, grid, now, self.session, k)
         self.outlet.post_all(_CLEAN_HEAD, bodies)
         self.topic_seq[protocol.TOPIC_CLEAN] = k + len(bodies)
         stats = self.stats

@@ -243,14 +243,15 @@ def test_source_events_are_published_in_line_with_the_frames(model, context):
 
 
 def test_the_hot_path_messages_are_the_documented_payloads_byte_for_byte():
-    """raw_message / clean_message (the daemon's per-frame encoders) give exactly the bytes of
-    encode(topic, raw_payload / clean_payload), NaN, infinities and numpy scalars included."""
+    """raw_message / clean_messages (the daemon's encoders) give exactly the bytes of
+    encode(topic, raw_payload / clean_payload), NaN, infinities and numpy scalars included (a
+    cleaned frame's capture time is a grid time: always a float)."""
     import math
 
     from mocapfilter.daemon.protocol import (
         CleanFrame,
         RawFrame,
-        clean_message,
+        clean_messages,
         clean_payload,
         encode,
         raw_message,
@@ -269,10 +270,10 @@ def test_the_hot_path_messages_are_the_documented_payloads_byte_for_byte():
         session, k = "0123abcd4567", int(rng.integers(0, 10**9))
         assert raw_message(frame, t, session, k) == encode(TOPIC_RAW, raw_payload(frame, t),
                                                            session, k)[1]
-        clean = CleanFrame(frame.seq, frame.capture_time, left, right, raw_left, raw_right,
-                           math.isnan(raw_left), math.isnan(raw_right), t - 0.6)
-        body = clean_message(clean.seq, clean.capture_time, left, right, raw_left, raw_right,
-                             clean.received_time, t, session, k)
+        clean = CleanFrame(frame.seq, float(frame.capture_time), left, right, raw_left,
+                           raw_right, math.isnan(raw_left), math.isnan(raw_right), t - 0.6)
+        [body] = clean_messages(clean.seq, [[left, right]], [(clean.capture_time, raw_left,
+                                raw_right, clean.received_time)], t, session, k)
         assert body == encode(TOPIC_CLEAN, clean_payload(clean, t), session, k)[1]
 
 

@@ -145,6 +145,28 @@ def test_a_block_is_its_frames_for_the_screen_and_the_raw_messages():
         np.testing.assert_array_equal(a, b)
 
 
+def test_a_blocks_clean_messages_are_the_documented_payloads():
+    from mocapfilter.daemon.protocol import CleanFrame, clean_messages, clean_payload, encode
+
+    rng = np.random.default_rng(5)
+    n = 300
+    cleaned = rng.uniform(-40, 210, (n, 2))
+    grid = np.column_stack([np.arange(n) / 30.0 + 1e-05, rng.uniform(0, 180, (n, 2)),
+                            1.7e9 + np.arange(n) * 1e-3])
+    grid[rng.uniform(size=n) < 0.2, 1] = math.nan
+    grid[rng.uniform(size=n) < 0.2, 2] = math.nan
+    cleaned[3], grid[4, 0], grid[5, 1], cleaned[6, 1] = math.nan, 1e16, math.inf, 1e-7
+    got = clean_messages(10, cleaned.tolist(), [tuple(g) for g in grid.tolist()], 1.7e9 + 1,
+                         "beef", 77)
+    frames = [CleanFrame(10 + i, t, left, right, raw_l, raw_r, math.isnan(raw_l),
+                         math.isnan(raw_r), received)
+              for i, ((left, right), (t, raw_l, raw_r, received))
+              in enumerate(zip(cleaned.tolist(), grid.tolist(), strict=True))]
+    assert got == [encode("angles.clean", clean_payload(f, 1.7e9 + 1), "beef", 77 + i)[1]
+                   for i, f in enumerate(frames)]
+    assert clean_messages(0, [], [], 1.0, "beef", 0) == []
+
+
 def test_the_handover_queue_is_bounded_in_frames():
     import queue
 
