@@ -293,22 +293,23 @@ def alternate(baseline: Path, n: int, runs: int, folder: Path) -> list[tuple[str
     tree = _tree(baseline, folder)
     same = "sndhwm = 200000\n"
     sides = {"here": None, "base": tree}
+    gated = {"here": True, "base": "--wait-for-subscribers" in (baseline / "daemon" / "cli.py").read_text()}
     runs_of: dict[str, list[dict[str, Any]]] = {name: [] for name in sides}
     start_cpu: dict[str, list[float]] = {name: [] for name in sides}
     for k in range(runs):
         for name in (("here", "base") if k % 2 == 0 else ("base", "here")):
-            out = replay_process(recording, folder, sides[name], same, gate=name == "here")
+            out = replay_process(recording, folder, sides[name], same, gate=gated[name])
             assert out["clean"] == n, f"{name} run {k}: {out['clean']} of {n} cleaned frames"
             runs_of[name].append(out)
             if k < 3:
                 start_cpu[name].append(replay_process(tiny, folder, sides[name], same,
-                                                      gate=name == "here")["cpu_s"])
+                                                      gate=gated[name])["cpu_s"])
     rate = {name: [r["rate"] for r in runs_of[name]] for name in sides}
     here, base = (float(np.median(rate[x])) for x in sides)
     cpu = {name: (float(np.median([r["cpu_s"] for r in runs_of[name]]))
                   - float(np.median(start_cpu[name]))) / n * 1e6 for name in sides}
     long = long_take(folder / "long4x.csv", 4 * n)
-    rss4 = {name: replay_process(long, folder, sides[name], same, gate=name == "here")["rss_mb"]
+    rss4 = {name: replay_process(long, folder, sides[name], same, gate=gated[name])["rss_mb"]
             for name in sides}
     rss = {name: float(np.median([r["rss_mb"] for r in runs_of[name]])) for name in sides}
     load = os.getloadavg()[0]
