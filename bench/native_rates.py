@@ -1,19 +1,22 @@
 """How `mocapfilter clean` brings a file at another rate than 30 fps through the 30-fps networks:
 the ways measured on real CMU takes at their own rate (120 and 60 fps), clean and with jitter added.
 
-    .venv/bin/python bench/native_rates.py [--cmu ../shared/data/cmu] [--model default]
+    .venv/bin/python bench/native_rates.py [--cmu ../shared/data/cmu] [--models offline default]
 
 For each way and input it prints the RMS difference from the take as recorded (clean input: how
 much cleaning changed it; noisy input: the error left), the largest, the error on each take's last
 frame, and the roughness (second-difference RMS at the source rate) relative to the recorded take's
 (mean and largest over every take's arms).
-The last row, an identity model (one that changes nothing), shows what a way adds by itself.
+The models: ``offline`` (what `clean` runs) and the live ``default`` (``clean --model default``).
+The last rows, an identity model (one that changes nothing), show what a way adds by itself.
+Then a 15-fps angle-stream CSV (a CMU take decimated) through `clean`: its rows and times.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,12 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from mocapfilter.models.cleanfile import (  # noqa: E402
     clean30,
+    clean_file,
     clean_native,
     clean_phases,
     phases,
     roughness,
 )
 from mocapfilter.models.inference import load_model  # noqa: E402
+from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv  # noqa: E402
 from mocapfilter.skeleton.resample import resample  # noqa: E402
 from mocapfilter.skeleton.sources import native_stream  # noqa: E402
 
@@ -59,7 +64,7 @@ WAYS = {
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cmu", type=Path, default=ROOT.parent / "shared" / "data" / "cmu")
-    parser.add_argument("--model", default="default")
+    parser.add_argument("--models", nargs="+", default=["offline", "default"])
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.5, 2.0])
     args = parser.parse_args()
     files = sorted(args.cmu.glob("*/*.amc"))
@@ -70,7 +75,7 @@ def main() -> int:
     by_rate: dict[float, list] = {}
     for take in takes:
         by_rate.setdefault(take.fps, []).append(np.column_stack([take.left, take.right]))
-    models = [load_model(args.model), Identity()]
+    models = [load_model(m) for m in args.models] + [Identity()]
     print("| source rate | takes | model | input jitter (deg) | way | RMS vs recorded | max | "
           "last frame RMS | roughness / recorded, mean | max (a take's arm) |")
     print("|---:|---:|---|---:|---|---:|---:|---:|---:|---:|")
@@ -93,7 +98,29 @@ def main() -> int:
                           f"{np.sqrt(sq / n):.3f} | {worst:.2f} | "
                           f"{np.sqrt(np.mean(np.square(last))):.3f} | {np.mean(rough):.3f} | "
                           f"{np.max(rough):.3f} |")
+    print()
+    longest = max(zip(takes, files, strict=True), key=lambda tf: len(tf[0]))[1]
+    print(fifteen_fps(longest, load_model(args.models[0])))
     return 0
+
+
+def fifteen_fps(path: Path, model) -> str:
+    """A 15-fps angle-stream CSV (the take at ``path`` decimated, irregular times) through
+    `clean`: whether the rows, frame numbers and times come back as they went in."""
+    take = native_stream(path)
+    step = max(1, round(take.fps / 15.0))
+    left, right = take.left[::step], take.right[::step]
+    frame = np.arange(len(left))
+    time = frame / 15.0 + np.random.default_rng(0).uniform(-0.2, 0.2, len(frame)) / 15.0
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = Path(tmp) / "in.csv", Path(tmp) / "out.csv"
+        write_angle_csv(AngleStream(frame, time, left, right, 15.0), src)
+        clean_file(model, src, dst)
+        a, b = read_angle_csv(src), read_angle_csv(dst)
+    same = len(a) == len(b) and np.array_equal(a.frame, b.frame) and np.array_equal(a.time, b.time)
+    return (f"15-fps CSV ({path.stem} every {step}th frame, irregular times) through clean "
+            f"(model {model.name}): {len(a)} rows in, {len(b)} out, frame numbers and times "
+            f"{'identical' if same else 'DIFFERENT'}, read as {a.fps:.3f} fps in and {b.fps:.3f} out")
 
 
 if __name__ == "__main__":

@@ -107,7 +107,14 @@ def classical(model, raw: np.ndarray) -> np.ndarray:
     """The offline model's classical estimate alone (its base curve, no network): what the
     network adds is the difference."""
     f = features(np.where(np.isfinite(raw), raw, np.nan), model.fitted)
-    return np.clip(f.base, *FLEXION_RANGE) if f.usable else np.full(raw.shape, np.nan)
+    return np.where(f.known, np.clip(f.base, *FLEXION_RANGE), np.nan)
+
+
+def trained_with(record: Path, config: dict) -> bool:
+    """Whether the model whose ``training.json`` is ``record`` was trained with ``config`` (as
+    JSON stores it: tuples read back as lists)."""
+    return record.is_file() and (json.loads(record.read_text()).get("config")
+                                 == json.loads(json.dumps(config)))
 
 
 def fold_offline(train: list, held: str, work: Path, seed: int):
@@ -117,7 +124,7 @@ def fold_offline(train: list, held: str, work: Path, seed: int):
     folder = work / f"fold-{held}" / "offline"
     record = folder / "training.json"
     cfg = OfflineConfig(seed=seed)
-    if not (record.is_file() and json.loads(record.read_text()).get("config") == config_dict(cfg)):
+    if not trained_with(record, config_dict(cfg)):
         train_and_save(train, folder, cfg, command=f"bench/offline_eval.py (subject {held} held out)",
                        progress=True)
     return load_offline(folder)
@@ -127,16 +134,16 @@ def fold_live(train: list, held: str, work: Path):
     """The default (live) model's recipe trained without subject ``held`` (cached)."""
     from mocapfilter.models.training.package import save_model
     from mocapfilter.models.training.train import TrainConfig, config_dict, train_default
-    from mocapfilter.models.training.trainrun import bridge_of
+    from mocapfilter.models.training.trainrun import model_options
 
     folder = work / f"fold-{held}" / "default"
     cfg = TrainConfig()
     record = folder / "training.json"
-    if not (record.is_file() and json.loads(record.read_text()).get("config") == config_dict(cfg)):
+    if not trained_with(record, config_dict(cfg)):
         gap, noise, log = train_default(train, cfg, progress=True)
         save_model(folder, "default", "masked", gap, noise, cfg.default_past,
                    {"config": config_dict(cfg), "held_out": held, "log": log},
-                   *bridge_of(cfg, "masked", log))
+                   **model_options(cfg, "masked", log))
     return load_model(folder)
 
 

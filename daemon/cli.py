@@ -457,8 +457,8 @@ def build_parser() -> argparse.ArgumentParser:
     clean.add_argument("-o", "--output", required=True,
                        help="output file (same format as input), or a folder for several inputs")
     which = clean.add_mutually_exclusive_group()
-    which.add_argument("--model", help="shipped model name (default, paper) or a model folder "
-                       "(default: the one `clean` ships with)")
+    which.add_argument("--model", help="shipped model name (offline, default, paper) or a model "
+                       "folder (default: offline, the whole-take model for recorded files)")
     which.add_argument("--live", action="store_true",
                        help="the daemon's live model ([filter].model): what the daemon would have "
                             "published for this take")

@@ -1,7 +1,9 @@
 """Batch cleaning of recorded files: angle-stream CSV, AMC (+ASF) and BVH, written back in kind.
 
 The output has the input's own frames: the same rows, frame numbers and times, at the source rate.
-The networks run at 30 fps, so a stream at ``fps`` is cleaned as ``k = round(fps / 30)``
+The model is the whole-take offline model unless the caller names another (CLEAN_MODEL; ``clean
+--live``: the daemon's live model, through the streaming cleaner, bit for bit what it publishes).
+The models run at 30 fps, so a stream at ``fps`` is cleaned as ``k = round(fps / 30)``
 interleaved phases (120 fps: frames 0, 4, 8, ..., then 1, 5, 9, ...), each a stream of about
 30 fps: a phase at exactly 30 fps is cleaned as it is (a 30-fps file: the daemon's values, bit for
 bit); a phase at any other rate goes to the 30-fps grid (skeleton.resample), is cleaned there, and
@@ -29,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mocapfilter.models.inference import CleaningModel
+from mocapfilter.models.offline import OfflineModel
 from mocapfilter.models.streaming import StreamingCleaner
 from mocapfilter.skeleton.angles import SIDES, drop_implausible
 from mocapfilter.skeleton.anglestream import AngleStream, write_angle_csv
@@ -36,9 +39,11 @@ from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.resample import PIPELINE_FPS, at_positions, resample
 from mocapfilter.skeleton.sources import Arms, detect_kind, find_asf, native_stream
 
-# The model `mocapfilter clean` runs unless --model or --live names another. It becomes the
-# whole-take offline model ("offline") once that ships: change it here, and nowhere else.
-CLEAN_MODEL = "default"
+# The model `mocapfilter clean` runs unless --model or --live names another: the whole-take
+# offline model (models/offline.py; a recorded take has its future, so gaps are filled from both
+# ends; docs/offline_model.md measures it against the live model). Change it here, and nowhere else.
+CLEAN_MODEL = "offline"
+Model = CleaningModel | OfflineModel  # a live model (streamed) or the whole-take one
 _BLOCK = 4096  # frames per streaming-cleaner block: the gap stage's windows stay in the cache
 OUTPUT_SUFFIXES = {"angles": (".csv", ".txt"), "kinect": (".csv", ".txt"), "amc": (".amc",),
                    "bvh": (".bvh",)}
@@ -59,7 +64,7 @@ class CleanReport:
     still_missing: dict[str, int] = field(default_factory=dict)
 
 
-def clean30(model: CleaningModel, raw: np.ndarray) -> np.ndarray:
+def clean30(model: Model, raw: np.ndarray) -> np.ndarray:
     """Cleaned ``(n, 2)`` for a 30-fps ``(n, 2)`` stream (NaN = missing).
 
     A live model (CleaningModel) runs as the streaming cleaner, a block of frames at a time: the
@@ -84,7 +89,7 @@ def phases(fps: float) -> int:
     return max(1, int(fps / PIPELINE_FPS + 0.5))
 
 
-def clean_phases(model: CleaningModel, values: np.ndarray, fps: float, k: int) -> np.ndarray:
+def clean_phases(model: Model, values: np.ndarray, fps: float, k: int) -> np.ndarray:
     """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps``, as ``k`` interleaved
     phases (frames p, p + k, ...) each cleaned at 30 fps, or through the 30-fps grid with only the
     correction read back where a phase is at another rate (see the module docstring)."""
@@ -122,7 +127,7 @@ def roughness(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(d2 ** 2))) if d2.size else np.nan
 
 
-def clean_native(model: CleaningModel, values: np.ndarray, fps: float) -> np.ndarray:
+def clean_native(model: Model, values: np.ndarray, fps: float) -> np.ndarray:
     """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps``: :func:`phases`
     phases; an arm the phases would leave rougher than it came in, where the 30-fps correction
     alone would not, takes that instead (on the 114 CMU takes: one arm of one take, 09_06)."""
@@ -137,7 +142,7 @@ def clean_native(model: CleaningModel, values: np.ndarray, fps: float) -> np.nda
     return out
 
 
-def clean_stream(model: CleaningModel, stream: AngleStream) -> tuple[AngleStream, dict[str, int]]:
+def clean_stream(model: Model, stream: AngleStream) -> tuple[AngleStream, dict[str, int]]:
     """The cleaned stream at ``stream``'s own rows, with filled flags; and the implausible samples
     rejected per arm. Dropped frames (frame-number jumps) are missing samples to the cleaner;
     where the model returns NaN (nothing can be estimated) the input's value stays, or none."""
@@ -170,7 +175,7 @@ def check_output(source: Path, output: Path, kind: str) -> None:
                                "format")
 
 
-def clean_file(model: CleaningModel, source: str | Path, output: str | Path,
+def clean_file(model: Model, source: str | Path, output: str | Path,
                asf: str | Path | None = None, fps: float | None = None,
                kind: str | None = None, arms: Arms | None = None) -> CleanReport:
     """Clean ``source`` into ``output`` (same format); returns what was done."""

@@ -47,6 +47,10 @@ PERIOD_RANGE = (20, 60)  # frames: the cycle lengths looked for (0.67-2 s at 30 
 SPIKE_HALF = 3  # samples each side of the running median a spike is measured against
 SPIKE_LEVELS = 6.0  # a seen sample this many noise levels off that median is an outlier ...
 SPIKE_MIN_DEG = 5.0  # ... and at least this far off
+EDGE_REACH = 30  # frames (1 s): the farthest beyond an arm's first or last seen sample that the
+# held value is an estimate; farther it was worse than the arm's mean over the take on the CMU
+# takes (46.0 against 43.3 deg RMSE at 31-60 frames, 24.5 against 28.7 at 16-30), so with no
+# template there the output stays missing
 PERIODIC_MIN = 0.4  # how periodic (cycle_length) an arm must be for its templates to be offered
 PERIODIC_SEEN = 0.5  # ... and the share of its samples that must be seen: measured on the paper's
 # sparse gaps (78 % missing), the periodicity is noise and its templates are worse than the bridge
@@ -347,6 +351,21 @@ class Features:
     x: np.ndarray
     base: np.ndarray  # (n, 2) float64: the adaptive smooth (an unseen arm: from the other arm)
     usable: bool  # False when neither arm has a seen sample: nothing can be estimated
+    known: np.ndarray  # (n, 2) bool: where the output is an estimate (see :func:`estimable`)
+
+
+def estimable(seen: np.ndarray, templated: np.ndarray) -> np.ndarray:
+    """Where one arm (``seen``: its samples kept, ``templated``: a candidate fill exists) can be
+    estimated: from its first to its last seen sample (bridged from both ends), within EDGE_REACH
+    frames beyond them, and wherever a template of a periodic motion exists. Elsewhere (an arm
+    never seen beside an arm that does not repeat, or long before its first observation) the
+    held value or the other arm's mean would be a constant that looks like data."""
+    if not seen.any():
+        return templated.copy()
+    known = templated | (seen_distance(seen) <= EDGE_REACH)
+    first, last = np.flatnonzero(seen)[[0, -1]]
+    known[first:last + 1] = True
+    return known
 
 
 def features(raw: np.ndarray, fitted: Fitted) -> Features:
@@ -356,7 +375,8 @@ def features(raw: np.ndarray, fitted: Fitted) -> Features:
     noise-adaptive smooth (:func:`adaptive_smooth`) at the seen samples, a curved bridge
     (:func:`bridged`) across the gaps, and in the long gaps of a periodic motion the average of
     that and the candidate fills that exist there (:func:`_candidates`); an arm never seen starts
-    from the other arm half a cycle away (or its mean when the other arm is not periodic).
+    from the other arm half a cycle away (or its mean when the other arm is not periodic: an
+    input only, the output stays missing there; ``known``).
     Per arm (left, then right), CHANNELS_PER_ARM rows: the base (normalised), the missing mask,
     the distance to the nearest seen sample, the log noise level, the raw sample's residual from
     the base in noise levels, each candidate's difference from the base and its quality, and
@@ -368,7 +388,7 @@ def features(raw: np.ndarray, fitted: Fitted) -> Features:
     x = np.zeros((CHANNELS, n), dtype=np.float32)
     x[-1] = 1.0
     if not seen.any():
-        return Features(x, np.zeros((n, 2)), False)
+        return Features(x, np.zeros((n, 2)), False, np.zeros((n, 2), dtype=bool))
     levels = [noise_level(raw[:, k], seen[:, k]) if seen[:, k].any() else None for k in (0, 1)]
     levels = [lv if lv is not None else levels[1 - k] for k, lv in enumerate(levels)]
     for k in (0, 1):
@@ -388,6 +408,7 @@ def features(raw: np.ndarray, fitted: Fitted) -> Features:
             base[:, k] = (half_cycle_copy(base[:, o], cycles[o][0]) if periodic[o]
                           else base[seen[:, o], o].mean())
     candidates = [_candidates(k, interp, seen, base, cycles, periodic) for k in (0, 1)]
+    known = np.zeros((n, 2), dtype=bool)
     for k in (0, 1):
         s, fills = seen[:, k], candidates[k]
         exists = np.stack([e > 0 for _, e in fills])
@@ -406,7 +427,8 @@ def features(raw: np.ndarray, fitted: Fitted) -> Features:
             rows[at] = np.where(ok, (fill - b) / DIFF_SCALE, 0.0)
             rows[fit] = quality
         rows[ROW_OPEN] = ~s & ~exists.any(axis=0)
-    return Features(x, base, True)
+        known[:, k] = estimable(s, exists.any(axis=0))
+    return Features(x, base, True, known)
 
 
 def _candidates(k: int, interp: np.ndarray, seen: np.ndarray, base: np.ndarray,
@@ -463,8 +485,10 @@ class OfflineModel:
     def clean(self, raw: np.ndarray) -> np.ndarray:
         """Cleaned ``(n, 2)`` elbows (deg) for a whole take ``(n, 2)`` at 30 fps, NaN = missing.
 
-        NaN only where nothing can be estimated: both arms unseen all take. An arm never seen
-        is estimated from the other arm."""
+        NaN where nothing can be estimated (:func:`estimable`): both arms unseen all take, an
+        arm never seen beside one whose motion does not repeat, more than EDGE_REACH frames
+        before an arm's first (after its last) seen sample with no template there. An arm never
+        seen beside a periodic one is the other arm half a cycle away."""
         raw = np.asarray(raw, dtype=np.float64)
         if raw.ndim != 2 or raw.shape[1] != 2:
             raise ValueError(f"raw must be (n, 2) degrees for (left, right), got shape {raw.shape}")
@@ -474,7 +498,8 @@ class OfflineModel:
             return np.full(raw.shape, np.nan)
         if len(raw) == 0:
             return np.zeros((0, 2))
-        return np.clip(f.base + self.corrections(f.x), *FLEXION_RANGE)
+        out = np.clip(f.base + self.corrections(f.x), *FLEXION_RANGE)
+        return np.where(f.known, out, np.nan)
 
 
 def load_offline(folder: str | Path) -> OfflineModel:

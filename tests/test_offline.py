@@ -1,25 +1,28 @@
-"""The whole-take offline model: its classical parts, the network's export and chunking, a tiny
-training run, and the shipped model on real CMU takes."""
+"""The whole-take offline model's runtime (numpy + onnxruntime, no torch): its classical parts, and
+the shipped model on real CMU takes, its chunking, what it leaves missing. Its training side is
+in test_offline_training.py (the train extra)."""
 
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 
 from mocapfilter.models.corruption import protocol_occlusion
-from mocapfilter.models.inference import ModelError, load_model
+from mocapfilter.models.inference import MODELS_DIR, ModelError, load_model
 from mocapfilter.models.offline import (
     BRIDGE_NOISE_BINS,
     CHANNELS,
     CHANNELS_PER_ARM,
-    ROW_OPEN,
+    EDGE_REACH,
     SMOOTHER_HALF,
     Fitted,
     adaptive_smooth,
     bridged,
     cycle_length,
+    estimable,
     features,
     half_cycle_copy,
     load_offline,
@@ -29,6 +32,8 @@ from mocapfilter.models.offline import (
     template_fill,
 )
 from mocapfilter.models.windows import BRIDGE_BINS
+from mocapfilter.skeleton.resample import resample
+from mocapfilter.skeleton.sources import native_stream
 
 NAN = np.nan
 
@@ -155,56 +160,7 @@ def test_features_layout_and_an_unseen_arm():
     assert not none.usable
 
 
-# ---------------------------------------------------------------- network, export, training
-
-torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
-
-from mocapfilter.models.training.offline import (  # noqa: E402
-    OfflineConfig,
-    OfflineNet,
-    fit_smoothers,
-    relative_loss,
-    save_offline,
-    to_onnx,
-    train_offline,
-)
-
-TINY = OfflineConfig(hidden=8, dilations=(1, 2, 4, 8), draws=1, epochs=6, steps_per_epoch=12,
-                     crop=96, batch=4, lr=5e-3, max_frames_per_take=300)
-
-
-def test_onnx_matches_torch_and_chunking_changes_nothing(tmp_path):
-    torch.manual_seed(0)
-    net = OfflineNet(16, (1, 2, 4, 8, 16))
-    with torch.no_grad():  # the output layer starts at zero: give it weights
-        net.out.weight.normal_(0.0, 0.3)
-        net.out.bias.normal_(0.0, 0.3)
-    save_offline(net, identity_fit(), tmp_path)
-    model = load_offline(tmp_path)
-    assert model.reach == 31
-    rng = np.random.default_rng(1)
-    raw = two_arms(3000) + rng.normal(0, 1, (3000, 2))
-    raw[rng.uniform(size=raw.shape) < 0.3] = NAN
-    x = features(raw, model.fitted).x
-    whole = model.session.run(None, {"x": x[None]})[0][0].T
-    with torch.no_grad():
-        want = net(torch.from_numpy(x[None]))[0].numpy().T
-    assert np.abs(want).max() > 1.0 and np.abs(whole - want).max() <= 1e-5
-    assert np.all(whole[x[[ROW_OPEN, CHANNELS_PER_ARM + ROW_OPEN]].T == 0] == 0.0)  # elsewhere: the base
-    for chunk in (1000, 333, 40):
-        model.chunk = chunk
-        assert np.array_equal(model.corrections(x), whole)  # bit for bit
-
-
-def test_relative_loss_weighs_every_crop_alike():
-    target = torch.tensor([[[0.1, 0.1, 5.0, 5.0]], [[0.0, 0.2, 0.0, 0.2]]])
-    mask = torch.tensor([[[0.0, 0.0, 1.0, 1.0]], [[0.0, 1.0, 0.0, 1.0]]])
-    zero = torch.zeros_like(target)
-    assert float(relative_loss(zero, target, mask)) == pytest.approx(1.0, rel=1e-2)
-    half = relative_loss(0.5 * target, target, mask)  # both crops a quarter, however large
-    assert float(half) == pytest.approx(0.25, rel=1e-2)
-    assert float(relative_loss(target, target, mask)) == 0.0
-
+# ---------------------------------------------------------------- the shipped model
 
 @pytest.fixture(scope="module")
 def walks():
@@ -215,77 +171,90 @@ def walks():
     return load_takes(CMU, ["07"])[:4]
 
 
-def test_fitted_smoothers_sum_to_one_and_smooth_more_at_higher_levels(walks):
-    filters = fit_smoothers(walks, OfflineConfig(), np.random.default_rng(0))
-    np.testing.assert_allclose(filters.sum(axis=1), 1.0)
-    gain = (filters ** 2).sum(axis=1)  # the share of white jitter each one lets through
-    assert np.all(np.diff(gain) < 0) and gain[0] < 1.0
+@pytest.fixture(scope="module")
+def shipped():
+    return load_model("offline")
 
 
-def test_tiny_training_learns_exports_and_reproduces(walks, tmp_path):
-    net, fit, log = train_offline(walks, TINY, progress=False)
-    assert log["relative_loss"][-1] < log["relative_loss"][0]
-    again, _, log2 = train_offline(walks, TINY, progress=False)
-    assert log2["relative_loss"] == log["relative_loss"]
-    assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(),
-                                                  again.state_dict().values(), strict=True))
-    assert to_onnx(net, fit, {}).SerializeToString() == to_onnx(again, fit, {}).SerializeToString()
-
-
-# ---------------------------------------------------------------- the shipped model
-
-def test_shipped_model_loads_through_load_model_and_handles_edge_cases():
-    model = load_model("offline")
-    assert model.clean(np.zeros((0, 2))).shape == (0, 2)
-    assert np.isnan(model.clean(np.full((50, 2), NAN))).all()  # nothing to estimate from
-    one = model.clean(np.array([[30.0, NAN]]))
-    assert one.shape == (1, 2) and np.isfinite(one).all()
-    x = two_arms(400)
-    x[:, 0] = NAN
-    out = model.clean(x)
-    assert np.isfinite(out).all()  # an arm never seen: estimated from the other arm
+def test_shipped_model_loads_through_load_model_and_handles_edge_cases(shipped):
+    assert shipped.name == "offline"
+    assert shipped.clean(np.zeros((0, 2))).shape == (0, 2)
+    assert np.isnan(shipped.clean(np.full((50, 2), NAN))).all()  # nothing to estimate from
+    one = shipped.clean(np.array([[30.0, NAN]]))
+    assert one.shape == (1, 2) and np.isfinite(one[0, 0]) and np.isnan(one[0, 1])
     with pytest.raises(ValueError, match=r"\(n, 2\)"):
-        model.clean(np.zeros((5, 3)))
+        shipped.clean(np.zeros((5, 3)))
 
 
-def test_a_model_file_without_metadata_is_a_clear_error(tmp_path):
-    import onnx
+def test_an_arm_never_seen_beside_a_walking_arm_is_its_antiphase(shipped):
+    x = two_arms(400)
+    raw = x.copy()
+    raw[:, 0] = NAN
+    out = shipped.clean(raw)
+    assert np.isfinite(out).all()
+    assert np.sqrt(np.mean((out[:, 0] - x[:, 0]) ** 2)) < 3.0  # the other arm half a cycle away
 
-    torch.manual_seed(0)
-    proto = to_onnx(OfflineNet(4, (1,)), identity_fit(), {})
-    del proto.metadata_props[:]
-    onnx.save(proto, tmp_path / "offline.onnx")
-    with pytest.raises(ModelError, match="offline.onnx"):
+
+def test_an_arm_never_seen_beside_one_that_does_not_repeat_stays_missing(shipped, cmu):
+    """Not the other arm's mean, a constant that would look like data (issue 11, item 4)."""
+    ramp = np.column_stack([np.linspace(10, 60, 300), np.full(300, NAN)])
+    out = shipped.clean(ramp)
+    assert np.isnan(out[:, 1]).all() and np.isfinite(out[:, 0]).all()
+    take = native_stream(cmu / "79" / "79_01.amc")  # everyday motion, not periodic
+    raw = resample(np.column_stack([take.left, take.right]), take.fps)
+    raw[:, 1] = NAN
+    assert np.isnan(shipped.clean(raw)[:, 1]).all()
+
+
+def test_long_before_an_arms_first_sample_nothing_is_made_up(shipped):
+    raw = np.column_stack([np.linspace(10, 60, 300), 40 + 10 * np.sin(np.arange(300) / 50)])
+    raw[:100, 1] = NAN
+    out = shipped.clean(raw)
+    assert np.isnan(out[:100 - EDGE_REACH - 1, 1]).all()
+    assert np.isfinite(out[100 - EDGE_REACH:, 1]).all() and np.isfinite(out[:, 0]).all()
+
+
+def test_estimable_spans_the_seen_samples_their_reach_and_the_templates():
+    seen = np.zeros(200, dtype=bool)
+    seen[[80, 90, 120]] = True
+    templated = np.zeros(200, dtype=bool)
+    templated[5:10] = True
+    known = estimable(seen, templated)
+    want = np.zeros(200, dtype=bool)
+    want[80 - EDGE_REACH:120 + EDGE_REACH + 1] = True
+    want[5:10] = True
+    np.testing.assert_array_equal(known, want)
+    assert not estimable(np.zeros(50, dtype=bool), np.zeros(50, dtype=bool)).any()
+
+
+def test_shipped_model_chunking_changes_nothing_bit_for_bit(shipped):
+    rng = np.random.default_rng(1)
+    raw = two_arms(3000) + rng.normal(0, 1, (3000, 2))
+    raw[rng.uniform(size=raw.shape) < 0.3] = NAN
+    raw[1000:1200, 0] = NAN
+    whole = shipped.clean(raw)
+    model = load_offline(shipped.folder)
+    for chunk in (1000, 333, 140):
+        model.chunk = chunk
+        assert np.array_equal(model.clean(raw), whole)
+
+
+def test_a_model_file_without_offline_metadata_is_a_clear_error(tmp_path):
+    """A real ONNX file that is not an offline model (the live model's noise stage)."""
+    shutil.copy(MODELS_DIR / "default" / "noise.onnx", tmp_path / "offline.onnx")
+    with pytest.raises(ModelError, match="offline.onnx: missing or bad mocapfilter metadata"):
         load_model(tmp_path)
     with pytest.raises(ModelError, match="does not exist"):
         load_offline(tmp_path / "nowhere")
 
 
-def test_shipped_model_fills_an_occlusion_better_than_a_straight_line(walks):
+def test_shipped_model_fills_an_occlusion_better_than_a_straight_line(shipped, walks):
     from mocapfilter.models.training.baselines import linear_interpolation
 
-    model = load_model("offline")
     errors = {"offline": [], "linear": []}
     for seed, take in enumerate(walks):
         c = protocol_occlusion(take.elbows, take.fps, np.random.default_rng(seed))
-        for name, out in (("offline", model.clean(c.raw)), ("linear", linear_interpolation(c.raw))):
+        for name, out in (("offline", shipped.clean(c.raw)), ("linear", linear_interpolation(c.raw))):
             errors[name].append((out - c.clean)[c.missing])
     rmse = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for k, v in errors.items()}
     assert rmse["offline"] < 0.8 * rmse["linear"], rmse
-
-
-def test_train_command_writes_a_loadable_offline_model_with_a_card(tmp_path):
-    from mocapfilter.models.training.trainrun import train_and_save
-    from tests.conftest import CMU, need
-
-    data = tmp_path / "cmu"
-    (data / "07").mkdir(parents=True)
-    for name in ("07.asf", "07_01.amc", "07_02.amc"):
-        (data / "07" / name).symlink_to(need(CMU) / "07" / name)
-    (data / "index.csv").symlink_to(CMU / "index.csv")
-    folder = train_and_save("offline", data, tmp_path / "out" / "offline", quick=True, progress=False)
-    model = load_model(folder)
-    card = (folder / "MODEL_CARD.md").read_text()
-    assert "sha256" in card and "Seed: 0" in card and "07" in card
-    cleaned = model.clean(two_arms(120))
-    assert cleaned.shape == (120, 2) and np.isfinite(cleaned).all()
