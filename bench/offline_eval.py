@@ -88,6 +88,8 @@ class Scores:
     count: dict[int, int] = field(default_factory=dict)
     gap_sse: dict[int, float] = field(default_factory=dict)
     gap_count: dict[int, int] = field(default_factory=dict)
+    unfilled: int = 0  # samples missing in the input that the method left without a value ...
+    missing: int = 0  # ... of all samples missing in the input (every seed)
 
     def add(self, seed: int, out: np.ndarray, c: CorruptTake) -> None:
         err = out - c.clean
@@ -96,6 +98,8 @@ class Scores:
         for target, counts, mask in ((self.sse, self.count, ok), (self.gap_sse, self.gap_count, gaps)):
             target[seed] = target.get(seed, 0.0) + float(np.sum(err[mask] ** 2))
             counts[seed] = counts.get(seed, 0) + int(mask.sum())
+        self.unfilled += int((c.missing & ~np.isfinite(out)).sum())
+        self.missing += int(c.missing.sum())
 
     def rmse(self, gaps: bool = False) -> float:
         sse, count = (self.gap_sse, self.gap_count) if gaps else (self.sse, self.count)
@@ -182,14 +186,18 @@ def accuracy(args: argparse.Namespace) -> dict[str, dict[str, Scores]]:
 
 
 def format_accuracy(table: dict[str, dict[str, Scores]]) -> str:
+    """The RMSE table (offline / live: against ``live_fold`` where it was trained, as the issue's
+    targets compare), the gaps' RMSE, and the share of gap samples a method left without a value
+    (a method's RMSE is over the samples it gave a value)."""
     methods = list(next(iter(table.values())))
-    lines = ["| condition | " + " | ".join(methods) + " | offline / live | target |",
+    live = "live_fold" if "live_fold" in methods else "live"
+    lines = ["| condition | " + " | ".join(methods) + f" | offline / {live} | target |",
              "|---|" + "---:|" * (len(methods) + 2)]
     for label, protocol, _, _ in CONDITIONS:
         if label not in table:
             continue
         row = table[label]
-        ratio = row["offline"].rmse() / row["live"].rmse()
+        ratio = row["offline"].rmse() / row[live].rmse()
         target = TARGETS.get(protocol) if "non-walking" not in label else None
         lines.append(f"| {label} | " + " | ".join(f"{row[m].rmse():.2f}" for m in methods)
                      + f" | {ratio:.2f} | {'<= ' + format(target, '.2f') if target else '-'} |")
@@ -199,6 +207,13 @@ def format_accuracy(table: dict[str, dict[str, Scores]]) -> str:
         if label in table and np.isfinite(table[label]["offline"].rmse(gaps=True)):
             lines.append(f"| {label} | " + " | ".join(f"{table[label][m].rmse(gaps=True):.2f}"
                                                       for m in methods) + " |")
+    left = [(label, row) for label, row in table.items()
+            if any(s.unfilled for s in row.values())]
+    if left:
+        lines += ["", "Share of the gap samples left without a value (not in the RMSE above):", "",
+                  "| condition | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+        lines += [f"| {label} | " + " | ".join(f"{row[m].unfilled / max(row[m].missing, 1):.1%}"
+                                               for m in methods) + " |" for label, row in left]
     return "\n".join(lines)
 
 
@@ -284,7 +299,8 @@ def main() -> int:
     print(format_accuracy(table))
     if args.json:
         Path(args.json).write_text(json.dumps(
-            {label: {m: {"rmse": s.rmse(), "rmse_gaps": s.rmse(gaps=True)} for m, s in row.items()}
+            {label: {m: {"rmse": s.rmse(), "rmse_gaps": s.rmse(gaps=True),
+                         "unfilled": s.unfilled, "missing": s.missing} for m, s in row.items()}
              for label, row in table.items()}, indent=1) + "\n")
     return 0
 

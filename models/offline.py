@@ -83,9 +83,17 @@ def interpolate(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
 
 def outliers(col: np.ndarray, seen: np.ndarray, level: np.ndarray) -> np.ndarray:
     """The seen samples that lie more than max(SPIKE_LEVELS x the noise level, SPIKE_MIN_DEG) off
-    the median of the seen samples within SPIKE_HALF frames (itself included): spikes, and the
-    far tail of heavy-tailed jitter. A smoother would spread them over its window; treated as
-    missing they are filled from their neighbours instead."""
+    the median of the seen samples within SPIKE_HALF frames (itself included), and off each seen
+    neighbour by more than half that, on the same side of both: spikes, and the far tail of
+    heavy-tailed jitter. A smoother would spread them over its window; treated as missing they
+    are filled from their neighbours instead.
+
+    The neighbour test keeps fast real motion. Off the median alone, clean everyday takes (CMU
+    79) lost samples of fast motion (2.6 % of those of the five most changed takes), their peaks
+    cut by up to 25 deg: the clean non-walking takes changed by 0.416 deg RMS, 0.123 with the
+    test, 0.090 with no outlier step. Spikes and t3 tails went as before (07's walks, jitter 1
+    deg with 2 % spikes of 20 deg: 0.714 -> 0.711 deg RMSE; t3: 0.835 -> 0.831). A spike two
+    samples wide is kept (smoothed)."""
     n, h = len(col), SPIKE_HALF
     padded = np.concatenate([np.full(h, np.nan), np.where(seen, col, np.nan), np.full(h, np.nan)])
     windows = sliding_window_view(padded, 2 * h + 1)
@@ -93,7 +101,15 @@ def outliers(col: np.ndarray, seen: np.ndarray, level: np.ndarray) -> np.ndarray
     ok = seen & (np.isfinite(windows).sum(axis=1) >= 5)
     if ok.any():
         median[ok] = np.nanmedian(windows[ok], axis=1)
-    return ok & (np.abs(col - median) > np.maximum(SPIKE_LEVELS * level, SPIKE_MIN_DEG))
+    limit = np.maximum(SPIKE_LEVELS * level, SPIKE_MIN_DEG)
+    values = np.where(seen, col, np.nan)
+    before = np.concatenate([[np.nan], col[1:] - values[:-1]])  # NaN: no seen neighbour
+    after = np.concatenate([col[:-1] - values[1:], [np.nan]])
+    with np.errstate(invalid="ignore"):
+        apart = ((np.isnan(before) | (np.abs(before) > limit / 2))
+                 & (np.isnan(after) | (np.abs(after) > limit / 2))
+                 & (np.isnan(before) | np.isnan(after) | (np.sign(before) == np.sign(after))))
+    return ok & (np.abs(col - median) > limit) & apart
 
 
 def seen_distance(seen: np.ndarray) -> np.ndarray:

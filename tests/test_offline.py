@@ -90,6 +90,15 @@ def test_outliers_are_the_spikes_not_the_motion():
     assert np.array_equal(found, spikes)
 
 
+def test_a_fast_real_flexion_is_not_an_outlier():
+    """A 40-deg flexion and back within about 0.4 s (CMU 79 has such) is far off the 7-frame
+    median at its peak, but it rises and falls through its neighbours: no spike."""
+    x = 30 + 40 * np.exp(-0.5 * ((np.arange(120) - 60) / 3.0) ** 2)
+    assert not outliers(x, np.ones(120, bool), np.full(120, 0.3)).any()
+    x[90] += 20.0  # a spike beside it still is one
+    assert np.flatnonzero(outliers(x, np.ones(120, bool), np.full(120, 0.3))).tolist() == [90]
+
+
 def test_cycle_length_and_the_half_cycle_copy():
     x = two_arms(300)
     period, strength = cycle_length(x[:, 0], np.ones(300, bool))
