@@ -477,8 +477,9 @@ def write_card(folder: str | Path, accuracy_md: str = "", speed_md: str = "") ->
         "",
         "1. Per arm, a robust local noise level (the median of the seen samples' residuals from the "
         "cubic through their neighbours, over about 3 s); a seen sample more than 6 noise levels "
-        "and 5 deg off the median of its 7-frame neighbourhood is an outlier and counts as "
-        "missing (spikes, the far tail of heavy-tailed jitter).",
+        "and 5 deg off the median of its 7-frame neighbourhood, and off both seen neighbours on "
+        "one side by more than half that, is an outlier and counts as missing (spikes, the far "
+        "tail of heavy-tailed jitter; fast real motion passes through its neighbours).",
         "2. A noise-adaptive smooth of the seen samples: a bank of least-squares symmetric linear "
         f"smoothers (33 taps), one per jitter level {', '.join(f'{s:g}' for s in fitted.sigmas)} "
         "deg, fitted on the training takes at their own speed and blended by log level.",
@@ -491,7 +492,8 @@ def write_card(folder: str | Path, accuracy_md: str = "", speed_md: str = "") ->
         "within 2 s, each fitted to the 12 seen samples each side of the gap by an offset and a "
         "slope and soft-weighted over lags, and the other arm half a cycle away (walking swings "
         "the arms in antiphase); the base curve there is the average of the bridge and the "
-        "candidates. An arm never seen starts from the other arm half a cycle away (or its mean).",
+        "candidates. An arm never seen starts from the other arm half a cycle away (or its mean, "
+        "as an input only).",
         f"5. A non-causal dilated convolutional network (`{ONNX_FILE}`) over {CHANNELS} input rows "
         "(per arm: the base curve, missing mask, distance to the nearest seen sample, log noise "
         "level, the raw residual in noise levels, the candidates and their fits, where it "
@@ -503,8 +505,9 @@ def write_card(folder: str | Path, accuracy_md: str = "", speed_md: str = "") ->
         "the candidates were tried and made held-out walks worse (docs/offline_model.md).",
         "",
         "Inputs and outputs are degrees (0 = straight arm) at 30 fps, NaN = missing; the output is "
-        "clipped to 0-180 deg and is NaN only where nothing can be estimated (neither arm seen "
-        "all take). The network runs on chunks of 16,384 frames with its reach as margin: the "
+        "clipped to 0-180 deg and is NaN where nothing can be estimated: neither arm seen all "
+        "take, an arm never seen beside one whose motion does not repeat, more than 1 s before "
+        "an arm's first (after its last) seen sample with no template there. The network runs on chunks of 16,384 frames with its reach as margin: the "
         "output does not depend on the chunking (bit for bit, tested), memory stays flat.",
         "",
         "## Files",
