@@ -48,16 +48,16 @@ class Identity:
 
 def round_trip(model, src: np.ndarray, fps: float) -> np.ndarray:
     """The way before: clean on the 30-fps grid, that curve resampled back, the tail held."""
-    out = resample(clean30(model, resample(src, fps)), 30.0, fps)[:len(src)]
+    out = resample(clean30(model, resample(src, fps))[0], 30.0, fps)[:len(src)]
     return np.concatenate([out, np.repeat(out[-1:], len(src) - len(out), axis=0)])
 
 
 WAYS = {
     "not cleaned (the input itself)": lambda m, s, f: s,
     "30-fps curve back, tail held (before)": round_trip,
-    "30-fps correction added to the source": lambda m, s, f: clean_phases(m, s, f, 1),
-    "k phases of ~30 fps, each cleaned": lambda m, s, f: clean_phases(m, s, f, phases(f)),
-    "phases, the correction alone where smoother (chosen)": clean_native,
+    "30-fps correction added to the source": lambda m, s, f: clean_phases(m, s, f, 1)[0],
+    "k phases of ~30 fps, each cleaned": lambda m, s, f: clean_phases(m, s, f, phases(f))[0],
+    "phases, the correction alone where smoother (chosen)": lambda m, s, f: clean_native(m, s, f)[0],
 }
 
 

@@ -56,16 +56,17 @@ def _summary(stream: AngleStream, source: str, rejected: dict[str, int]) -> str:
 
 def _clean_summary(report) -> str:
     """What ``clean`` did to one file, per arm: samples missing in the input (rejected ones
-    included), rejected as implausible, filled by the cleaner, still missing in the output."""
+    included), rejected as implausible, filled by the cleaner, still missing in the output, and
+    seen samples the cleaner replaced as outliers (flagged filled in a CSV)."""
     stream = report.cleaned
     lines = [f"{report.source.name} -> {report.output} (model {report.model}): {len(stream)} "
              f"frames at {stream.fps:g} fps ({len(stream) / stream.fps if stream.fps else 0:.1f} s)",
              f"{'elbow':<6} {'missing':>8} {'rejected':>8} {'filled':>8} {'unfilled':>8} "
-             f"{'min':>7} {'max':>7} {'mean':>7}  (degrees, after cleaning)"]
+             f"{'replaced':>8} {'min':>7} {'max':>7} {'mean':>7}  (degrees, after cleaning)"]
     for side in SIDES:
         lines.append(f"{side:<6} {report.missing[side]:>8} {report.rejected[side]:>8} "
                      f"{report.filled[side]:>8} {report.still_missing[side]:>8} "
-                     f"{_stats(getattr(stream, side))}")
+                     f"{report.replaced[side]:>8} {_stats(getattr(stream, side))}")
     return "\n".join(lines)
 
 
@@ -147,17 +148,18 @@ def _pair(counts: dict[str, int]) -> str:
 def _batch_table(rows: list[tuple[Path, object]]) -> str:
     """One line per file of a batch: what was cleaned, filled and left missing, or the error."""
     lines = [f"{'file':<28} {'frames':>8} {'fps':>6} {'filled L/R':>13} {'unfilled L/R':>13} "
-             f"{'rejected L/R':>13}  result"]
+             f"{'rejected L/R':>13} {'replaced L/R':>13}  result"]
     for src, result in rows:
         name = src.name if len(src.name) <= 28 else src.name[:25] + "..."
         if isinstance(result, Exception):
-            lines.append(f"{name:<28} {'-':>8} {'-':>6} {'-':>13} {'-':>13} {'-':>13}  "
+            lines.append(f"{name:<28} {'-':>8} {'-':>6} {'-':>13} {'-':>13} {'-':>13} {'-':>13}  "
                          f"FAILED: {result}")
             continue
         report = result
         lines.append(f"{name:<28} {len(report.cleaned):>8} {report.cleaned.fps:>6g} "
                      f"{_pair(report.filled):>13} {_pair(report.still_missing):>13} "
-                     f"{_pair(report.rejected):>13}  wrote {report.output}")
+                     f"{_pair(report.rejected):>13} {_pair(report.replaced):>13}  "
+                     f"wrote {report.output}")
     return "\n".join(lines)
 
 

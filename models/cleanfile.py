@@ -17,7 +17,8 @@ a clean take's own detail; an arm they would leave rougher than it came in takes
 correction alone where that is smoother.
 
 Values outside skeleton.angles.PLAUSIBLE_RANGE are rejected (missing samples, counted). A value
-the cleaner filled in where the input had none is marked as filled; where the model returns NaN
+the cleaner filled in where the input had none is marked as filled, and so is a seen sample the
+model replaced as an outlier (the offline model's spikes, counted as replaced); where the model returns NaN
 (nothing can be estimated) the output stays missing (CSV) or keeps the file's value (AMC, BVH).
 AMC and BVH copies differ from the input only in the text of the elbow values
 (skeleton.textedit): every other byte is as it was read.
@@ -52,7 +53,8 @@ OUTPUT_SUFFIXES = {"angles": (".csv", ".txt"), "kinect": (".csv", ".txt"), "amc"
 @dataclass
 class CleanReport:
     """What one ``clean`` did, per arm: samples rejected as implausible, missing in the input
-    (rejected ones included), filled by the cleaner, and still missing in the output."""
+    (rejected ones included), filled by the cleaner, still missing in the output, and seen
+    samples the cleaner replaced as outliers."""
 
     source: Path
     output: Path
@@ -62,18 +64,25 @@ class CleanReport:
     missing: dict[str, int] = field(default_factory=dict)
     filled: dict[str, int] = field(default_factory=dict)
     still_missing: dict[str, int] = field(default_factory=dict)
+    replaced: dict[str, int] = field(default_factory=dict)  # seen, replaced as outliers (filled)
 
 
-def clean30(model: Model, raw: np.ndarray) -> np.ndarray:
-    """Cleaned ``(n, 2)`` for a 30-fps ``(n, 2)`` stream (NaN = missing).
+def clean30(model: Model, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cleaned ``(n, 2)`` for a 30-fps ``(n, 2)`` stream (NaN = missing), and ``(n, 2)`` bool: the
+    seen samples the model replaced as outliers.
 
     A live model (CleaningModel) runs as the streaming cleaner, a block of frames at a time: the
     values of ``model.clean`` bit for bit (the live == batch property), in memory that does not
-    grow with the take. Any other model is called as ``model.clean(raw)`` on the whole take.
+    grow with the take; it replaces none. Any other model is called on the whole take, as
+    ``model.clean_marked(raw)`` where it has that (the offline model), else ``model.clean(raw)``.
     """
     raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+    none = np.zeros(raw.shape, dtype=bool)
     if not isinstance(model, CleaningModel):
-        return np.asarray(model.clean(raw), dtype=np.float64).reshape(-1, 2)
+        if hasattr(model, "clean_marked"):
+            out, replaced = model.clean_marked(raw)
+            return np.asarray(out, dtype=np.float64).reshape(-1, 2), replaced
+        return np.asarray(model.clean(raw), dtype=np.float64).reshape(-1, 2), none
     cleaner = StreamingCleaner(model)
     out = np.empty_like(raw)
     for a in range(0, len(raw), _BLOCK):
@@ -81,7 +90,7 @@ def clean30(model: Model, raw: np.ndarray) -> np.ndarray:
         out[first:first + len(block)] = block
     first, block = cleaner.flush_block()
     out[first:first + len(block)] = block
-    return out
+    return out, none
 
 
 def phases(fps: float) -> int:
@@ -89,23 +98,31 @@ def phases(fps: float) -> int:
     return max(1, int(fps / PIPELINE_FPS + 0.5))
 
 
-def clean_phases(model: Model, values: np.ndarray, fps: float, k: int) -> np.ndarray:
+def clean_phases(model: Model, values: np.ndarray, fps: float, k: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps``, as ``k`` interleaved
     phases (frames p, p + k, ...) each cleaned at 30 fps, or through the 30-fps grid with only the
-    correction read back where a phase is at another rate (see the module docstring)."""
+    correction read back where a phase is at another rate (see the module docstring); and the
+    samples replaced as outliers (through the grid: where the grid frame nearest was)."""
     values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
     rate = fps / k
     if k == 1 and rate == PIPELINE_FPS:
         return clean30(model, values)
     out = np.empty_like(values)
+    replaced = np.zeros(values.shape, dtype=bool)
     for p in range(k):
         phase = values[p::k]
         if rate == PIPELINE_FPS:
-            out[p::k] = clean30(model, phase)
+            out[p::k], replaced[p::k] = clean30(model, phase)
             continue
         grid = resample(phase, rate, PIPELINE_FPS)
-        out[p::k] = correction_back(phase, rate, grid, clean30(model, grid))
-    return out
+        cleaned, marks = clean30(model, grid)
+        out[p::k] = correction_back(phase, rate, grid, cleaned)
+        if len(marks):
+            nearest = np.minimum(np.rint(np.arange(len(phase)) * (PIPELINE_FPS / rate)).astype(int),
+                                 len(marks) - 1)
+            replaced[p::k] = marks[nearest]
+    return out, replaced
 
 
 def correction_back(values: np.ndarray, fps: float, grid: np.ndarray, cleaned: np.ndarray
@@ -127,25 +144,27 @@ def roughness(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(d2 ** 2))) if d2.size else np.nan
 
 
-def clean_native(model: Model, values: np.ndarray, fps: float) -> np.ndarray:
-    """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps``: :func:`phases`
-    phases; an arm the phases would leave rougher than it came in, where the 30-fps correction
-    alone would not, takes that instead (on the 114 CMU takes: one arm of one take, 09_06)."""
+def clean_native(model: Model, values: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cleaned ``(n, 2)`` for ``(n, 2)`` values on a uniform grid at ``fps``, and the samples
+    replaced as outliers: :func:`phases` phases; an arm the phases would leave rougher than it
+    came in, where the 30-fps correction alone would not, takes that instead (with the live model
+    on the 114 CMU takes: one arm of one take, 09_06)."""
     k = phases(fps)
-    out = clean_phases(model, values, fps, k)
+    out, replaced = clean_phases(model, values, fps, k)
     if k == 1:
-        return out
-    single = clean_phases(model, values, fps, 1)
+        return out, replaced
+    single, single_replaced = clean_phases(model, values, fps, 1)
     for arm in range(2):
         if roughness(out[:, arm]) > max(roughness(values[:, arm]), roughness(single[:, arm])):
-            out[:, arm] = single[:, arm]
-    return out
+            out[:, arm], replaced[:, arm] = single[:, arm], single_replaced[:, arm]
+    return out, replaced
 
 
 def clean_stream(model: Model, stream: AngleStream) -> tuple[AngleStream, dict[str, int]]:
-    """The cleaned stream at ``stream``'s own rows, with filled flags; and the implausible samples
-    rejected per arm. Dropped frames (frame-number jumps) are missing samples to the cleaner;
-    where the model returns NaN (nothing can be estimated) the input's value stays, or none."""
+    """The cleaned stream at ``stream``'s own rows, with filled flags (missing samples given a
+    value, seen ones replaced as outliers); and the implausible samples rejected per arm. Dropped
+    frames (frame-number jumps) are missing samples to the cleaner; where the model returns NaN
+    (nothing can be estimated) the input's value stays, or none."""
     n = len(stream)
     values = np.empty((n, 2))
     rejected = {}
@@ -153,15 +172,15 @@ def clean_stream(model: Model, stream: AngleStream) -> tuple[AngleStream, dict[s
         values[:, k], rejected[side] = drop_implausible(getattr(stream, side))
     index = stream.frame - stream.frame[0] if n else stream.frame
     if n == 0:
-        cleaned = values.copy()
+        cleaned, replaced = values.copy(), np.zeros(values.shape, dtype=bool)
     elif index[-1] == n - 1:  # no dropped frames: the rows are the grid
-        cleaned = clean_native(model, values, stream.fps)
+        cleaned, replaced = clean_native(model, values, stream.fps)
     else:
         grid = np.full((int(index[-1]) + 1, 2), np.nan)
         grid[index] = values
-        cleaned = clean_native(model, grid, stream.fps)[index]
+        cleaned, replaced = (a[index] for a in clean_native(model, grid, stream.fps))
     np.copyto(cleaned, values, where=np.isnan(cleaned))  # nothing estimated: the input stays
-    filled = np.isnan(values) & np.isfinite(cleaned)
+    filled = (np.isnan(values) | replaced) & np.isfinite(cleaned)
     out = AngleStream(stream.frame, stream.time, cleaned[:, 0], cleaned[:, 1], stream.fps,
                       left_filled=filled[:, 0], right_filled=filled[:, 1])
     return out, rejected
@@ -194,9 +213,11 @@ def clean_file(model: Model, source: str | Path, output: str | Path,
         written = write_bvh_elbows(source, output, cleaned, arms)
     for k, side in enumerate(SIDES):
         missing = np.isnan(drop_implausible(getattr(stream, side))[0])
+        given = np.isfinite(written[k])
         report.missing[side] = int(missing.sum())
-        report.filled[side] = int((missing & np.isfinite(written[k])).sum())
+        report.filled[side] = int((missing & given).sum())
         report.still_missing[side] = report.missing[side] - report.filled[side]
+        report.replaced[side] = int((getattr(cleaned, f"{side}_filled") & ~missing & given).sum())
     return report
 
 

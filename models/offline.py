@@ -499,7 +499,15 @@ class OfflineModel:
         return out
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
-        """Cleaned ``(n, 2)`` elbows (deg) for a whole take ``(n, 2)`` at 30 fps, NaN = missing.
+        """Cleaned ``(n, 2)`` elbows (deg) for a whole take ``(n, 2)`` at 30 fps, NaN = missing
+        (:meth:`clean_marked` without its marks)."""
+        return self.clean_marked(raw)[0]
+
+    def clean_marked(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cleaned ``(n, 2)`` elbows (deg) for a whole take ``(n, 2)`` at 30 fps, NaN = missing;
+        and ``(n, 2)`` bool, the seen samples replaced as outliers (:func:`outliers`): their
+        output is made up from their neighbours, as for a missing sample, so a file marks them
+        filled.
 
         NaN where nothing can be estimated (:func:`estimable`): both arms unseen all take, an
         arm never seen beside one whose motion does not repeat, more than EDGE_REACH frames
@@ -511,11 +519,12 @@ class OfflineModel:
         raw = np.where(np.isfinite(raw), raw, np.nan)
         f = features(raw, self.fitted)
         if not f.usable:
-            return np.full(raw.shape, np.nan)
+            return np.full(raw.shape, np.nan), np.zeros(raw.shape, dtype=bool)
         if len(raw) == 0:
-            return np.zeros((0, 2))
+            return np.zeros((0, 2)), np.zeros((0, 2), dtype=bool)
         out = np.clip(f.base + self.corrections(f.x), *FLEXION_RANGE)
-        return np.where(f.known, out, np.nan)
+        dropped = f.x[[ROW_MISSING, CHANNELS_PER_ARM + ROW_MISSING]].T > 0
+        return np.where(f.known, out, np.nan), np.isfinite(raw) & dropped
 
 
 def load_offline(folder: str | Path) -> OfflineModel:

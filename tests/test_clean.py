@@ -105,7 +105,9 @@ def test_the_streaming_blocks_equal_the_whole_take_bit_for_bit(shipped, cmu):
     raw[np.random.default_rng(0).random(raw.shape) < 0.2] = np.nan
     raw[500:900, 1] = np.nan
     assert len(raw) > 2 * 4096
-    np.testing.assert_array_equal(clean30(shipped, raw), shipped.clean(raw))
+    out, replaced = clean30(shipped, raw)
+    np.testing.assert_array_equal(out, shipped.clean(raw))
+    assert not replaced.any()  # a live model replaces no seen sample
 
 
 @pytest.mark.parametrize("fps", [15.0, 25.0, 30.0, 60.0, 120.0])
@@ -139,8 +141,8 @@ def test_a_model_that_changes_nothing_gives_the_input_back_exactly(fps):
     rng = np.random.default_rng(2)
     values = 40 + 30 * np.sin(np.arange(997)[:, None] / fps * np.array([5.0, 7.0]))
     values += rng.normal(0, 1, values.shape)
-    np.testing.assert_array_equal(clean_native(Identity(), values, fps), values)
-    np.testing.assert_array_equal(clean_phases(Identity(), values, fps, 1), values)
+    np.testing.assert_array_equal(clean_native(Identity(), values, fps)[0], values)
+    np.testing.assert_array_equal(clean_phases(Identity(), values, fps, 1)[0], values)
 
 
 def test_phases_cover_each_rate_with_streams_of_about_30_fps():
@@ -176,7 +178,7 @@ def test_clean_120_fps_cmu_takes_change_no_more_than_the_model_does_and_no_rough
 
 def test_clean_120_fps_cmu_takes_change_less_than_a_tenth_of_a_degree(offline, cmu):
     """Issue 11's target for `clean` (the offline model): on the clean 120-fps CMU takes the RMS
-    change is below 0.1 deg (measured 0.098, bench/native_rates.py) and no arm comes out rougher
+    change is below 0.1 deg (measured 0.095, bench/native_rates.py) and no arm comes out rougher
     than it went in."""
     sq = n = 0.0
     for path in sorted(cmu.glob("*/*.amc")):
@@ -184,7 +186,7 @@ def test_clean_120_fps_cmu_takes_change_less_than_a_tenth_of_a_degree(offline, c
         if take.fps != 120.0:
             continue
         raw = np.column_stack([take.left, take.right])
-        cleaned = clean_native(offline, raw, take.fps)
+        cleaned = clean_native(offline, raw, take.fps)[0]
         sq, n = sq + float(np.sum((cleaned - raw) ** 2)), n + raw.size
         for k in range(2):
             assert roughness(cleaned[:, k]) <= roughness(raw[:, k]), (path.name, k)
@@ -222,6 +224,31 @@ def test_filled_and_unfillable_samples_are_marked_and_counted(tmp_path, cmu):
     assert report.missing == {"left": 10, "right": 5}
 
 
+@pytest.mark.parametrize("fps", [15.0, 30.0, 120.0])
+def test_a_spike_the_offline_model_replaces_is_flagged_filled_and_counted(offline, shipped,
+                                                                         tmp_path, capsys, fps):
+    """At 30 fps and in each 30-fps phase as it is; through the grid (15 fps) at its nearest
+    grid frame (there the spike's interpolation also pushes a neighbour out: replaced too)."""
+    t = np.arange(int(10 * fps)) / fps
+    left, right = 40 + 20 * np.sin(2 * np.pi * t / 1.1), 45 - 20 * np.sin(2 * np.pi * t / 1.1)
+    spike = int(3.3 * fps)
+    left[spike] += 25.0  # a sensor spike on a seen sample
+    src, dst = tmp_path / "in.csv", tmp_path / "out.csv"
+    write_angle_csv(AngleStream.from_angles(left, right, fps), src)
+    assert main(["clean", str(src), "-o", str(dst)]) == 0
+    out = read_angle_csv(dst)
+    flagged = np.flatnonzero(out.left_filled)
+    assert spike in flagged and np.abs(flagged - spike).max() <= (1 if fps < 30 else 0)
+    assert not out.right_filled.any()
+    # its neighbours' estimate; through the grid the spike's interpolated neighbours stay and
+    # about half of it remains (13 of 25 deg at 15 fps: docs/offline_model.md, Limitations)
+    assert abs(out.left[spike] - (left[spike] - 25.0)) < (15.0 if fps < 30 else 1.5)
+    err = capsys.readouterr().err
+    assert "replaced" in err and f"left          0        0        0        0 {len(flagged):>8}" in err
+    report = clean_file(shipped, src, dst)  # the live model replaces nothing
+    assert report.replaced == {"left": 0, "right": 0} and not report.cleaned.left_filled.any()
+
+
 def test_amc_and_bvh_keep_the_file_value_where_the_model_has_none(cmu, tmp_path):
     src = cmu / "07" / "07_01.amc"
     clean_file(Unknowable(), src, tmp_path / "out.amc")
@@ -251,7 +278,8 @@ def test_implausible_samples_are_rejected_counted_and_move_nothing_else(offline,
     a, b = read_angle_csv(tmp_path / "a.csv"), read_angle_csv(tmp_path / "b.csv")
     np.testing.assert_array_equal(a.left, b.left)  # a rejected sample is a missing sample
     np.testing.assert_array_equal(a.right, b.right)
-    assert a.left_filled[[101, 151]].all() and a.left_filled.sum() == 2
+    assert a.left_filled[[101, 151]].all()  # and the seen samples the offline model replaced:
+    np.testing.assert_array_equal(a.left_filled, b.left_filled)  # the same as in the gap file
     # the other arm moves by the joint model's response to two missing samples (0.14 deg here),
     # not by the 7-20 deg that the values themselves bent it by before
     assert np.abs(report_gap.cleaned.right - report_clean.cleaned.right).max() < 0.25
@@ -440,8 +468,8 @@ def test_clean_command_runs_the_offline_model_unless_told_otherwise(offline, shi
         assert f"(model {model.name})" in err and "left         15        0       15        0" in err
 
 
-def test_an_arm_never_seen_stays_empty_and_counted_unless_the_other_arm_walks(cmu, tmp_path,
-                                                                              capsys):
+def test_an_arm_never_seen_stays_empty_and_counted_unless_the_other_arm_walks(offline, cmu,
+                                                                              tmp_path, capsys):
     """The offline model makes up no constant for an arm it cannot estimate: beside everyday
     motion (79_01) it stays empty, unflagged and counted as unfilled; beside a walk (07_01, the
     other arm half a cycle away) it is filled, flagged and counted."""
@@ -454,7 +482,9 @@ def test_an_arm_never_seen_stays_empty_and_counted_unless_the_other_arm_walks(cm
         assert main(["clean", str(src), "-o", str(dst)]) == 0
         out = read_angle_csv(dst)
         err = capsys.readouterr().err
-        assert np.isfinite(out.left).all() and not out.left_filled.any()
+        assert np.isfinite(out.left).all()  # flagged only where replaced as an outlier:
+        replaced = offline.clean_marked(np.column_stack([arms[:, 0], np.full(n, np.nan)]))[1]
+        np.testing.assert_array_equal(out.left_filled, replaced[:, 0])
         if fills:
             assert np.isfinite(out.right).all() and out.right_filled.all()
             assert f"right  {n:>8}        0 {n:>8}        0" in err

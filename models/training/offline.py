@@ -507,8 +507,9 @@ def write_card(folder: str | Path, accuracy_md: str = "", speed_md: str = "") ->
         "Inputs and outputs are degrees (0 = straight arm) at 30 fps, NaN = missing; the output is "
         "clipped to 0-180 deg and is NaN where nothing can be estimated: neither arm seen all "
         "take, an arm never seen beside one whose motion does not repeat, more than 1 s before "
-        "an arm's first (after its last) seen sample with no template there. The network runs on chunks of 16,384 frames with its reach as margin: the "
-        "output does not depend on the chunking (bit for bit, tested), memory stays flat.",
+        "an arm's first (after its last) seen sample with no template there. The network runs "
+        "on chunks of 16,384 frames with its reach as margin: the output does not depend on the "
+        "chunking (bit for bit, tested), memory stays flat.",
         "",
         "## Files",
         "",
