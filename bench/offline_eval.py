@@ -88,6 +88,8 @@ class Scores:
     count: dict[int, int] = field(default_factory=dict)
     gap_sse: dict[int, float] = field(default_factory=dict)
     gap_count: dict[int, int] = field(default_factory=dict)
+    unfilled: int = 0  # samples missing in the input that the method left without a value ...
+    missing: int = 0  # ... of all samples missing in the input (every seed)
 
     def add(self, seed: int, out: np.ndarray, c: CorruptTake) -> None:
         err = out - c.clean
@@ -96,6 +98,8 @@ class Scores:
         for target, counts, mask in ((self.sse, self.count, ok), (self.gap_sse, self.gap_count, gaps)):
             target[seed] = target.get(seed, 0.0) + float(np.sum(err[mask] ** 2))
             counts[seed] = counts.get(seed, 0) + int(mask.sum())
+        self.unfilled += int((c.missing & ~np.isfinite(out)).sum())
+        self.missing += int(c.missing.sum())
 
     def rmse(self, gaps: bool = False) -> float:
         sse, count = (self.gap_sse, self.gap_count) if gaps else (self.sse, self.count)
@@ -107,7 +111,14 @@ def classical(model, raw: np.ndarray) -> np.ndarray:
     """The offline model's classical estimate alone (its base curve, no network): what the
     network adds is the difference."""
     f = features(np.where(np.isfinite(raw), raw, np.nan), model.fitted)
-    return np.clip(f.base, *FLEXION_RANGE) if f.usable else np.full(raw.shape, np.nan)
+    return np.where(f.known, np.clip(f.base, *FLEXION_RANGE), np.nan)
+
+
+def trained_with(record: Path, config: dict) -> bool:
+    """Whether the model whose ``training.json`` is ``record`` was trained with ``config`` (as
+    JSON stores it: tuples read back as lists)."""
+    return record.is_file() and (json.loads(record.read_text()).get("config")
+                                 == json.loads(json.dumps(config)))
 
 
 def fold_offline(train: list, held: str, work: Path, seed: int):
@@ -117,7 +128,7 @@ def fold_offline(train: list, held: str, work: Path, seed: int):
     folder = work / f"fold-{held}" / "offline"
     record = folder / "training.json"
     cfg = OfflineConfig(seed=seed)
-    if not (record.is_file() and json.loads(record.read_text()).get("config") == config_dict(cfg)):
+    if not trained_with(record, config_dict(cfg)):
         train_and_save(train, folder, cfg, command=f"bench/offline_eval.py (subject {held} held out)",
                        progress=True)
     return load_offline(folder)
@@ -127,16 +138,16 @@ def fold_live(train: list, held: str, work: Path):
     """The default (live) model's recipe trained without subject ``held`` (cached)."""
     from mocapfilter.models.training.package import save_model
     from mocapfilter.models.training.train import TrainConfig, config_dict, train_default
-    from mocapfilter.models.training.trainrun import bridge_of
+    from mocapfilter.models.training.trainrun import model_options
 
     folder = work / f"fold-{held}" / "default"
     cfg = TrainConfig()
     record = folder / "training.json"
-    if not (record.is_file() and json.loads(record.read_text()).get("config") == config_dict(cfg)):
+    if not trained_with(record, config_dict(cfg)):
         gap, noise, log = train_default(train, cfg, progress=True)
         save_model(folder, "default", "masked", gap, noise, cfg.default_past,
                    {"config": config_dict(cfg), "held_out": held, "log": log},
-                   *bridge_of(cfg, "masked", log))
+                   **model_options(cfg, "masked", log))
     return load_model(folder)
 
 
@@ -175,14 +186,18 @@ def accuracy(args: argparse.Namespace) -> dict[str, dict[str, Scores]]:
 
 
 def format_accuracy(table: dict[str, dict[str, Scores]]) -> str:
+    """The RMSE table (offline / live: against ``live_fold`` where it was trained, as the issue's
+    targets compare), the gaps' RMSE, and the share of gap samples a method left without a value
+    (a method's RMSE is over the samples it gave a value)."""
     methods = list(next(iter(table.values())))
-    lines = ["| condition | " + " | ".join(methods) + " | offline / live | target |",
+    live = "live_fold" if "live_fold" in methods else "live"
+    lines = ["| condition | " + " | ".join(methods) + f" | offline / {live} | target |",
              "|---|" + "---:|" * (len(methods) + 2)]
     for label, protocol, _, _ in CONDITIONS:
         if label not in table:
             continue
         row = table[label]
-        ratio = row["offline"].rmse() / row["live"].rmse()
+        ratio = row["offline"].rmse() / row[live].rmse()
         target = TARGETS.get(protocol) if "non-walking" not in label else None
         lines.append(f"| {label} | " + " | ".join(f"{row[m].rmse():.2f}" for m in methods)
                      + f" | {ratio:.2f} | {'<= ' + format(target, '.2f') if target else '-'} |")
@@ -192,6 +207,13 @@ def format_accuracy(table: dict[str, dict[str, Scores]]) -> str:
         if label in table and np.isfinite(table[label]["offline"].rmse(gaps=True)):
             lines.append(f"| {label} | " + " | ".join(f"{table[label][m].rmse(gaps=True):.2f}"
                                                       for m in methods) + " |")
+    left = [(label, row) for label, row in table.items()
+            if any(s.unfilled for s in row.values())]
+    if left:
+        lines += ["", "Share of the gap samples left without a value (not in the RMSE above):", "",
+                  "| condition | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+        lines += [f"| {label} | " + " | ".join(f"{row[m].unfilled / max(row[m].missing, 1):.1%}"
+                                               for m in methods) + " |" for label, row in left]
     return "\n".join(lines)
 
 
@@ -277,7 +299,8 @@ def main() -> int:
     print(format_accuracy(table))
     if args.json:
         Path(args.json).write_text(json.dumps(
-            {label: {m: {"rmse": s.rmse(), "rmse_gaps": s.rmse(gaps=True)} for m, s in row.items()}
+            {label: {m: {"rmse": s.rmse(), "rmse_gaps": s.rmse(gaps=True),
+                         "unfilled": s.unfilled, "missing": s.missing} for m, s in row.items()}
              for label, row in table.items()}, indent=1) + "\n")
     return 0
 
