@@ -54,6 +54,7 @@ EDGE_REACH = 30  # frames (1 s): the farthest beyond an arm's first or last seen
 PERIODIC_MIN = 0.4  # how periodic (cycle_length) an arm must be for its templates to be offered
 PERIODIC_SEEN = 0.5  # ... and the share of its samples that must be seen: measured on the paper's
 # sparse gaps (78 % missing), the periodicity is noise and its templates are worse than the bridge
+ROW_BLOCK = 65536  # rows of a sliding-window view materialised at once (bounded memory)
 RESIDUAL_CAP = 20.0  # noise levels: a raw sample's residual from the base enters clipped to this
 SMOOTHER_HALF = 16  # taps each side of a smoother of the bank
 SMOOTHER_SIGMAS = tuple(round(0.25 * 2 ** (k / 2), 3) for k in range(11))  # deg, 0.25-8: the jitter
@@ -100,7 +101,7 @@ def outliers(col: np.ndarray, seen: np.ndarray, level: np.ndarray) -> np.ndarray
     median = np.full(n, np.nan)
     ok = seen & (np.isfinite(windows).sum(axis=1) >= 5)
     if ok.any():
-        median[ok] = np.nanmedian(windows[ok], axis=1)
+        median[ok] = _nanmedian_rows(windows, ok)
     limit = np.maximum(SPIKE_LEVELS * level, SPIKE_MIN_DEG)
     values = np.where(seen, col, np.nan)
     before = np.concatenate([[np.nan], col[1:] - values[:-1]])  # NaN: no seen neighbour
@@ -110,6 +111,18 @@ def outliers(col: np.ndarray, seen: np.ndarray, level: np.ndarray) -> np.ndarray
                  & (np.isnan(after) | (np.abs(after) > limit / 2))
                  & (np.isnan(before) | np.isnan(after) | (np.sign(before) == np.sign(after))))
     return ok & (np.abs(col - median) > limit) & apart
+
+
+def _nanmedian_rows(windows: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(windows[rows], axis=1)`` a block of rows at a time: the fancy index copies
+    the rows of a sliding-window view and nanmedian copies them again (a 1M-frame take: 270 MB
+    at once for the outlier medians), the same values in bounded memory."""
+    picked = np.flatnonzero(rows)
+    out = np.empty(len(picked))
+    step = max(1, ROW_BLOCK * 8 // windows.shape[1])  # about 4 MB of window rows at a time
+    for a in range(0, len(picked), step):
+        out[a:a + step] = np.nanmedian(windows[picked[a:a + step]], axis=1)
+    return out
 
 
 def seen_distance(seen: np.ndarray) -> np.ndarray:
@@ -148,7 +161,7 @@ def noise_level(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
     level = np.full(blocks, np.nan)
     enough = counts >= MIN_RESIDUALS
     if enough.any():
-        level[enough] = np.nanmedian(windows[enough], axis=1) * 1.4826
+        level[enough] = _nanmedian_rows(windows, enough) * 1.4826
     else:
         return np.full(n, NOISE_DEFAULT)
     centres = np.arange(blocks) * NOISE_BLOCK + (NOISE_BLOCK - 1) / 2
@@ -257,10 +270,10 @@ def cycle_length(col: np.ndarray, seen: np.ndarray) -> tuple[int, float]:
         return 0, 0.0
     x = np.where(seen, col - col[seen].mean(), 0.0)
     m = seen.astype(np.float64)
-    size = 1 << int(np.ceil(np.log2(2 * len(x))))
-    fx, fm = np.fft.rfft(x, size), np.fft.rfft(m, size)
-    xx = np.fft.irfft(fx * np.conj(fx), size)[:hi + 1]
-    mm = np.fft.irfft(fm * np.conj(fm), size)[:hi + 1]
+    # The sums over lags 0..hi directly: an FFT of the whole take held ~100 bytes per frame at
+    # once (1M frames: 100 MB); hi + 1 dot products need nothing beyond x and m.
+    xx = np.array([x @ x] + [x[:-lag] @ x[lag:] for lag in range(1, hi + 1)])
+    mm = np.array([m @ m] + [m[:-lag] @ m[lag:] for lag in range(1, hi + 1)])
     energy = xx[0] / max(mm[0], 1.0)
     if energy <= 1e-9:
         return 0, 0.0
@@ -342,10 +355,11 @@ def adaptive_smooth(v: np.ndarray, seen: np.ndarray, level: np.ndarray, fitted: 
     frac = pos - lo
     rows = np.arange(n)
     out = np.empty(n)
-    for a in range(0, n, 65536):  # bounded memory on long takes
-        smooths = windows[a:a + 65536] @ fitted.filters.T  # (m, K)
-        i, j = rows[a:a + 65536] - a, lo[a:a + 65536]
-        out[a:a + 65536] = smooths[i, j] * (1.0 - frac[a:a + 65536]) + smooths[i, j + 1] * frac[a:a + 65536]
+    for a in range(0, n, ROW_BLOCK):  # bounded memory on long takes
+        b = a + ROW_BLOCK
+        smooths = windows[a:b] @ fitted.filters.T  # (m, K)
+        i, j = rows[a:b] - a, lo[a:b]
+        out[a:b] = smooths[i, j] * (1.0 - frac[a:b]) + smooths[i, j + 1] * frac[a:b]
     return np.where(seen, out, np.nan)
 
 
