@@ -1,4 +1,4 @@
-"""Run a trained cleaning model with onnxruntime: batch cleaning of whole takes.
+"""Run a trained cleaning model (its ONNX networks through models/kernel.py): batch cleaning.
 
 A model is a folder holding ``gap.onnx`` and ``noise.onnx`` (plus its model card). The ONNX metadata
 says which input layout the gap stage wants; :func:`gap_inputs` builds it from the raw stream, and
@@ -7,21 +7,22 @@ the same functions feed the streaming cleaner, so batch and live output agree.
 
 from __future__ import annotations
 
-import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 
+from mocapfilter.models.kernel import Kernel, KernelError
 from mocapfilter.models.noise import SPIKE_DELAY, measured
 from mocapfilter.models.windows import (
     GAP_LOOKAHEAD,
     LATENCY,
     NEUTRAL_ANGLE,
     PAPER_OFFSETS,
-    bounded_row,
+    PAPER_STRIDE,
+    PAPER_TAPS,
+    LiveWindow,
     bridge_gaps,
     curve_sizes,
     masked_offsets,
@@ -34,9 +35,12 @@ from mocapfilter.models.windows import (
 MODELS_DIR = Path(__file__).resolve().parent / "trained"
 DEFAULT_MODEL = "default"
 FLEXION_RANGE = (0.0, 180.0)  # deg: an elbow cannot bend past straight or fold through itself
-_BATCH = 16384  # rows per onnxruntime call: amortises the call, stays in cache (measured best)
-_LIVE_ROWS = 64  # up to this many rows go to the single-threaded session
-_PAPER_OFFSETS = tuple(int(o) for o in PAPER_OFFSETS)
+_BATCH = 16384  # rows per kernel call: amortises numpy's per-call cost, stays in cache
+# a live window's flat (frame, channel) block -> the paper gap net's two rows: each elbow's taps
+# (every PAPER_STRIDE-th frame), then the other's
+_PAPER_TAPS = np.arange(PAPER_TAPS) * PAPER_STRIDE * 4
+_PAPER_ROWS = np.stack([np.concatenate([_PAPER_TAPS, _PAPER_TAPS + 1]),
+                        np.concatenate([_PAPER_TAPS + 1, _PAPER_TAPS])])
 # Above this many rows, windows for every frame (sliding views) and then a selection beat the
 # per-row gathers (measured: 2x at 2,048 rows of a 2,100-frame history, equal at 256).
 _CHUNK_FRAMES = 4096  # batch cleaning computes the gap stage this many frames at a time
@@ -57,50 +61,38 @@ def available_models(root: Path = MODELS_DIR) -> list[str]:
 
 @dataclass
 class Stage:
-    """One ONNX network with two sessions: 2 threads for batches, 1 for the live path's few rows
-    (a second thread halves batch time but adds wake-up cost to a single row). ``takes_level``:
-    the network has a second input, each arm's measured jitter level (deg, ``(batch, 2)``)."""
+    """One network of a model, run by :class:`~mocapfilter.models.kernel.Kernel` (numpy, float32,
+    the graph read from its ONNX file): blocks of rows for batches, one row for the live path.
+    ``takes_level``: the network has a second input, each arm's measured jitter level (deg,
+    ``(batch, 2)``)."""
 
-    batch: ort.InferenceSession
-    live: ort.InferenceSession
-    takes_level: bool = False
+    kernel: Kernel
 
     @classmethod
     def load(cls, path: Path) -> Stage:
-        live = _session(path, threads=1)
-        return cls(_session(path, threads=2), live,
-                   any(i.name == "level" for i in live.get_inputs()))
+        try:
+            return cls(Kernel(path))
+        except KernelError as error:
+            raise ModelError(str(error)) from None
+
+    @property
+    def takes_level(self) -> bool:
+        return self.kernel.takes_level
 
     def run(self, x: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
-        x = np.ascontiguousarray(x, dtype=np.float64)
+        """The outputs (float64) for the rows ``x`` (and their levels), _BATCH rows at a time."""
+        if self.takes_level and level is None:
+            raise ValueError("this network needs the measured jitter levels")
+        with np.errstate(all="ignore"):  # as onnxruntime: log(0) = -inf, inf - inf = NaN, quietly
+            return np.concatenate([self.kernel(x[s:s + _BATCH], None if level is None else
+                                               level[s:s + _BATCH]).astype(np.float64)
+                                   for s in range(0, max(len(x), 1), _BATCH)])
+
+    def run_row(self, x: np.ndarray | list[float], level: tuple[float, float] | None) -> list[float]:
+        """One row (the live path): ``x`` one row of the input as the kernel's row takes it."""
         if self.takes_level:
-            if level is None:
-                raise ValueError("this network needs the measured jitter levels")
-            level = np.ascontiguousarray(level, dtype=np.float64).reshape(-1, 2)
-        if len(x) <= _LIVE_ROWS:
-            return self.live.run(None, self._feeds(x, level, 0, len(x)))[0]
-        return np.concatenate([self.batch.run(None, self._feeds(x, level, s, s + _BATCH))[0]
-                               for s in range(0, len(x), _BATCH)])
-
-    def _feeds(self, x: np.ndarray, level: np.ndarray | None, a: int, b: int) -> dict:
-        if self.takes_level:
-            return {"x": x[a:b], "level": level[a:b]}
-        return {"x": x[a:b]}
-
-    def run_row(self, x: np.ndarray, level: tuple[float, float] | None) -> np.ndarray:
-        """One row on the single-threaded session (the live path)."""
-        if self.takes_level:
-            return self.live.run(None, {"x": x, "level": np.array((level,))})[0]
-        return self.live.run(None, {"x": x})[0]
-
-
-def _session(path: Path, threads: int) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    options.log_severity_level = 3
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no busy-wait
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+            return self.kernel.row(x, level)
+        return self.kernel.row(x)
 
 
 @dataclass
@@ -202,30 +194,27 @@ class CleaningModel:
             out = self.noise.run(gap_out, level)
         return np.clip(out, *FLEXION_RANGE)
 
-    @functools.cached_property
-    def _row_offsets(self) -> tuple[int, ...]:
-        return tuple(int(o) for o in masked_offsets(self.past, self.lookahead))
+    def live_window(self) -> LiveWindow:
+        """The live path's window state for :meth:`gap_row` (one per stream)."""
+        offsets = PAPER_OFFSETS if self.kind == "paper" else masked_offsets(self.past,
+                                                                            self.lookahead)
+        return LiveWindow(tuple(int(o) for o in offsets), self.lookahead)
 
-    def gap_row(self, left: list[float], right: list[float], v: int,
-                level: tuple[float, float] | None = None) -> tuple[float, float, bool]:
-        """The gap stage for the one frame ``v`` of the (despiked) history ``left``, ``right``
-        (plain lists, NaN = missing, the last item is the newest frame) and its level: the values
-        of ``run_gap(gap_inputs(raw, rows=[v]), level)`` (the same window, the same single-row
-        session) and of ``unseen``, without numpy's per-call overhead on one row. The live path:
-        one call per frame."""
-        if self.kind == "paper":
-            lv = bounded_row(left, v, _PAPER_OFFSETS)[0]
-            rv = bounded_row(right, v, _PAPER_OFFSETS)[0]
-            out = self.gap.run_row(np.array((lv + rv, rv + lv)), None)  # (2, 1)
+    def gap_row(self, window: LiveWindow, cols: tuple[list[float], list[float]], col_start: int,
+                v: int, level: tuple[float, float] | None = None) -> tuple[float, float, bool]:
+        """The gap stage for the one frame ``v`` of the (despiked) history ``cols`` (both arms as
+        plain lists, NaN = missing, item 0 is frame col_start, the last item the newest frame)
+        and its level: the values of ``run_gap(gap_inputs(raw, rows=[v]), level)`` (the same
+        window, kept up to date by ``window`` (:meth:`live_window`); the same network, through the
+        kernel's row function: equal to float32 rounding, within KERNEL_TOLERANCE) and of
+        ``unseen``, without numpy's per-call overhead on one row. The live path: one call per
+        frame."""
+        rows = window.rows(cols, col_start, v)
+        if self.kind == "paper":  # both elbows: two rows of one block
+            out = self.gap.kernel(rows.reshape(-1)[_PAPER_ROWS])  # (2, 1)
             return float(out[0, 0]), float(out[1, 0]), False
-        offsets, past = self._row_offsets, self.past
-        lv, lm = bounded_row(left, v, offsets, self.lookahead)
-        rv, rm = bounded_row(right, v, offsets, self.lookahead)
-        x = np.array((lv, rv, lm, rm)).T.copy()[None]  # (1, past + 1 + lookahead, 4), C order
-        out = self.gap.run_row(x, level)  # (1, 2)
-        unseen = (0.0 not in lm and lv[past] == NEUTRAL_ANGLE and 0.0 not in rm
-                  and rv[past] == NEUTRAL_ANGLE)
-        return float(out[0, 0]), float(out[0, 1]), unseen
+        a, b = self.gap.run_row(rows.reshape(1, -1, 4), level)
+        return a, b, window.unseen(v)
 
     def noise_row(self, left: list[float], right: list[float],
                   level: tuple[float, float] | None = None) -> tuple[float, float]:
@@ -233,11 +222,11 @@ class CleaningModel:
         level of the centre row); the cleaned (left, right) within FLEXION_RANGE (clipped as
         ``np.clip`` does, NaN kept)."""
         if self.kind == "paper":
-            out = self.noise.run_row(np.array((left, right)), None)  # (2, 1)
+            out = self.noise.kernel(np.array((left, right)))  # (2, 1)
             a, b = float(out[0, 0]), float(out[1, 0])
-        else:
-            out = self.noise.run_row(np.array((left, right)).T.copy()[None], level)
-            a, b = float(out[0, 0]), float(out[0, 1])
+        else:  # the row as (tap, arm) pairs, flat
+            a, b = self.noise.run_row([x for pair in zip(left, right, strict=True) for x in pair],
+                                      level)
         lo, hi = FLEXION_RANGE
         return (lo if a < lo else hi if a > hi else a), (lo if b < lo else hi if b > hi else b)
 
@@ -294,7 +283,7 @@ def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR
         raise ModelError(f"no model {str(name_or_path)!r}: expected a folder with gap.onnx and "
                          f"noise.onnx (shipped models: {known})")
     gap = Stage.load(folder / "gap.onnx")
-    meta = gap.live.get_modelmeta().custom_metadata_map
+    meta = gap.kernel.metadata
     try:
         kind, past = meta["mocapfilter.kind"], int(meta.get("mocapfilter.past", "0"))
     except (KeyError, ValueError):

@@ -41,7 +41,9 @@ class StreamingCleaner:
         self.latency = self.lookahead + NOISE_HALF  # ... and of an output frame
         self.noise = LiveNoise() if model.measures else None
         # raw history kept before the newest gap-stage frame: its window's, and the bridges'
-        self._reach = max(model.reach, NOISE_HALF + BRIDGE_HISTORY if model.bridge else 0)
+        # (and the frame before the window's reach: windows.LiveWindow)
+        self._reach = max(model.reach + 1, NOISE_HALF + BRIDGE_HISTORY if model.bridge else 0)
+        self._window = model.live_window()
         self.raw_left: list[float] = []  # recent frames the stages see (despiked, if the model
         self.raw_right: list[float] = []  # despikes); raw_left[0] is frame raw_start
         self.raw_start = 0
@@ -85,8 +87,8 @@ class StreamingCleaner:
             out = self._noise_until(self.received - self.latency)
         else:
             level = self._level(v)
-            gl, gr, unseen = self.model.gap_row(self.raw_left, self.raw_right, v - self.raw_start,
-                                                level)
+            gl, gr, unseen = self.model.gap_row(self._window, (self.raw_left, self.raw_right),
+                                                self.raw_start, v, level)
             self.gap_left.append(gl)
             self.gap_right.append(gr)
             self.gap_level.append(level)

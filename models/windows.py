@@ -182,6 +182,102 @@ def bounded_row(col: list[float], v: int, offsets: tuple[int, ...],
     return values, missing
 
 
+class LiveWindow:
+    """:func:`bounded_row` of both arms for consecutive output frames of a growing stream (the
+    live path), as one ``(frames, 4)`` float32 block (values, then 1.0 where missing) that is
+    kept up to date instead of recomputed: when frame v + lookahead arrives, the window of frame
+    v differs from frame v - 1's only in the new sample, in the gap the new sample closes (its
+    missing samples now interpolated) and in the gap whose last valid sample just fell out of
+    reach (now read from its end). The same float operations as bounded_row, so the same values
+    (``tests/test_windows.py``); any other call (the first, or after frames came in a block)
+    starts again from bounded_row. The history must hold the frame before the reach."""
+
+    _NONE = -(1 << 62)  # "no valid sample": before any frame
+
+    def __init__(self, offsets: tuple[int, ...], lookahead: int, capacity: int = 1024) -> None:
+        if offsets[-1] > lookahead:
+            raise ValueError("a live window cannot reach past the newest frame")
+        self.first, self.span = offsets[0], offsets[-1] - offsets[0] + 1
+        self.dense = tuple(range(offsets[0], offsets[-1] + 1))
+        self.back = max(0, -offsets[0]) + HOLD_FRAMES  # v - back: the oldest usable sample
+        self.lookahead = lookahead
+        self.buf = np.zeros((max(capacity, 4 * self.span), 4), dtype=np.float32)
+        self.start = 0  # the frame of buf row 0
+        self.v: int | None = None  # the output frame whose window the block holds
+        self.last_valid = [self._NONE, self._NONE]  # per arm: the newest valid frame
+
+    def rows(self, cols: tuple[list[float], list[float]], col_start: int, v: int) -> np.ndarray:
+        """The ``(span, 4)`` window of output frame ``v`` (frames v + offsets[0] .. + offsets[-1],
+        every frame) of the stream ``cols`` (both arms' history, item 0 is frame col_start, the
+        last the newest frame)."""
+        n = col_start + len(cols[0])
+        if self.v == v - 1 and v + self.lookahead == n - 1 and (
+                col_start == 0 or v - self.back - 1 >= col_start):
+            self._advance(cols, col_start, v, n - 1)
+        else:
+            self._rebuild(cols, col_start, v, n)
+        self.v = v
+        a = v + self.first - self.start
+        return self.buf[a:a + self.span]
+
+    def unseen(self, v: int) -> bool:
+        """No known sample of either arm in frame v's window and both read NEUTRAL_ANGLE."""
+        a = v + self.first
+        return (self.last_valid[0] < a and self.last_valid[1] < a
+                and self.buf[v - self.start, 0] == NEUTRAL_ANGLE
+                and self.buf[v - self.start, 1] == NEUTRAL_ANGLE)
+
+    def _rebuild(self, cols: tuple[list[float], list[float]], col_start: int, v: int, n: int
+                 ) -> None:
+        self.start = v + self.first
+        for k, col in enumerate(cols):
+            values, missing = bounded_row(col, v - col_start, self.dense, self.lookahead)
+            self.buf[:self.span, k] = values
+            self.buf[:self.span, 2 + k] = missing
+            j = len(col) - 1
+            while j >= 0 and col[j] != col[j]:
+                j -= 1
+            self.last_valid[k] = col_start + j if j >= 0 else self._NONE
+
+    def _advance(self, cols: tuple[list[float], list[float]], col_start: int, v: int, t: int
+                 ) -> None:
+        """Frame t = v + lookahead arrived: the window of v from that of v - 1."""
+        first = v + self.first  # the window's first frame
+        if t - self.start >= len(self.buf):  # out of room: move the window to the front
+            a = first - self.start
+            self.buf[:t - first] = self.buf[a:a + t - first]
+            self.start = first
+        lower = v - self.back
+        buf, start = self.buf, self.start
+        for k, col in enumerate(cols):
+            x = col[t - col_start]
+            last = self.last_valid[k]
+            if x == x:
+                buf[t - start, k] = x
+                buf[t - start, 2 + k] = 0.0
+                if last < t - 1:  # it ends a gap: its samples in view are interpolated now
+                    s0 = max(last + 1, first)
+                    if last >= lower:
+                        xp = col[last - col_start]
+                        buf[s0 - start:t - start, k] = [xp + (s - last) / (t - last) * (x - xp)
+                                                        for s in range(s0, t)]
+                    else:
+                        buf[s0 - start:t - start, k] = x
+                self.last_valid[k] = t
+            else:
+                buf[t - start, k] = col[last - col_start] if last >= lower else NEUTRAL_ANGLE
+                buf[t - start, 2 + k] = 1.0
+            p = lower - 1  # a valid sample that just fell out of reach: its gap reads its end
+            if p >= 0 and col[p - col_start] == col[p - col_start] \
+                    and col[p + 1 - col_start] != col[p + 1 - col_start]:
+                q = p + 1
+                while q <= t and col[q - col_start] != col[q - col_start]:
+                    q += 1
+                s0 = max(p + 1, first)
+                if s0 < q:
+                    buf[s0 - start:q - start, k] = col[q - col_start] if q <= t else NEUTRAL_ANGLE
+
+
 PAPER_OFFSETS = (np.arange(PAPER_TAPS) - PAPER_TAPS // 2) * PAPER_STRIDE  # -16, -12, ..., 16
 
 

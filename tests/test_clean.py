@@ -16,6 +16,7 @@ from mocapfilter.models.cleanfile import (
     phases,
 )
 from mocapfilter.models.inference import load_model
+from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.skeleton.amc import read_amc
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
 from mocapfilter.skeleton.asf import read_asf
@@ -79,19 +80,22 @@ def test_csv_of_any_length_and_with_a_whole_arm_missing(model, tmp_path, n):
     again = read_angle_csv(dst)
     assert len(again) == n and np.all(np.isfinite(again.left)) and np.all(np.isfinite(again.right))
     np.testing.assert_array_equal(again.left, report.cleaned.left)
-    np.testing.assert_array_equal(again.left, model.clean(np.column_stack([left, right]))[:, 0])
+    np.testing.assert_allclose(again.left, model.clean(np.column_stack([left, right]))[:, 0],
+                               atol=KERNEL_TOLERANCE, rtol=0)
     np.testing.assert_array_equal(again.left_filled, np.zeros(n, bool))
     np.testing.assert_array_equal(again.right_filled, np.ones(n, bool))
     assert report.filled == {"left": 0, "right": n} and report.still_missing["right"] == 0
 
 
-def test_the_streaming_blocks_equal_the_whole_take_bit_for_bit(shipped, cmu):
+def test_the_streaming_blocks_equal_the_whole_take(shipped, cmu):
+    """To float32 rounding: the kernel's blocks differ in size (models/kernel.py)."""
     take = cmu_angles(cmu, "79_01")
     raw = np.tile(resample(np.column_stack([take.left, take.right]), take.fps), (30, 1))
     raw[np.random.default_rng(0).random(raw.shape) < 0.2] = np.nan
     raw[500:900, 1] = np.nan
     assert len(raw) > 2 * 4096
-    np.testing.assert_array_equal(clean30(shipped, raw), shipped.clean(raw))
+    np.testing.assert_allclose(clean30(shipped, raw), shipped.clean(raw), atol=KERNEL_TOLERANCE,
+                               rtol=0)
 
 
 @pytest.mark.parametrize("fps", [15.0, 25.0, 30.0, 60.0, 120.0])
@@ -116,7 +120,8 @@ def test_csv_keeps_its_rows_frame_numbers_and_times_at_any_rate(shipped, cmu, tm
         grid = np.full((frame[-1] - frame[0] + 1, 2), np.nan)
         grid[frame - frame[0]] = np.column_stack([back.left, back.right])
         expected = shipped.clean(grid)[frame - frame[0]]
-        np.testing.assert_array_equal(np.column_stack([out.left, out.right]), expected)
+        np.testing.assert_allclose(np.column_stack([out.left, out.right]), expected,
+                                   atol=KERNEL_TOLERANCE, rtol=0)
 
 
 @pytest.mark.parametrize("fps", [15.0, 24.0, 29.97, 30.0, 50.0, 60.0, 100.0, 120.0, 240.0])
@@ -167,7 +172,8 @@ def test_fifteen_fps_csv_from_a_real_take(shipped, cmu, tmp_path):
     assert len(out) == len(stream) and out.fps == 15.0
     np.testing.assert_array_equal(out.time, read_angle_csv(src).time)
     grid = shipped.clean(resample(np.column_stack([stream.left, stream.right]), 15.0))
-    np.testing.assert_array_equal(np.column_stack([out.left, out.right]), grid[::2])
+    np.testing.assert_allclose(np.column_stack([out.left, out.right]), grid[::2],
+                               atol=KERNEL_TOLERANCE, rtol=0)
 
 
 # --------------------------------------------------------------------- filled and never made up

@@ -14,6 +14,7 @@ import pytest
 import zmq
 
 from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS
+from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.replay.capture import read_capture
 from mocapfilter.replay.source import SAMPLE_SESSION
 from tests.daemonkit import Collector, Running, config_for, request
@@ -49,7 +50,7 @@ def test_replay_reaches_a_subscriber_complete_in_order_and_equal_to_batch_cleani
     assert len(sub.of(TOPIC_RAW)) == len(frames)
     raw = np.array([[f.left, f.right] for f in frames])
     got = np.array([[p["left"]["angle"], p["right"]["angle"]] for p in clean])
-    np.testing.assert_allclose(got, model.clean(raw), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(got, model.clean(raw), atol=KERNEL_TOLERANCE, rtol=0)
     filled = np.array([[p["left"]["filled"], p["right"]["filled"]] for p in clean])
     np.testing.assert_array_equal(filled, np.isnan(raw))
     for p in clean:

@@ -17,6 +17,7 @@ import zmq
 
 from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS, RawFrame
 from mocapfilter.models.inference import load_model
+from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
 from tests.daemonkit import Collector, Running, config_for, free_port, request
 from tests.modelkit import shipped_copies
@@ -110,7 +111,7 @@ def test_fast_replay_reaches_an_independent_subscriber_process_whole_and_equal_t
     stream = read_angle_csv(csv)
     want = load_model("default").clean(np.column_stack([stream.left, stream.right]))
     got = np.array([[p["left"]["angle"], p["right"]["angle"]] for p in clean])
-    np.testing.assert_array_equal(got, want)
+    np.testing.assert_allclose(got, want, atol=KERNEL_TOLERANCE, rtol=0)
 
 
 def test_the_gate_waits_for_every_subscriber_then_each_gets_everything(model, context):

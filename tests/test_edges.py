@@ -21,6 +21,7 @@ from mocapfilter.daemon.config import ConfigError, load_config
 from mocapfilter.daemon.pipeline import MAX_BLOCK, MAX_INSERTED_FRAMES, Pipeline, screen
 from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, RawFrame
 from mocapfilter.models.inference import load_model
+from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.replay.capture import CaptureWriter, read_capture
 from mocapfilter.replay.rgbd_import import associations, import_rgbd
 from mocapfilter.replay.session import SessionInfo, SessionReader, SessionWriter
@@ -309,10 +310,11 @@ def test_an_implausible_sample_is_a_counted_gap_that_leaves_the_other_arm_alone(
     got = np.array([[p["left"]["angle"], p["right"]["angle"]] for p in sub.of(TOPIC_CLEAN)])
     gaps = bad.copy()
     gaps[[150, 200], 0] = np.nan
-    np.testing.assert_array_equal(got, model.clean(gaps))
+    np.testing.assert_allclose(got, model.clean(gaps), atol=KERNEL_TOLERANCE, rtol=0)
     assert np.abs(got[:, 1] - model.clean(raw)[:, 1]).max() < 0.1
-    assert np.abs(model.clean(np.where(np.isfinite(bad), bad, 1e300))[:, 1]
-                  - model.clean(raw)[:, 1]).max() > 1.0  # what screening saves the other arm
+    unscreened = model.clean(np.where(np.isfinite(bad), bad, 1e300))[:, 1]  # beyond float32: inf
+    assert not (np.abs(unscreened - model.clean(raw)[:, 1]) <= 1.0).all()  # what screening saves
+    # the other arm (off by more than a degree, or NaN)
 
 
 # ------------------------------------------------------------------ long gaps, flat memory

@@ -9,6 +9,7 @@ import pytest
 
 from mocapfilter.daemon.pipeline import GridResampler, Pipeline
 from mocapfilter.daemon.protocol import RawFrame
+from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.skeleton.resample import resample
 from tests.modelkit import shipped_copies
 
@@ -68,7 +69,8 @@ def test_pipeline_emits_every_grid_frame_once_in_order_equal_to_batch(model):
     raw = np.full((n, 2), np.nan)
     for f in frames:
         raw[f.seq - seqs[0]] = (f.left, f.right)
-    np.testing.assert_allclose([[c.left, c.right] for c in out], model.clean(raw), atol=1e-5)
+    np.testing.assert_allclose([[c.left, c.right] for c in out], model.clean(raw),
+                               atol=KERNEL_TOLERANCE)
     np.testing.assert_array_equal([c.filled_left for c in out], np.isnan(raw[:, 0]))
     assert pipe.dropped == n - len(frames)
 

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mocapfilter.models.inference import FLEXION_RANGE, ModelError, load_model
+from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.models.streaming import StreamingCleaner
 from mocapfilter.models.windows import LATENCY, bridge_gaps
 from tests.conftest import TRAIN_SKIP
@@ -63,7 +64,7 @@ def test_streaming_equals_batch_on_random_inputs_with_random_gaps(models, n, gap
         assert [frame for frame, _ in out] == list(range(n)), name
         if n:
             got = np.array([value for _, value in out])
-            np.testing.assert_allclose(got, model.clean(raw), atol=1e-5, rtol=0, err_msg=name)
+            np.testing.assert_allclose(got, model.clean(raw), atol=KERNEL_TOLERANCE, rtol=0, err_msg=name)
 
 
 def test_bridged_gaps_are_straight_lines_to_their_end_live_and_in_batch(models):
@@ -79,12 +80,13 @@ def test_bridged_gaps_are_straight_lines_to_their_end_live_and_in_batch(models):
     raw[100:140, 1] = np.nan  # ends 40 frames on: 120..139 bridged
     base = bridged_model_without_bridge(model).clean(raw)
     for got in (model.clean(raw), np.array([v for _, v in stream(model, raw)])):
-        np.testing.assert_allclose(got, bridge_gaps(raw, base, FLEXION_RANGE, curve=model.curve), atol=1e-9)
-        np.testing.assert_allclose(got[:8, 0], base[:8, 0], atol=1e-9)
-        np.testing.assert_allclose(got[55:60, 0], line[55:60, 0], atol=1e-9)  # faded in
-        np.testing.assert_allclose(got[125:140, 1], line[125:140, 1], atol=1e-9)
-        np.testing.assert_allclose(got[100:120, 1], base[100:120, 1], atol=1e-9)
-        np.testing.assert_allclose(got[61:100], base[61:100], atol=1e-9)
+        np.testing.assert_allclose(got, bridge_gaps(raw, base, FLEXION_RANGE, curve=model.curve),
+                                   atol=KERNEL_TOLERANCE)
+        np.testing.assert_allclose(got[:8, 0], base[:8, 0], atol=KERNEL_TOLERANCE)
+        np.testing.assert_allclose(got[55:60, 0], line[55:60, 0], atol=KERNEL_TOLERANCE)  # faded in
+        np.testing.assert_allclose(got[125:140, 1], line[125:140, 1], atol=KERNEL_TOLERANCE)
+        np.testing.assert_allclose(got[100:120, 1], base[100:120, 1], atol=KERNEL_TOLERANCE)
+        np.testing.assert_allclose(got[61:100], base[61:100], atol=KERNEL_TOLERANCE)
 
 
 def bridged_model_without_bridge(model):
@@ -122,7 +124,7 @@ def test_pushing_many_frames_at_once_gives_the_same_output(models, n, chunk, see
     out.extend(cleaner.flush())
     assert [f for f, _ in out] == list(range(n))
     if n:
-        np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=1e-5)
+        np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=KERNEL_TOLERANCE)
 
 
 @pytest.mark.parametrize("name", ["default", "adaptive"])
@@ -172,9 +174,10 @@ def test_the_live_row_is_the_batch_row_bit_for_bit(n, gap_chance, seed, layout, 
 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(1, 120), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1))
-def test_the_live_stages_give_the_batch_stages_values_exactly(models, n, gap_chance, seed):
-    """gap_row / noise_row (one frame, plain lists) equal run_gap / run_noise on the same row,
-    and the gap row's 'nothing seen' flag equals ``unseen``."""
+def test_the_live_stages_give_the_batch_stages_values(models, n, gap_chance, seed):
+    """gap_row / noise_row (one frame, plain lists) equal run_gap / run_noise on the same row to
+    float32 rounding (the kernel's row and block functions), and the gap row's 'nothing seen'
+    flag equals ``unseen`` exactly."""
     raw = random_take(np.random.default_rng(seed), n, gap_chance)
     v = int(np.random.default_rng(seed).integers(0, n))
     level = tuple(np.random.default_rng(seed).uniform(0.1, 8.0, 2))
@@ -183,13 +186,14 @@ def test_the_live_stages_give_the_batch_stages_values_exactly(models, n, gap_cha
         rows = np.array([v])
         inputs = model.gap_inputs(raw, rows)
         want = model.run_gap(inputs, None if lv is None else np.array([lv]))[0]
-        *got, unseen = model.gap_row(raw[:, 0].tolist(), raw[:, 1].tolist(), v, lv)
-        np.testing.assert_array_equal(got, want, err_msg=name)
+        *got, unseen = model.gap_row(model.live_window(), (raw[:, 0].tolist(), raw[:, 1].tolist()),
+                                     0, v, lv)
+        np.testing.assert_allclose(got, want, atol=KERNEL_TOLERANCE, rtol=0, err_msg=name)
         assert unseen == bool(model.unseen(inputs)[0]), name
         window = np.random.default_rng(seed).uniform(-20, 200, (1, 9, 2))
         want = model.run_noise(window, None if lv is None else np.array([lv]))[0]
         got = model.noise_row(window[0, :, 0].tolist(), window[0, :, 1].tolist(), lv)
-        np.testing.assert_array_equal(got, want, err_msg=name)
+        np.testing.assert_allclose(got, want, atol=KERNEL_TOLERANCE, rtol=0, err_msg=name)
 
 
 def test_live_pushes_and_pushes_of_many_frames_mix(models):
@@ -204,7 +208,7 @@ def test_live_pushes_and_pushes_of_many_frames_mix(models):
                 out.extend(cleaner.push(left, right))
         out.extend(cleaner.flush())
         assert [f for f, _ in out] == list(range(300)), name
-        np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=1e-5,
+        np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=KERNEL_TOLERANCE,
                                    rtol=0, err_msg=name)
 
 
@@ -222,7 +226,7 @@ def test_many_rows_at_once_take_the_all_frames_window_path_with_the_same_values(
         np.testing.assert_array_equal(model.gap_inputs(raw, rows), want, err_msg=name)
         cleaner = StreamingCleaner(model)
         out = cleaner.push_many(raw[:1200]) + cleaner.push_many(raw[1200:]) + cleaner.flush()
-        np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=1e-5,
+        np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=KERNEL_TOLERANCE,
                                    rtol=0, err_msg=name)
 
 

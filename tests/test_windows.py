@@ -8,12 +8,15 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from mocapfilter.models.inference import FLEXION_RANGE
+from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.models.windows import (
     BRIDGE_BINS,
     NEUTRAL_ANGLE,
     PAPER_OFFSETS,
     LiveBridge,
+    LiveWindow,
     bounded_interpolation_windows,
+    bounded_row,
     bridge_gaps,
     masked_offsets,
     masked_windows,
@@ -89,8 +92,8 @@ def test_one_row_from_a_bounded_history_equals_the_batch_row(raw, data):
 def test_batch_cleaning_in_chunks_equals_all_at_once() -> None:
     """Chunked gap stage (each chunk from its own slice with reach/lookahead margin) gives the values
     of one pass over the whole take, gaps across chunk borders included: the windows are identical
-    (so an error in the margins would show in whole degrees); onnxruntime's matrix blocking depends
-    on the batch size, which moves a few outputs by an ulp."""
+    (so an error in the margins would show in whole degrees); the kernel's float32 matrix
+    products depend on the block's size by a few float32 ulps (KERNEL_TOLERANCE)."""
     import mocapfilter.models.inference as inference
 
     rng = np.random.default_rng(5)
@@ -108,7 +111,7 @@ def test_batch_cleaning_in_chunks_equals_all_at_once() -> None:
             whole = model.clean(raw)
         finally:
             inference._CHUNK_FRAMES = saved
-        np.testing.assert_allclose(chunked, whole, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(chunked, whole, rtol=0, atol=KERNEL_TOLERANCE)
 
 
 @settings(max_examples=200, deadline=None)
@@ -169,3 +172,47 @@ def test_curved_bridge_follows_the_motion_through_a_gap_where_the_line_cuts_the_
     line = (10 + 2 * t)[:, None]  # on a straight motion the curve is the line
     held = np.where(np.isnan(raw), NAN, line)
     np.testing.assert_allclose(bridge_gaps(held, line, FLEXION_RANGE, curve=full), line, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 300), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1),
+       st.sampled_from(["masked", "paper", "short"]), st.sampled_from([16, 14]))
+def test_the_live_window_kept_up_to_date_is_bounded_row_bit_for_bit(n, gap_chance, seed, layout,
+                                                                    lookahead):
+    """LiveWindow, one arriving frame at a time (with the streaming cleaner's trimming, a small
+    buffer that must move, and rebuilds now and then), against bounded_row of every frame: the
+    same values, flags and 'nothing seen' (long gaps whose start falls out of reach included)."""
+    rng = np.random.default_rng(seed)
+    lookahead = 16 if layout == "paper" else lookahead  # a window ends at the newest frame or before
+    offsets = {"masked": masked_offsets(32, lookahead), "paper": PAPER_OFFSETS,
+               "short": masked_offsets(8, lookahead)}[layout]
+    offsets = tuple(int(o) for o in offsets)
+    x = rng.uniform(0, 150, (n, 2))
+    x[rng.uniform(size=x.shape) < gap_chance] = np.nan
+    start = int(rng.integers(0, n))
+    x[start:start + int(rng.integers(1, 150)), int(rng.integers(2))] = np.nan
+    window = LiveWindow(offsets, lookahead, capacity=64)
+    back = reach(np.array(offsets))
+    cols: tuple[list[float], list[float]] = ([], [])
+    first = 0  # the frame of cols[k][0]
+    centre = offsets.index(0)
+    for t in range(n):
+        cols[0].append(float(x[t, 0]))
+        cols[1].append(float(x[t, 1]))
+        v = t - lookahead
+        if v < 0:
+            continue
+        if rng.uniform() < 0.03:
+            window.v = None  # as after frames that came in a block
+        got = window.rows(cols, first, v)
+        rows = [bounded_row(col, v - first, offsets, lookahead) for col in cols]
+        for k, (values, missing) in enumerate(rows):
+            np.testing.assert_array_equal(got[np.array(offsets) - offsets[0], k],
+                                          np.array(values, dtype=np.float32))
+            np.testing.assert_array_equal(got[np.array(offsets) - offsets[0], 2 + k], missing)
+        assert window.unseen(v) == all(0.0 not in m and vals[centre] == NEUTRAL_ANGLE
+                                       for vals, m in rows)
+        keep = max(0, v + 1 - (back + 1)) - first  # what StreamingCleaner keeps
+        if keep > 0:
+            del cols[0][:keep], cols[1][:keep]
+            first += keep
