@@ -1,31 +1,43 @@
-"""Benchmark: cleaning speed with onnxruntime, batch and streaming; prints a table.
+"""Benchmark: cleaning speed and memory, live and batch, each beside a same-run onnxruntime reference.
 
-    .venv/bin/python bench/bench_models.py [--frames 200000] [--stream-frames 3000] [--model M ...]
+    .venv/bin/python bench/bench_models.py [--frames 300000] [--stream-frames 3000] [--model M ...]
+                                           [--memory 1000000 3000000]
 
-``--model`` takes shipped names or model folders (default: every shipped model), in that order, so
-an old and a new model folder can be timed alternately in one run. Beside each model, in the same
-run, a bare onnxruntime reference: the same two single-row session calls per frame on a fixed
-input, without any of the cleaner's Python (windows, levels, despiking, bridges); the streaming
-cost over it is the ratio that compares across machines and loads.
+``--model`` takes shipped names or model folders (default: every shipped model). Three tables:
 
-Goals (models issue): batch cleaning of both elbows >= 200,000 frames/s on the 2-core machine;
-streaming cost per new frame (both networks, both elbows) median < 0.2 ms.
+- live: ``StreamingCleaner.push`` per frame (both elbows, both stages, bridges), each push followed
+  by the bare reference: one single-row onnxruntime call of each of the model's two ONNX files on
+  a fixed input (1 thread, as the cleaner ran them before models/kernel.py), interleaved frame by
+  frame so both see the same load. Goal (issue 14): push median <= 1.0x the reference.
+- batch: ``CleaningModel.clean`` of the whole take, frames/s, best of ``--repeat``, alternated with
+  the bare reference: the paper-size networks (the shipped ``paper`` model's two ONNX files,
+  float64 as exported, and a float32 copy when the ``onnx`` package is there) run by onnxruntime
+  on their inputs made beforehand (both elbows: 2 rows per frame per net). Goal: >= 1.5x the
+  float64 reference.
+- memory: peak RSS of a fresh process that makes a take of N frames and cleans it, against the
+  same process making the take only; the growth per frame between two lengths says whether memory
+  is flat in the take's length (goal: <= 64 bytes per frame, input and output included).
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 
-from mocapfilter.models.inference import available_models, load_model  # noqa: E402
-from mocapfilter.models.streaming import StreamingCleaner  # noqa: E402
+from mocapfilter.models.inference import available_models, load_model
+from mocapfilter.models.streaming import StreamingCleaner
+from mocapfilter.models.windows import paper_gap_inputs
 
 
 def take(n: int, seed: int = 0) -> np.ndarray:
+    """A 1.1-s swing of both arms with 1 deg of jitter and 20 % of the samples missing."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) / 30.0
     raw = np.column_stack([30 + 20 * np.sin(2 * np.pi * t / 1.1), 35 - 20 * np.sin(2 * np.pi * t / 1.1)])
@@ -34,68 +46,170 @@ def take(n: int, seed: int = 0) -> np.ndarray:
     return raw
 
 
-def batch_rate(model, raw: np.ndarray, repeat: int) -> float:
-    model.clean(raw[:1000])  # warm up
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        model.clean(raw)
-        times.append(time.perf_counter() - start)
-    return len(raw) / min(times)
+def session(path: Path, threads: int = 1) -> ort.InferenceSession:
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
-def stream_costs(model, raw: np.ndarray) -> np.ndarray:
+def one_row(s: ort.InferenceSession, rows: int) -> dict[str, np.ndarray]:
+    """A fixed input of ``rows`` rows for every input of the session, in its own dtype."""
+    dtype = np.float32 if "float)" in s.get_inputs()[0].type else np.float64
+    return {i.name: np.full([rows, *i.shape[1:]], 20.0, dtype=dtype) for i in s.get_inputs()}
+
+
+def live(model, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame (us): a push, and the bare two-net onnxruntime reference right after it."""
+    gap, noise = session(model.folder / "gap.onnx"), session(model.folder / "noise.onnx")
+    rows = 2 if model.kind == "paper" else 1  # the paper's nets clean one elbow per row
+    gap_feed, noise_feed = one_row(gap, rows), one_row(noise, rows)
     cleaner = StreamingCleaner(model)
-    costs = []
-    for left, right in raw:
-        start = time.perf_counter()
+    push, bare = [], []
+    clock = time.perf_counter
+    for left, right in take(frames, 1).tolist():
+        start = clock()
         cleaner.push(left, right)
-        costs.append(time.perf_counter() - start)
-    return np.array(costs[100:]) * 1e3
+        middle = clock()
+        gap.run(None, gap_feed)
+        noise.run(None, noise_feed)
+        end = clock()
+        push.append(middle - start)
+        bare.append(end - middle)
+    return np.array(push[100:]) * 1e6, np.array(bare[100:]) * 1e6
 
 
-def bare_costs(model, frames: int) -> np.ndarray:
-    """Per frame: one single-row run of each stage on a fixed input (what onnxruntime alone
-    costs the live path), in ms."""
-    def feed(session) -> dict[str, np.ndarray]:  # one row ("batch" = 1) of every input
-        return {i.name: np.full([d if isinstance(d, int) else 1 for d in i.shape], 20.0)
-                for i in session.get_inputs()}
+def float32_copy(path: Path, folder: Path) -> Path | None:
+    """A float32 copy of an ONNX file (needs the onnx package, the train extra; else None)."""
+    try:
+        import onnx
+        from onnx import TensorProto, numpy_helper
+    except ImportError:
+        return None
+    model = onnx.load(path)
+    for init in model.graph.initializer:
+        if init.data_type == TensorProto.DOUBLE:
+            init.CopyFrom(numpy_helper.from_array(numpy_helper.to_array(init).astype(np.float32),
+                                                  init.name))
+    for value in [*model.graph.input, *model.graph.output]:
+        value.type.tensor_type.elem_type = TensorProto.FLOAT
+    out = folder / f"{path.stem}32.onnx"
+    onnx.save(model, out)
+    return out
 
-    gap_feed, noise_feed = feed(model.gap.live), feed(model.noise.live)
-    if model.kind == "paper":  # both elbows in one call of two rows
-        gap_feed = {k: np.repeat(v, 2, axis=0) for k, v in gap_feed.items()}
-        noise_feed = {k: np.repeat(v, 2, axis=0) for k, v in noise_feed.items()}
-    costs = []
-    for _ in range(frames):
-        start = time.perf_counter()
-        model.gap.live.run(None, gap_feed)
-        model.noise.live.run(None, noise_feed)
-        costs.append(time.perf_counter() - start)
-    return np.array(costs[100:]) * 1e3
+
+class PaperReference:
+    """The paper-size networks through onnxruntime on inputs made beforehand: what the nets alone
+    cost batch cleaning (rows of _BATCH, as the cleaner ran them)."""
+
+    BATCH = 16384
+
+    def __init__(self, raw: np.ndarray, gap: Path, noise: Path) -> None:
+        self.gap, self.noise = session(gap), session(noise)
+        dtype = np.float32 if "float)" in self.gap.get_inputs()[0].type else np.float64
+        self.gap_rows = paper_gap_inputs(raw).reshape(-1, 18).astype(dtype)
+        self.noise_rows = np.random.default_rng(0).uniform(0, 100, (2 * len(raw), 9)).astype(dtype)
+
+    def run(self) -> None:
+        for stage, rows in ((self.gap, self.gap_rows), (self.noise, self.noise_rows)):
+            for s in range(0, len(rows), self.BATCH):
+                stage.run(None, {"x": rows[s:s + self.BATCH]})
+
+
+def timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def peak_rss(path: Path, model: str, clean: bool) -> int:
+    """Peak RSS (bytes) of a fresh process that loads the model and the take saved at ``path``
+    (and cleans it)."""
+    # VmHWM, not getrusage's ru_maxrss: Linux carries that over exec from the forked parent
+    code = ("import numpy as np; from mocapfilter.models.inference import load_model; "
+            f"m = load_model({model!r}); raw = np.load({str(path)!r}); "
+            + ("out = m.clean(raw); " if clean else "")
+            + "print(next(l for l in open('/proc/self/status') if l.startswith('VmHWM')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return int(out.stdout.split()[1]) * 1024  # "VmHWM:  123 kB"
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=200_000)
+    parser.add_argument("--frames", type=int, default=300_000)
     parser.add_argument("--stream-frames", type=int, default=3000)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--model", nargs="+", help="shipped names or model folders")
+    parser.add_argument("--memory", type=int, nargs="*", default=[1_000_000, 3_000_000],
+                        help="take lengths for the memory table (none: skip it)")
     args = parser.parse_args()
+    names = args.model or available_models()
+    width = max(8, *(len(str(m)) for m in names))
+
+    print(f"\nlive: {args.stream_frames} frames pushed one at a time (20 % missing), each push "
+          "followed by the bare two-net onnxruntime one-row reference")
+    print(f"| {'model':<{width}} | push / bare | push median us | push p99 us | bare median us "
+          "| bare p99 us |")
+    print(f"|{'-' * (width + 2)}|------------:|---------------:|------------:|---------------:"
+          "|------------:|")
+    for name in names:
+        push, bare = live(load_model(name), args.stream_frames)
+        print(f"| {name:<{width}} | {np.median(push) / np.median(bare):11.2f} | "
+              f"{np.median(push):14.1f} | {np.percentile(push, 99):11.1f} | "
+              f"{np.median(bare):14.1f} | {np.percentile(bare, 99):11.1f} |")
+
     raw = take(args.frames)
-    print(f"batch: {args.frames} frames x 2 elbows, best of {args.repeat}; "
-          f"streaming: {args.stream_frames} frames pushed one at a time")
-    width = max(8, *(len(str(m)) for m in args.model or []))
-    print(f"| {'model':<{width}} | {'batch frames/s':>14} | {'stream median ms':>16} | "
-          f"{'stream p99 ms':>13} | {'bare ort median ms':>18} | {'stream / bare':>13} |")
-    print(f"|{'-' * (width + 2)}|{'-' * 16}|{'-' * 18}|{'-' * 15}|{'-' * 20}|{'-' * 15}|")
-    for name in args.model or available_models():
-        model = load_model(name)
-        rate = batch_rate(model, raw, args.repeat)
-        costs = stream_costs(model, take(args.stream_frames, 1))
-        bare = statistics.median(bare_costs(model, args.stream_frames))
-        print(f"| {name:<{width}} | {rate:14,.0f} | {statistics.median(costs):16.3f} | "
-              f"{np.percentile(costs, 99):13.3f} | {bare:18.3f} | "
-              f"{statistics.median(costs) / bare:13.2f} |")
+    paper = load_model("paper").folder
+    with tempfile.TemporaryDirectory() as tmp:
+        refs = {"float64": PaperReference(raw, paper / "gap.onnx", paper / "noise.onnx")}
+        gap32, noise32 = float32_copy(paper / "gap.onnx", Path(tmp)), float32_copy(
+            paper / "noise.onnx", Path(tmp))
+        if gap32 is not None and noise32 is not None:
+            refs["float32"] = PaperReference(raw, gap32, noise32)
+        print(f"\nbatch: clean() of {args.frames} frames x 2 elbows (20 % missing), best of "
+              f"{args.repeat}, alternated with bare onnxruntime on the paper-size nets' inputs "
+              "(made beforehand)")
+        print(f"| {'model':<{width}} | clean / ort f64 | clean / ort f32 | clean frames/s | "
+              "ort f64 frames/s | ort f32 frames/s |")
+        print(f"|{'-' * (width + 2)}|----------------:|----------------:|---------------:|"
+              "-----------------:|-----------------:|")
+        for name in names:
+            model = load_model(name)
+            model.clean(raw[:1000])  # warm up
+            best = {"clean": np.inf} | {k: np.inf for k in refs}
+            for _ in range(args.repeat):
+                best["clean"] = min(best["clean"], timed(lambda m=model: m.clean(raw)))
+                for key, ref in refs.items():
+                    best[key] = min(best[key], timed(ref.run))
+            rate = {k: len(raw) / t for k, t in best.items()}
+            f32 = rate.get("float32")
+            print(f"| {name:<{width}} | {rate['clean'] / rate['float64']:15.2f} | "
+                  + (f"{rate['clean'] / f32:15.2f} | " if f32 else f"{'n/a':>15} | ")
+                  + f"{rate['clean']:14,.0f} | {rate['float64']:16,.0f} | "
+                  + (f"{f32:16,.0f} |" if f32 else f"{'n/a':>16} |"))
+
+    if args.memory:
+        print("\nmemory: peak RSS of a fresh process that loads a take of N frames (16 bytes per "
+              "frame) and cleans it, and of one that only loads it")
+        print(f"| {'model':<{width}} | frames | clean MB | load only MB | clean - load, bytes/frame |")
+        print(f"|{'-' * (width + 2)}|-------:|---------:|-------------:|--------------------------:|")
+        with tempfile.TemporaryDirectory() as tmp:
+            for name in names:
+                peaks = []
+                for n in args.memory:
+                    path = Path(tmp) / f"take{n}.npy"
+                    if not path.exists():
+                        np.save(path, take(n))
+                    full, data = peak_rss(path, name, True), peak_rss(path, name, False)
+                    peaks.append((n, full))
+                    print(f"| {name:<{width}} | {n:,} | {full / 1e6:8.0f} | {data / 1e6:12.0f} | "
+                          f"{(full - data) / n:25.1f} |")
+                if len(peaks) > 1:
+                    (n0, r0), (n1, r1) = peaks[0], peaks[-1]
+                    print(f"| {name:<{width}} | growth | {(r1 - r0) / (n1 - n0):.1f} bytes per "
+                          f"frame from {n0:,} to {n1:,} frames (input and output included) | | |")
     return 0
 
 

@@ -7,18 +7,23 @@ the same functions feed the streaming cleaner, so batch and live output agree.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from mocapfilter.models.kernel import Kernel, KernelError
-from mocapfilter.models.noise import SPIKE_DELAY, measured
+from mocapfilter.models.noise import LEVEL_REACH, SPIKE_DELAY, measured
 from mocapfilter.models.windows import (
+    BRIDGE_HISTORY,
+    BRIDGE_SLOPE,
     GAP_LOOKAHEAD,
     LATENCY,
     NEUTRAL_ANGLE,
+    NOISE_HALF,
     PAPER_OFFSETS,
     PAPER_STRIDE,
     PAPER_TAPS,
@@ -45,6 +50,12 @@ _PAPER_ROWS = np.stack([np.concatenate([_PAPER_TAPS, _PAPER_TAPS + 1]),
 # per-row gathers (measured: 2x at 2,048 rows of a 2,100-frame history, equal at 256).
 _CHUNK_FRAMES = 4096  # batch cleaning computes the gap stage this many frames at a time
 _ROWS_VIA_ALL = 512
+_TAKE_CHUNK = 65536  # batch cleaning cleans a long take this many frames at a time, ...
+# ... each from a slice with this many frames of margin before and after it: more than any step
+# reaches (levels LEVEL_REACH + 3 and the row levels' GAP_LOOKAHEAD, despiking SPIKE_DELAY,
+# windows reach + lookahead, the noise stage NOISE_HALF, bridges LATENCY + BRIDGE_HISTORY)
+_TAKE_BACK = LEVEL_REACH + 3 + SPIKE_DELAY + 2 * LATENCY + 128 + NOISE_HALF + BRIDGE_HISTORY
+_TAKE_AHEAD = 2 * LATENCY + 2 * SPIKE_DELAY + BRIDGE_SLOPE + NOISE_HALF + GAP_LOOKAHEAD
 
 
 class ModelError(ValueError):
@@ -83,7 +94,8 @@ class Stage:
         """The outputs (float64) for the rows ``x`` (and their levels), _BATCH rows at a time."""
         if self.takes_level and level is None:
             raise ValueError("this network needs the measured jitter levels")
-        with np.errstate(all="ignore"):  # as onnxruntime: log(0) = -inf, inf - inf = NaN, quietly
+        with np.errstate(all="ignore"), _one_blas_thread(len(x)):  # as onnxruntime: log(0) =
+            # -inf, inf - inf = NaN, quietly
             return np.concatenate([self.kernel(x[s:s + _BATCH], None if level is None else
                                                level[s:s + _BATCH]).astype(np.float64)
                                    for s in range(0, max(len(x), 1), _BATCH)])
@@ -93,6 +105,19 @@ class Stage:
         if self.takes_level:
             return self.kernel.row(x, level)
         return self.kernel.row(x)
+
+
+_BLAS = ThreadpoolController()
+_THREADED_ROWS = 256  # from this many rows on, the BLAS would start its second thread
+
+
+def _one_blas_thread(rows: int) -> contextlib.AbstractContextManager:
+    """One BLAS thread for a block of ``rows`` rows: measured on the shared 2-core machine, the
+    BLAS's second thread made the kernel's matrix products 2-4x slower (it waits on a busy core),
+    as onnxruntime's second thread did; the live path's one-row products never start it."""
+    if rows < _THREADED_ROWS:
+        return contextlib.nullcontext()
+    return _BLAS.limit(limits=1, user_api="blas")
 
 
 @dataclass
@@ -176,8 +201,11 @@ class CleaningModel:
         windows hold nothing (read NEUTRAL_ANGLE): nothing to estimate (paper models: none)."""
         if self.kind == "paper":
             return np.zeros(len(inputs) // 2, dtype=bool)
-        none = (inputs[:, :, 2:] == 1.0).all(axis=1) & (inputs[:, self.past, :2] == NEUTRAL_ANGLE)
-        return none[:, 0] & none[:, 1]
+        centre = inputs[:, self.past, :2] == NEUTRAL_ANGLE
+        rows = np.flatnonzero(centre[:, 0] & centre[:, 1])  # few: checked in full
+        out = np.zeros(len(inputs), dtype=bool)
+        out[rows] = (inputs[rows, :, 2:] == 1.0).all(axis=(1, 2))
+        return out
 
     def run_gap(self, inputs: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
         """Gap-stage outputs ``(n, 2)`` for the rows of :meth:`gap_inputs` (and their levels)."""
@@ -254,8 +282,26 @@ class CleaningModel:
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
         """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing;
-        NaN out where nothing can be estimated, see the class)."""
+        NaN out where nothing can be estimated, see the class).
+
+        A take longer than _TAKE_CHUNK frames is cleaned a chunk at a time, each from its own
+        slice of ``raw`` with _TAKE_BACK frames before it and _TAKE_AHEAD after: every step (the
+        levels, the despiking, the windows, both stages and the bridges) depends only on frames
+        within those margins, so the values are those of one pass (tested), and memory stays
+        flat in the take's length: the output and one chunk's work."""
         raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+        n = len(raw)
+        if n <= _TAKE_CHUNK:
+            return self._clean(raw)
+        out = np.empty((n, 2))
+        for a in range(0, n, _TAKE_CHUNK):
+            b = min(a + _TAKE_CHUNK, n)
+            lo, hi = max(0, a - _TAKE_BACK), min(n, b + _TAKE_AHEAD)
+            out[a:b] = self._clean(raw[lo:hi])[a - lo:b - lo]
+        return out
+
+    def _clean(self, raw: np.ndarray) -> np.ndarray:
+        """:meth:`clean` of one slice, in one pass."""
         if len(raw) == 0:
             return np.zeros((0, 2))
         stream, level = self.prepared(raw)

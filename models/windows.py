@@ -80,15 +80,50 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
                              offsets, lookahead, back, pad + n - 1)
     span = int(offsets[-1] - offsets[0]) + 1
     start = pad + int(offsets[0])
+    last = pad + n - 1
     # Every sample of a window lies at or after v - back (back >= -offsets[0]), so a window holds
-    # its valid samples as they are; only the missing ones depend on the output frame v.
-    values = sliding_window_view(ext, span)[start:start + n, ::step].copy()
+    # its valid samples as they are; a missing one reads its gap's fill: the same for every
+    # window that sees the gap's ends as the stream has them (its "steady" fill, one per sample),
+    # except where its next valid sample lies beyond the window's lookahead or its last valid one
+    # before the window's reach. Those few entries (about one per gap sample) are corrected.
+    miss = np.flatnonzero(~valid)
+    p, q = prev[miss], nxt[miss]
+    steady = ext.copy()
+    steady[miss] = _fill(ext, valid, p, q, miss, p >= 0, q <= last)
+    values = sliding_window_view(steady, span)[start:start + n, ::step].copy()
     known = sliding_window_view(valid, span)[start:start + n, ::step].copy()
-    row, col = np.nonzero(~known)
-    v = row + pad  # output frames of the missing entries, in extended indices
-    values[row, col] = _missing_values(ext, valid, prev, nxt, v, v + offsets[col], lookahead, back,
-                                       pad + n - 1)
+    taps, o0 = len(offsets), int(offsets[0])
+    # window taps k (offset o0 + k step) at which sample s's gap ends are not as in the steady
+    # fill: k < k_a (its last valid sample out of reach), k >= k_b (its next one out of view)
+    k_a = np.where(p >= 0, np.clip(-((o0 + back + p - miss) // step), 0, taps), 0)
+    k_b = np.where(q <= last, np.clip((lookahead - (q - miss) - o0) // step + 1, 0, taps), taps)
+    k_b = np.maximum(k_b, k_a)
+    count_a, count_b = k_a, taps - k_b
+    s = np.concatenate([np.repeat(miss, count_a), np.repeat(miss, count_b)])
+    k = np.concatenate([_ranks(count_a), _ranks(count_b) + np.repeat(k_b, count_b)])
+    v = s - (o0 + k * step)  # the output frames of those entries, in extended indices
+    inside = (v >= pad) & (v <= last)
+    v, s, k = v[inside], s[inside], k[inside]
+    values[v - pad, k] = _missing_values(ext, valid, prev, nxt, v, s, lookahead, back, last)
     return values, known
+
+
+def _ranks(counts: np.ndarray) -> np.ndarray:
+    """0, 1, .. counts[i] - 1 for each i in turn (the index within each group of a np.repeat)."""
+    total = int(counts.sum())
+    return np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+def _fill(ext: np.ndarray, valid: np.ndarray, p: np.ndarray, q: np.ndarray, s: np.ndarray,
+          has_p: np.ndarray, has_q: np.ndarray) -> np.ndarray:
+    """A missing sample s between valid samples p and q: interpolated where both ends count, else
+    the one that does, else NEUTRAL_ANGLE."""
+    safe = np.where(valid, ext, 0.0)
+    xp, xq = safe[np.clip(p, 0, None)], safe[np.clip(q, None, len(ext) - 1)]
+    both = (p >= 0) & (q < len(ext))
+    w = np.where(both, (s - p) / np.where(both, np.maximum(q - p, 1), 1), 0.0)
+    interp = xp + w * (xq - xp)
+    return np.where(has_p & has_q, interp, np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
 
 
 def _missing_values(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,
@@ -98,13 +133,7 @@ def _missing_values(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: n
     v - back) and the next in view (at or before v + lookahead, within the stream), else the one of
     them there is, else NEUTRAL_ANGLE."""
     p, q = prev[s], nxt[s]
-    has_p, has_q = p >= v - back, q <= np.minimum(v + lookahead, last)
-    safe = np.where(valid, ext, 0.0)
-    xp, xq = safe[np.clip(p, 0, None)], safe[np.clip(q, None, len(ext) - 1)]
-    both = (p >= 0) & (q < len(ext))
-    w = np.where(both, (s - p) / np.where(both, np.maximum(q - p, 1), 1), 0.0)
-    interp = xp + w * (xq - xp)
-    return np.where(has_p & has_q, interp, np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
+    return _fill(ext, valid, p, q, s, p >= v - back, q <= np.minimum(v + lookahead, last))
 
 
 def _bounded_rows(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,

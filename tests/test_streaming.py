@@ -236,3 +236,27 @@ def test_a_model_keeps_its_bridge_curve_and_a_bad_one_names_the_file(models, tmp
                bridge=20, curve=(0.5, 1.5, 0.5, 0.5))
     with pytest.raises(ModelError, match=r"bad.gap\.onnx: mocapfilter.bridge_curve must be 4 "):
         load_model(tmp_path / "bad")
+
+
+def test_a_long_take_cleaned_in_chunks_equals_one_pass(models):
+    """CleaningModel.clean takes a long take a chunk at a time, each from its own slice with
+    margins (memory flat in the take's length): the values of one pass over the whole take, for
+    every option (levels, despiking, gate, bridges), gaps and spikes across the borders included."""
+    import mocapfilter.models.inference as inference
+
+    rng = np.random.default_rng(3)
+    n = 2900
+    raw = random_take(rng, n, 0.2)
+    raw[690:760, 0] = np.nan  # across the first border (700)
+    raw[1395:1405] = np.nan  # both arms, across the second
+    raw[2050:2700, 1] = np.nan  # an arm out of view over a border
+    for name, model in models.items():
+        saved = inference._TAKE_CHUNK
+        inference._TAKE_CHUNK = 700
+        try:
+            chunked = model.clean(raw)
+        finally:
+            inference._TAKE_CHUNK = saved
+        whole = model.clean(raw)
+        np.testing.assert_array_equal(np.isnan(chunked), np.isnan(whole), err_msg=name)
+        np.testing.assert_allclose(chunked, whole, atol=KERNEL_TOLERANCE, rtol=0, err_msg=name)
