@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from mocapfilter.models.kernel import Kernel, KernelError
+from mocapfilter.models.kernel import DTYPE, Kernel, KernelError
 from mocapfilter.models.noise import LEVEL_REACH, SPIKE_DELAY, measured
 from mocapfilter.models.windows import (
     BRIDGE_HISTORY,
@@ -184,12 +184,14 @@ class CleaningModel:
         """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""
         if rows is not None and len(rows) > _ROWS_VIA_ALL:  # the same values, computed faster
             rows = np.asarray(rows)
+            if len(rows) and np.array_equal(rows, np.arange(rows[0], rows[0] + len(rows))):
+                rows = slice(int(rows[0]), int(rows[0]) + len(rows))  # consecutive: a view
             if self.kind == "paper":
                 return paper_gap_inputs(raw)[:, rows].reshape(-1, 18)
-            return masked_windows(raw, self.past, self.lookahead)[rows]
+            return masked_windows(raw, self.past, self.lookahead, dtype=DTYPE)[rows]
         if self.kind == "paper":
             return paper_gap_inputs(raw, rows).reshape(-1, 18)  # left rows, then right rows
-        return masked_windows(raw, self.past, self.lookahead, rows=rows)
+        return masked_windows(raw, self.past, self.lookahead, rows=rows, dtype=DTYPE)
 
     @property
     def reach(self) -> int:
@@ -239,7 +241,7 @@ class CleaningModel:
         frame."""
         rows = window.rows(cols, col_start, v)
         if self.kind == "paper":  # both elbows: two rows of one block
-            out = self.gap.kernel(rows.reshape(-1)[_PAPER_ROWS])  # (2, 1)
+            out = self.gap.kernel.block(rows.reshape(-1)[_PAPER_ROWS])  # (2, 1), float32 in
             return float(out[0, 0]), float(out[1, 0]), False
         a, b = self.gap.run_row(rows.reshape(1, -1, 4), level)
         return a, b, window.unseen(v)
@@ -250,7 +252,7 @@ class CleaningModel:
         level of the centre row); the cleaned (left, right) within FLEXION_RANGE (clipped as
         ``np.clip`` does, NaN kept)."""
         if self.kind == "paper":
-            out = self.noise.kernel(np.array((left, right)))  # (2, 1)
+            out = self.noise.kernel.block(np.array((left, right), dtype=DTYPE))  # (2, 1)
             a, b = float(out[0, 0]), float(out[1, 0])
         else:  # the row as (tap, arm) pairs, flat
             a, b = self.noise.run_row([x for pair in zip(left, right, strict=True) for x in pair],

@@ -496,6 +496,63 @@ def _merged_gemms(graph: Graph) -> Graph:
     return graph
 
 
+def _folded_affine(graph: Graph) -> Graph:
+    """Constant shifts and scales next to a Gemm folded into its weights: ``(x - c) / d`` before
+    it (the paper nets' normalisation) and ``* c + d`` after it (their output scale): two numpy
+    calls fewer on each side, which a live row pays per call. Only where the intermediate values
+    have no other use."""
+    uses: dict[str, int] = {}
+    for _, ins, _, _ in graph.nodes:
+        for i in ins:
+            uses[i] = uses.get(i, 0) + 1
+    made = {o: k for k, (_, _, outs, _) in enumerate(graph.nodes) for o in outs}
+    w = graph.weights
+
+    def scalar(name: str) -> float | None:
+        value = w.get(name)
+        return float(value.reshape(-1)[0]) if value is not None and value.size == 1 else None
+
+    def node(name: str, op: str) -> tuple[int, list[str]] | None:
+        k = made.get(name)
+        if k is None or graph.nodes[k][0] != op or uses.get(name, 0) != 1:
+            return None
+        return k, graph.nodes[k][1]
+
+    drop: set[int] = set()
+    for k, (op, ins, outs, attrs) in enumerate(graph.nodes):
+        if op != "Gemm" or len(ins) != 3 or set(attrs) - {"transB"} or ins[1] not in w \
+                or ins[2] not in w:
+            continue
+        weight = w[ins[1]].T if attrs.get("transB", 0) else w[ins[1]]  # (in, out)
+        bias = np.broadcast_to(w[ins[2]], (weight.shape[1],)).astype(weight.dtype)
+        div = node(ins[0], "Div")
+        sub = node(div[1][0], "Sub") if div else None
+        if div and sub and scalar(div[1][1]) and scalar(sub[1][1]) is not None:
+            c, d = scalar(sub[1][1]), scalar(div[1][1])
+            bias = bias - (c / d) * weight.sum(axis=0)
+            weight = weight / d
+            ins = [sub[1][0], *ins[1:]]
+            drop |= {div[0], sub[0]}
+        consumers = [j for j, n in enumerate(graph.nodes) if outs[0] in n[1]]
+        mul = graph.nodes[consumers[0]] if len(consumers) == 1 else None
+        if mul and mul[0] == "Mul" and uses.get(outs[0]) == 1 and scalar(mul[1][1]) is not None:
+            add_k = [j for j, n in enumerate(graph.nodes) if mul[2][0] in n[1]]
+            add = graph.nodes[add_k[0]] if len(add_k) == 1 else None
+            scale = scalar(mul[1][1])
+            weight, bias = weight * scale, bias * scale
+            out = mul[2][0]
+            drop.add(consumers[0])
+            if add and add[0] == "Add" and uses.get(out) == 1 and scalar(add[1][1]) is not None:
+                bias = bias + scalar(add[1][1])
+                out = add[2][0]
+                drop.add(add_k[0])
+            outs = [out]
+        w[f"folded_{k}_w"], w[f"folded_{k}_b"] = weight, bias
+        graph.nodes[k] = ("Gemm", [ins[0], f"folded_{k}_w", f"folded_{k}_b"], outs, {})
+    graph.nodes = [n for j, n in enumerate(graph.nodes) if j not in drop]
+    return graph
+
+
 _ROW_SCOPE = {"_tanh": math.tanh, "_log": _log, "_abs": abs, "_div": _div, "_relu": _relu,
               "_clip": _clip, "_max": _max}
 
@@ -506,7 +563,7 @@ class Kernel:
     the same operations)."""
 
     def __init__(self, path: Path) -> None:
-        graph = _merged_gemms(read_graph(path))
+        graph = _merged_gemms(_folded_affine(read_graph(path)))
         self.path, self.metadata = Path(path), graph.metadata
         self.inputs = dict(graph.inputs)
         if next(iter(self.inputs), None) != "x" or set(self.inputs) - {"x", "level"}:

@@ -315,16 +315,17 @@ def masked_offsets(past: int, future: int = GAP_LOOKAHEAD) -> np.ndarray:
 
 
 def masked_windows(raw: np.ndarray, past: int, future: int = GAP_LOOKAHEAD,
-                   rows: np.ndarray | None = None) -> np.ndarray:
+                   rows: np.ndarray | None = None, dtype: type = np.float64) -> np.ndarray:
     """The default model's gap-stage input ``(len(rows), past + 1 + future, 4)`` for ``(n, 2)`` raw.
 
     Channels 0-1: both elbows, bounded-interpolated as above (dense, every frame from v - past to
     v + future); channels 2-3: 1.0 where that sample is missing. Frame v sits at index ``past``.
+    ``dtype``: of the result (the kernel's float32 saves it a conversion).
     """
     offsets = masked_offsets(past, future)
     x = np.asarray(raw, dtype=np.float64).reshape(len(raw), 2)
     count = len(x) if rows is None else len(rows)
-    out = np.empty((count, len(offsets), 4))
+    out = np.empty((count, len(offsets), 4), dtype=dtype)
     for k in range(2):
         values, known = _bounded(x[:, k], offsets, future, rows)
         out[:, :, k] = values

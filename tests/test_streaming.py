@@ -222,7 +222,7 @@ def test_many_rows_at_once_take_the_all_frames_window_path_with_the_same_values(
         if model.kind == "paper":
             want = paper_gap_inputs(raw, rows).reshape(-1, 18)
         else:
-            want = masked_windows(raw, model.past, model.lookahead, rows=rows)
+            want = masked_windows(raw, model.past, model.lookahead, rows=rows, dtype=np.float32)
         np.testing.assert_array_equal(model.gap_inputs(raw, rows), want, err_msg=name)
         cleaner = StreamingCleaner(model)
         out = cleaner.push_many(raw[:1200]) + cleaner.push_many(raw[1200:]) + cleaner.flush()
