@@ -29,9 +29,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 
-from mocapfilter.models.inference import available_models, load_model
+from mocapfilter.models.inference import _session, available_models, load_model
 from mocapfilter.models.streaming import StreamingCleaner
 from mocapfilter.models.windows import paper_gap_inputs
 
@@ -46,16 +45,7 @@ def take(n: int, seed: int = 0) -> np.ndarray:
     return raw
 
 
-def session(path: Path, threads: int = 1) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    options.log_severity_level = 3
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-
-
-def one_row(s: ort.InferenceSession, rows: int) -> dict[str, np.ndarray]:
+def one_row(s, rows: int) -> dict[str, np.ndarray]:
     """A fixed input of ``rows`` rows for every input of the session, in its own dtype."""
     dtype = np.float32 if "float)" in s.get_inputs()[0].type else np.float64
     return {i.name: np.full([rows, *i.shape[1:]], 20.0, dtype=dtype) for i in s.get_inputs()}
@@ -63,7 +53,7 @@ def one_row(s: ort.InferenceSession, rows: int) -> dict[str, np.ndarray]:
 
 def live(model, frames: int) -> tuple[np.ndarray, np.ndarray]:
     """Per frame (us): a push, and the bare two-net onnxruntime reference right after it."""
-    gap, noise = session(model.folder / "gap.onnx"), session(model.folder / "noise.onnx")
+    gap, noise = _session(model.folder / "gap.onnx", 1), _session(model.folder / "noise.onnx", 1)
     rows = 2 if model.kind == "paper" else 1  # the paper's nets clean one elbow per row
     gap_feed, noise_feed = one_row(gap, rows), one_row(noise, rows)
     cleaner = StreamingCleaner(model)
@@ -107,7 +97,7 @@ class PaperReference:
     BATCH = 16384
 
     def __init__(self, raw: np.ndarray, gap: Path, noise: Path) -> None:
-        self.gap, self.noise = session(gap), session(noise)
+        self.gap, self.noise = _session(gap, 1), _session(noise, 1)
         dtype = np.float32 if "float)" in self.gap.get_inputs()[0].type else np.float64
         self.gap_rows = paper_gap_inputs(raw).reshape(-1, 18).astype(dtype)
         self.noise_rows = np.random.default_rng(0).uniform(0, 100, (2 * len(raw), 9)).astype(dtype)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 from threadpoolctl import ThreadpoolController
 
 from mocapfilter.models.kernel import DTYPE, Kernel, KernelError
@@ -105,6 +106,17 @@ class Stage:
         if self.takes_level:
             return self.kernel.row(x, level)
         return self.kernel.row(x)
+
+
+def _session(path: Path, threads: int) -> ort.InferenceSession:
+    """An onnxruntime session: for the whole-take offline model (models/offline.py), whose
+    convolutions the kernel does not run, and the benchmarks' reference."""
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no busy-wait
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
 _BLAS = ThreadpoolController()
