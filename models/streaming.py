@@ -7,14 +7,16 @@ its gap stage looks 2 frames less ahead (:class:`~mocapfilter.models.noise.LiveN
 measuring and despiking one frame at a time). At the end of the stream,
 :meth:`StreamingCleaner.flush` computes the remaining frames as if missing samples followed. Every
 stage uses the same rules as batch cleaning, on a bounded history, so the output equals
-``CleaningModel.clean`` on the whole take, first and last frames included (NaN where nothing can
-be estimated, as there). Frames may be pushed one at a time (live) or many at once (fast
-replay): the result is the same, only cheaper per frame.
+``CleaningModel.clean`` on the whole take (to float32 rounding), first and last frames included
+(NaN where nothing can be estimated, as there). Frames may be pushed one at a time (live) or many
+at once (fast replay): the result is the same, only cheaper per frame.
 
-The history is kept in plain lists: one live frame computes one window row in plain Python
-(:meth:`CleaningModel.gap_row`, :meth:`CleaningModel.noise_row`), where numpy's per-call overhead
-on arrays this small would cost more than the arithmetic; many frames at once go through the
-vectorised batch window code.
+The history is kept in plain lists: one live frame updates its gap window in place
+(:class:`~mocapfilter.models.windows.LiveWindow`) and runs each network's one-row function
+(:meth:`CleaningModel.gap_row`, :meth:`CleaningModel.noise_row`, models/kernel.py), where numpy's
+per-call overhead on arrays this small would cost more than the arithmetic; many frames at once go
+through the vectorised batch window code. Both paths run the same float32 kernel, so they agree to
+float32 rounding (KERNEL_TOLERANCE), not bit for bit.
 """
 
 from __future__ import annotations
