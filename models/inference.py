@@ -1,4 +1,4 @@
-"""Run a trained cleaning model with onnxruntime: batch cleaning of whole takes.
+"""Run a trained cleaning model (its ONNX networks through models/kernel.py): batch cleaning.
 
 A model is a folder holding ``gap.onnx`` and ``noise.onnx`` (plus its model card). The ONNX metadata
 says which input layout the gap stage wants; :func:`gap_inputs` builds it from the raw stream, and
@@ -7,21 +7,28 @@ the same functions feed the streaming cleaner, so batch and live output agree.
 
 from __future__ import annotations
 
-import functools
+import contextlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
+from threadpoolctl import ThreadpoolController
 
-from mocapfilter.models.noise import SPIKE_DELAY, measured
+from mocapfilter.models.kernel import DTYPE, Kernel, KernelError
+from mocapfilter.models.noise import LEVEL_REACH, SPIKE_DELAY, measured
 from mocapfilter.models.windows import (
+    BRIDGE_HISTORY,
+    BRIDGE_SLOPE,
     GAP_LOOKAHEAD,
     LATENCY,
     NEUTRAL_ANGLE,
+    NOISE_HALF,
     PAPER_OFFSETS,
-    bounded_row,
+    PAPER_STRIDE,
+    PAPER_TAPS,
+    LiveWindow,
     bridge_gaps,
     curve_sizes,
     masked_offsets,
@@ -34,13 +41,22 @@ from mocapfilter.models.windows import (
 MODELS_DIR = Path(__file__).resolve().parent / "trained"
 DEFAULT_MODEL = "default"
 FLEXION_RANGE = (0.0, 180.0)  # deg: an elbow cannot bend past straight or fold through itself
-_BATCH = 16384  # rows per onnxruntime call: amortises the call, stays in cache (measured best)
-_LIVE_ROWS = 64  # up to this many rows go to the single-threaded session
-_PAPER_OFFSETS = tuple(int(o) for o in PAPER_OFFSETS)
+_BATCH = 16384  # rows per kernel call: amortises numpy's per-call cost, stays in cache
+# a live window's flat (frame, channel) block -> the paper gap net's two rows: each elbow's taps
+# (every PAPER_STRIDE-th frame), then the other's
+_PAPER_TAPS = np.arange(PAPER_TAPS) * PAPER_STRIDE * 4
+_PAPER_ROWS = np.stack([np.concatenate([_PAPER_TAPS, _PAPER_TAPS + 1]),
+                        np.concatenate([_PAPER_TAPS + 1, _PAPER_TAPS])])
 # Above this many rows, windows for every frame (sliding views) and then a selection beat the
 # per-row gathers (measured: 2x at 2,048 rows of a 2,100-frame history, equal at 256).
 _CHUNK_FRAMES = 4096  # batch cleaning computes the gap stage this many frames at a time
 _ROWS_VIA_ALL = 512
+_TAKE_CHUNK = 65536  # batch cleaning cleans a long take this many frames at a time, ...
+# ... each from a slice with this many frames of margin before and after it: more than any step
+# reaches (levels LEVEL_REACH + 3 and the row levels' GAP_LOOKAHEAD, despiking SPIKE_DELAY,
+# windows reach + lookahead, the noise stage NOISE_HALF, bridges LATENCY + BRIDGE_HISTORY)
+_TAKE_BACK = LEVEL_REACH + 3 + SPIKE_DELAY + 2 * LATENCY + 128 + NOISE_HALF + BRIDGE_HISTORY
+_TAKE_AHEAD = 2 * LATENCY + 2 * SPIKE_DELAY + BRIDGE_SLOPE + NOISE_HALF + GAP_LOOKAHEAD
 
 
 class ModelError(ValueError):
@@ -57,50 +73,63 @@ def available_models(root: Path = MODELS_DIR) -> list[str]:
 
 @dataclass
 class Stage:
-    """One ONNX network with two sessions: 2 threads for batches, 1 for the live path's few rows
-    (a second thread halves batch time but adds wake-up cost to a single row). ``takes_level``:
-    the network has a second input, each arm's measured jitter level (deg, ``(batch, 2)``)."""
+    """One network of a model, run by :class:`~mocapfilter.models.kernel.Kernel` (numpy, float32,
+    the graph read from its ONNX file): blocks of rows for batches, one row for the live path.
+    ``takes_level``: the network has a second input, each arm's measured jitter level (deg,
+    ``(batch, 2)``)."""
 
-    batch: ort.InferenceSession
-    live: ort.InferenceSession
-    takes_level: bool = False
+    kernel: Kernel
 
     @classmethod
     def load(cls, path: Path) -> Stage:
-        live = _session(path, threads=1)
-        return cls(_session(path, threads=2), live,
-                   any(i.name == "level" for i in live.get_inputs()))
+        try:
+            return cls(Kernel(path))
+        except KernelError as error:
+            raise ModelError(str(error)) from None
+
+    @property
+    def takes_level(self) -> bool:
+        return self.kernel.takes_level
 
     def run(self, x: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        if self.takes_level:
-            if level is None:
-                raise ValueError("this network needs the measured jitter levels")
-            level = np.ascontiguousarray(level, dtype=np.float64).reshape(-1, 2)
-        if len(x) <= _LIVE_ROWS:
-            return self.live.run(None, self._feeds(x, level, 0, len(x)))[0]
-        return np.concatenate([self.batch.run(None, self._feeds(x, level, s, s + _BATCH))[0]
-                               for s in range(0, len(x), _BATCH)])
+        """The outputs (float64) for the rows ``x`` (and their levels), _BATCH rows at a time."""
+        if self.takes_level and level is None:
+            raise ValueError("this network needs the measured jitter levels")
+        with np.errstate(all="ignore"), _one_blas_thread(len(x)):  # as onnxruntime: log(0) =
+            # -inf, inf - inf = NaN, quietly
+            return np.concatenate([self.kernel(x[s:s + _BATCH], None if level is None else
+                                               level[s:s + _BATCH]).astype(np.float64)
+                                   for s in range(0, max(len(x), 1), _BATCH)])
 
-    def _feeds(self, x: np.ndarray, level: np.ndarray | None, a: int, b: int) -> dict:
+    def run_row(self, x: np.ndarray | list[float], level: tuple[float, float] | None) -> list[float]:
+        """One row (the live path): ``x`` one row of the input as the kernel's row takes it."""
         if self.takes_level:
-            return {"x": x[a:b], "level": level[a:b]}
-        return {"x": x[a:b]}
-
-    def run_row(self, x: np.ndarray, level: tuple[float, float] | None) -> np.ndarray:
-        """One row on the single-threaded session (the live path)."""
-        if self.takes_level:
-            return self.live.run(None, {"x": x, "level": np.array((level,))})[0]
-        return self.live.run(None, {"x": x})[0]
+            return self.kernel.row(x, level)
+        return self.kernel.row(x)
 
 
 def _session(path: Path, threads: int) -> ort.InferenceSession:
+    """An onnxruntime session: for the whole-take offline model (models/offline.py), whose
+    convolutions the kernel does not run, and the benchmarks' reference."""
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
     options.log_severity_level = 3
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # no busy-wait
     return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+_BLAS = ThreadpoolController()
+_THREADED_ROWS = 256  # from this many rows on, the BLAS would start its second thread
+
+
+def _one_blas_thread(rows: int) -> contextlib.AbstractContextManager:
+    """One BLAS thread for a block of ``rows`` rows: measured on the shared 2-core machine, the
+    BLAS's second thread made the kernel's matrix products 2-4x slower (it waits on a busy core),
+    as onnxruntime's second thread did; the live path's one-row products never start it."""
+    if rows < _THREADED_ROWS:
+        return contextlib.nullcontext()
+    return _BLAS.limit(limits=1, user_api="blas")
 
 
 @dataclass
@@ -167,12 +196,14 @@ class CleaningModel:
         """Gap-stage input rows for frames ``rows`` (default: all) of ``raw`` ``(n, 2)``."""
         if rows is not None and len(rows) > _ROWS_VIA_ALL:  # the same values, computed faster
             rows = np.asarray(rows)
+            if len(rows) and np.array_equal(rows, np.arange(rows[0], rows[0] + len(rows))):
+                rows = slice(int(rows[0]), int(rows[0]) + len(rows))  # consecutive: a view
             if self.kind == "paper":
                 return paper_gap_inputs(raw)[:, rows].reshape(-1, 18)
-            return masked_windows(raw, self.past, self.lookahead)[rows]
+            return masked_windows(raw, self.past, self.lookahead, dtype=DTYPE)[rows]
         if self.kind == "paper":
             return paper_gap_inputs(raw, rows).reshape(-1, 18)  # left rows, then right rows
-        return masked_windows(raw, self.past, self.lookahead, rows=rows)
+        return masked_windows(raw, self.past, self.lookahead, rows=rows, dtype=DTYPE)
 
     @property
     def reach(self) -> int:
@@ -184,8 +215,11 @@ class CleaningModel:
         windows hold nothing (read NEUTRAL_ANGLE): nothing to estimate (paper models: none)."""
         if self.kind == "paper":
             return np.zeros(len(inputs) // 2, dtype=bool)
-        none = (inputs[:, :, 2:] == 1.0).all(axis=1) & (inputs[:, self.past, :2] == NEUTRAL_ANGLE)
-        return none[:, 0] & none[:, 1]
+        centre = inputs[:, self.past, :2] == NEUTRAL_ANGLE
+        rows = np.flatnonzero(centre[:, 0] & centre[:, 1])  # few: checked in full
+        out = np.zeros(len(inputs), dtype=bool)
+        out[rows] = (inputs[rows, :, 2:] == 1.0).all(axis=(1, 2))
+        return out
 
     def run_gap(self, inputs: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
         """Gap-stage outputs ``(n, 2)`` for the rows of :meth:`gap_inputs` (and their levels)."""
@@ -202,30 +236,27 @@ class CleaningModel:
             out = self.noise.run(gap_out, level)
         return np.clip(out, *FLEXION_RANGE)
 
-    @functools.cached_property
-    def _row_offsets(self) -> tuple[int, ...]:
-        return tuple(int(o) for o in masked_offsets(self.past, self.lookahead))
+    def live_window(self) -> LiveWindow:
+        """The live path's window state for :meth:`gap_row` (one per stream)."""
+        offsets = PAPER_OFFSETS if self.kind == "paper" else masked_offsets(self.past,
+                                                                            self.lookahead)
+        return LiveWindow(tuple(int(o) for o in offsets), self.lookahead)
 
-    def gap_row(self, left: list[float], right: list[float], v: int,
-                level: tuple[float, float] | None = None) -> tuple[float, float, bool]:
-        """The gap stage for the one frame ``v`` of the (despiked) history ``left``, ``right``
-        (plain lists, NaN = missing, the last item is the newest frame) and its level: the values
-        of ``run_gap(gap_inputs(raw, rows=[v]), level)`` (the same window, the same single-row
-        session) and of ``unseen``, without numpy's per-call overhead on one row. The live path:
-        one call per frame."""
-        if self.kind == "paper":
-            lv = bounded_row(left, v, _PAPER_OFFSETS)[0]
-            rv = bounded_row(right, v, _PAPER_OFFSETS)[0]
-            out = self.gap.run_row(np.array((lv + rv, rv + lv)), None)  # (2, 1)
+    def gap_row(self, window: LiveWindow, cols: tuple[list[float], list[float]], col_start: int,
+                v: int, level: tuple[float, float] | None = None) -> tuple[float, float, bool]:
+        """The gap stage for the one frame ``v`` of the (despiked) history ``cols`` (both arms as
+        plain lists, NaN = missing, item 0 is frame col_start, the last item the newest frame)
+        and its level: the values of ``run_gap(gap_inputs(raw, rows=[v]), level)`` (the same
+        window, kept up to date by ``window`` (:meth:`live_window`); the same network, through the
+        kernel's row function: equal to float32 rounding, within KERNEL_TOLERANCE) and of
+        ``unseen``, without numpy's per-call overhead on one row. The live path: one call per
+        frame."""
+        rows = window.rows(cols, col_start, v)
+        if self.kind == "paper":  # both elbows: two rows of one block
+            out = self.gap.kernel.block(rows.reshape(-1)[_PAPER_ROWS])  # (2, 1), float32 in
             return float(out[0, 0]), float(out[1, 0]), False
-        offsets, past = self._row_offsets, self.past
-        lv, lm = bounded_row(left, v, offsets, self.lookahead)
-        rv, rm = bounded_row(right, v, offsets, self.lookahead)
-        x = np.array((lv, rv, lm, rm)).T.copy()[None]  # (1, past + 1 + lookahead, 4), C order
-        out = self.gap.run_row(x, level)  # (1, 2)
-        unseen = (0.0 not in lm and lv[past] == NEUTRAL_ANGLE and 0.0 not in rm
-                  and rv[past] == NEUTRAL_ANGLE)
-        return float(out[0, 0]), float(out[0, 1]), unseen
+        a, b = self.gap.run_row(rows.reshape(1, -1, 4), level)
+        return a, b, window.unseen(v)
 
     def noise_row(self, left: list[float], right: list[float],
                   level: tuple[float, float] | None = None) -> tuple[float, float]:
@@ -233,11 +264,11 @@ class CleaningModel:
         level of the centre row); the cleaned (left, right) within FLEXION_RANGE (clipped as
         ``np.clip`` does, NaN kept)."""
         if self.kind == "paper":
-            out = self.noise.run_row(np.array((left, right)), None)  # (2, 1)
+            out = self.noise.kernel.block(np.array((left, right), dtype=DTYPE))  # (2, 1)
             a, b = float(out[0, 0]), float(out[1, 0])
-        else:
-            out = self.noise.run_row(np.array((left, right)).T.copy()[None], level)
-            a, b = float(out[0, 0]), float(out[0, 1])
+        else:  # the row as (tap, arm) pairs, flat
+            a, b = self.noise.run_row([x for pair in zip(left, right, strict=True) for x in pair],
+                                      level)
         lo, hi = FLEXION_RANGE
         return (lo if a < lo else hi if a > hi else a), (lo if b < lo else hi if b > hi else b)
 
@@ -265,8 +296,26 @@ class CleaningModel:
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
         """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing;
-        NaN out where nothing can be estimated, see the class)."""
+        NaN out where nothing can be estimated, see the class).
+
+        A take longer than _TAKE_CHUNK frames is cleaned a chunk at a time, each from its own
+        slice of ``raw`` with _TAKE_BACK frames before it and _TAKE_AHEAD after: every step (the
+        levels, the despiking, the windows, both stages and the bridges) depends only on frames
+        within those margins, so the values are those of one pass (tested), and memory stays
+        flat in the take's length: the output and one chunk's work."""
         raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+        n = len(raw)
+        if n <= _TAKE_CHUNK:
+            return self._clean(raw)
+        out = np.empty((n, 2))
+        for a in range(0, n, _TAKE_CHUNK):
+            b = min(a + _TAKE_CHUNK, n)
+            lo, hi = max(0, a - _TAKE_BACK), min(n, b + _TAKE_AHEAD)
+            out[a:b] = self._clean(raw[lo:hi])[a - lo:b - lo]
+        return out
+
+    def _clean(self, raw: np.ndarray) -> np.ndarray:
+        """:meth:`clean` of one slice, in one pass."""
         if len(raw) == 0:
             return np.zeros((0, 2))
         stream, level = self.prepared(raw)
@@ -294,7 +343,7 @@ def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR
         raise ModelError(f"no model {str(name_or_path)!r}: expected a folder with gap.onnx and "
                          f"noise.onnx (shipped models: {known})")
     gap = Stage.load(folder / "gap.onnx")
-    meta = gap.live.get_modelmeta().custom_metadata_map
+    meta = gap.kernel.metadata
     try:
         kind, past = meta["mocapfilter.kind"], int(meta.get("mocapfilter.past", "0"))
     except (KeyError, ValueError):

@@ -7,14 +7,16 @@ its gap stage looks 2 frames less ahead (:class:`~mocapfilter.models.noise.LiveN
 measuring and despiking one frame at a time). At the end of the stream,
 :meth:`StreamingCleaner.flush` computes the remaining frames as if missing samples followed. Every
 stage uses the same rules as batch cleaning, on a bounded history, so the output equals
-``CleaningModel.clean`` on the whole take, first and last frames included (NaN where nothing can
-be estimated, as there). Frames may be pushed one at a time (live) or many at once (fast
-replay): the result is the same, only cheaper per frame.
+``CleaningModel.clean`` on the whole take (to float32 rounding), first and last frames included
+(NaN where nothing can be estimated, as there). Frames may be pushed one at a time (live) or many
+at once (fast replay): the result is the same, only cheaper per frame.
 
-The history is kept in plain lists: one live frame computes one window row in plain Python
-(:meth:`CleaningModel.gap_row`, :meth:`CleaningModel.noise_row`), where numpy's per-call overhead
-on arrays this small would cost more than the arithmetic; many frames at once go through the
-vectorised batch window code.
+The history is kept in plain lists: one live frame updates its gap window in place
+(:class:`~mocapfilter.models.windows.LiveWindow`) and runs each network's one-row function
+(:meth:`CleaningModel.gap_row`, :meth:`CleaningModel.noise_row`, models/kernel.py), where numpy's
+per-call overhead on arrays this small would cost more than the arithmetic; many frames at once go
+through the vectorised batch window code. Both paths run the same float32 kernel, so they agree to
+float32 rounding (KERNEL_TOLERANCE), not bit for bit.
 """
 
 from __future__ import annotations
@@ -41,7 +43,9 @@ class StreamingCleaner:
         self.latency = self.lookahead + NOISE_HALF  # ... and of an output frame
         self.noise = LiveNoise() if model.measures else None
         # raw history kept before the newest gap-stage frame: its window's, and the bridges'
-        self._reach = max(model.reach, NOISE_HALF + BRIDGE_HISTORY if model.bridge else 0)
+        # (and the frame before the window's reach: windows.LiveWindow)
+        self._reach = max(model.reach + 1, NOISE_HALF + BRIDGE_HISTORY if model.bridge else 0)
+        self._window = model.live_window()
         self.raw_left: list[float] = []  # recent frames the stages see (despiked, if the model
         self.raw_right: list[float] = []  # despikes); raw_left[0] is frame raw_start
         self.raw_start = 0
@@ -85,8 +89,8 @@ class StreamingCleaner:
             out = self._noise_until(self.received - self.latency)
         else:
             level = self._level(v)
-            gl, gr, unseen = self.model.gap_row(self.raw_left, self.raw_right, v - self.raw_start,
-                                                level)
+            gl, gr, unseen = self.model.gap_row(self._window, (self.raw_left, self.raw_right),
+                                                self.raw_start, v, level)
             self.gap_left.append(gl)
             self.gap_right.append(gr)
             self.gap_level.append(level)

@@ -80,15 +80,50 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
                              offsets, lookahead, back, pad + n - 1)
     span = int(offsets[-1] - offsets[0]) + 1
     start = pad + int(offsets[0])
+    last = pad + n - 1
     # Every sample of a window lies at or after v - back (back >= -offsets[0]), so a window holds
-    # its valid samples as they are; only the missing ones depend on the output frame v.
-    values = sliding_window_view(ext, span)[start:start + n, ::step].copy()
+    # its valid samples as they are; a missing one reads its gap's fill: the same for every
+    # window that sees the gap's ends as the stream has them (its "steady" fill, one per sample),
+    # except where its next valid sample lies beyond the window's lookahead or its last valid one
+    # before the window's reach. Those few entries (about one per gap sample) are corrected.
+    miss = np.flatnonzero(~valid)
+    p, q = prev[miss], nxt[miss]
+    steady = ext.copy()
+    steady[miss] = _fill(ext, valid, p, q, miss, p >= 0, q <= last)
+    values = sliding_window_view(steady, span)[start:start + n, ::step].copy()
     known = sliding_window_view(valid, span)[start:start + n, ::step].copy()
-    row, col = np.nonzero(~known)
-    v = row + pad  # output frames of the missing entries, in extended indices
-    values[row, col] = _missing_values(ext, valid, prev, nxt, v, v + offsets[col], lookahead, back,
-                                       pad + n - 1)
+    taps, o0 = len(offsets), int(offsets[0])
+    # window taps k (offset o0 + k step) at which sample s's gap ends are not as in the steady
+    # fill: k < k_a (its last valid sample out of reach), k >= k_b (its next one out of view)
+    k_a = np.where(p >= 0, np.clip(-((o0 + back + p - miss) // step), 0, taps), 0)
+    k_b = np.where(q <= last, np.clip((lookahead - (q - miss) - o0) // step + 1, 0, taps), taps)
+    k_b = np.maximum(k_b, k_a)
+    count_a, count_b = k_a, taps - k_b
+    s = np.concatenate([np.repeat(miss, count_a), np.repeat(miss, count_b)])
+    k = np.concatenate([_ranks(count_a), _ranks(count_b) + np.repeat(k_b, count_b)])
+    v = s - (o0 + k * step)  # the output frames of those entries, in extended indices
+    inside = (v >= pad) & (v <= last)
+    v, s, k = v[inside], s[inside], k[inside]
+    values[v - pad, k] = _missing_values(ext, valid, prev, nxt, v, s, lookahead, back, last)
     return values, known
+
+
+def _ranks(counts: np.ndarray) -> np.ndarray:
+    """0, 1, .. counts[i] - 1 for each i in turn (the index within each group of a np.repeat)."""
+    total = int(counts.sum())
+    return np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+def _fill(ext: np.ndarray, valid: np.ndarray, p: np.ndarray, q: np.ndarray, s: np.ndarray,
+          has_p: np.ndarray, has_q: np.ndarray) -> np.ndarray:
+    """A missing sample s between valid samples p and q: interpolated where both ends count, else
+    the one that does, else NEUTRAL_ANGLE."""
+    safe = np.where(valid, ext, 0.0)
+    xp, xq = safe[np.clip(p, 0, None)], safe[np.clip(q, None, len(ext) - 1)]
+    both = (p >= 0) & (q < len(ext))
+    w = np.where(both, (s - p) / np.where(both, np.maximum(q - p, 1), 1), 0.0)
+    interp = xp + w * (xq - xp)
+    return np.where(has_p & has_q, interp, np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
 
 
 def _missing_values(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,
@@ -98,13 +133,7 @@ def _missing_values(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: n
     v - back) and the next in view (at or before v + lookahead, within the stream), else the one of
     them there is, else NEUTRAL_ANGLE."""
     p, q = prev[s], nxt[s]
-    has_p, has_q = p >= v - back, q <= np.minimum(v + lookahead, last)
-    safe = np.where(valid, ext, 0.0)
-    xp, xq = safe[np.clip(p, 0, None)], safe[np.clip(q, None, len(ext) - 1)]
-    both = (p >= 0) & (q < len(ext))
-    w = np.where(both, (s - p) / np.where(both, np.maximum(q - p, 1), 1), 0.0)
-    interp = xp + w * (xq - xp)
-    return np.where(has_p & has_q, interp, np.where(has_p, xp, np.where(has_q, xq, NEUTRAL_ANGLE)))
+    return _fill(ext, valid, p, q, s, p >= v - back, q <= np.minimum(v + lookahead, last))
 
 
 def _bounded_rows(ext: np.ndarray, valid: np.ndarray, prev: np.ndarray, nxt: np.ndarray,
@@ -182,6 +211,102 @@ def bounded_row(col: list[float], v: int, offsets: tuple[int, ...],
     return values, missing
 
 
+class LiveWindow:
+    """:func:`bounded_row` of both arms for consecutive output frames of a growing stream (the
+    live path), as one ``(frames, 4)`` float32 block (values, then 1.0 where missing) that is
+    kept up to date instead of recomputed: when frame v + lookahead arrives, the window of frame
+    v differs from frame v - 1's only in the new sample, in the gap the new sample closes (its
+    missing samples now interpolated) and in the gap whose last valid sample just fell out of
+    reach (now read from its end). The same float operations as bounded_row, so the same values
+    (``tests/test_windows.py``); any other call (the first, or after frames came in a block)
+    starts again from bounded_row. The history must hold the frame before the reach."""
+
+    _NONE = -(1 << 62)  # "no valid sample": before any frame
+
+    def __init__(self, offsets: tuple[int, ...], lookahead: int, capacity: int = 1024) -> None:
+        if offsets[-1] > lookahead:
+            raise ValueError("a live window cannot reach past the newest frame")
+        self.first, self.span = offsets[0], offsets[-1] - offsets[0] + 1
+        self.dense = tuple(range(offsets[0], offsets[-1] + 1))
+        self.back = max(0, -offsets[0]) + HOLD_FRAMES  # v - back: the oldest usable sample
+        self.lookahead = lookahead
+        self.buf = np.zeros((max(capacity, 4 * self.span), 4), dtype=np.float32)
+        self.start = 0  # the frame of buf row 0
+        self.v: int | None = None  # the output frame whose window the block holds
+        self.last_valid = [self._NONE, self._NONE]  # per arm: the newest valid frame
+
+    def rows(self, cols: tuple[list[float], list[float]], col_start: int, v: int) -> np.ndarray:
+        """The ``(span, 4)`` window of output frame ``v`` (frames v + offsets[0] .. + offsets[-1],
+        every frame) of the stream ``cols`` (both arms' history, item 0 is frame col_start, the
+        last the newest frame)."""
+        n = col_start + len(cols[0])
+        if self.v == v - 1 and v + self.lookahead == n - 1 and (
+                col_start == 0 or v - self.back - 1 >= col_start):
+            self._advance(cols, col_start, v, n - 1)
+        else:
+            self._rebuild(cols, col_start, v, n)
+        self.v = v
+        a = v + self.first - self.start
+        return self.buf[a:a + self.span]
+
+    def unseen(self, v: int) -> bool:
+        """No known sample of either arm in frame v's window and both read NEUTRAL_ANGLE."""
+        a = v + self.first
+        return (self.last_valid[0] < a and self.last_valid[1] < a
+                and self.buf[v - self.start, 0] == NEUTRAL_ANGLE
+                and self.buf[v - self.start, 1] == NEUTRAL_ANGLE)
+
+    def _rebuild(self, cols: tuple[list[float], list[float]], col_start: int, v: int, n: int
+                 ) -> None:
+        self.start = v + self.first
+        for k, col in enumerate(cols):
+            values, missing = bounded_row(col, v - col_start, self.dense, self.lookahead)
+            self.buf[:self.span, k] = values
+            self.buf[:self.span, 2 + k] = missing
+            j = len(col) - 1
+            while j >= 0 and col[j] != col[j]:
+                j -= 1
+            self.last_valid[k] = col_start + j if j >= 0 else self._NONE
+
+    def _advance(self, cols: tuple[list[float], list[float]], col_start: int, v: int, t: int
+                 ) -> None:
+        """Frame t = v + lookahead arrived: the window of v from that of v - 1."""
+        first = v + self.first  # the window's first frame
+        if t - self.start >= len(self.buf):  # out of room: move the window to the front
+            a = first - self.start
+            self.buf[:t - first] = self.buf[a:a + t - first]
+            self.start = first
+        lower = v - self.back
+        buf, start = self.buf, self.start
+        for k, col in enumerate(cols):
+            x = col[t - col_start]
+            last = self.last_valid[k]
+            if x == x:
+                buf[t - start, k] = x
+                buf[t - start, 2 + k] = 0.0
+                if last < t - 1:  # it ends a gap: its samples in view are interpolated now
+                    s0 = max(last + 1, first)
+                    if last >= lower:
+                        xp = col[last - col_start]
+                        buf[s0 - start:t - start, k] = [xp + (s - last) / (t - last) * (x - xp)
+                                                        for s in range(s0, t)]
+                    else:
+                        buf[s0 - start:t - start, k] = x
+                self.last_valid[k] = t
+            else:
+                buf[t - start, k] = col[last - col_start] if last >= lower else NEUTRAL_ANGLE
+                buf[t - start, 2 + k] = 1.0
+            p = lower - 1  # a valid sample that just fell out of reach: its gap reads its end
+            if p >= 0 and col[p - col_start] == col[p - col_start] \
+                    and col[p + 1 - col_start] != col[p + 1 - col_start]:
+                q = p + 1
+                while q <= t and col[q - col_start] != col[q - col_start]:
+                    q += 1
+                s0 = max(p + 1, first)
+                if s0 < q:
+                    buf[s0 - start:q - start, k] = col[q - col_start] if q <= t else NEUTRAL_ANGLE
+
+
 PAPER_OFFSETS = (np.arange(PAPER_TAPS) - PAPER_TAPS // 2) * PAPER_STRIDE  # -16, -12, ..., 16
 
 
@@ -190,16 +315,17 @@ def masked_offsets(past: int, future: int = GAP_LOOKAHEAD) -> np.ndarray:
 
 
 def masked_windows(raw: np.ndarray, past: int, future: int = GAP_LOOKAHEAD,
-                   rows: np.ndarray | None = None) -> np.ndarray:
+                   rows: np.ndarray | None = None, dtype: type = np.float64) -> np.ndarray:
     """The default model's gap-stage input ``(len(rows), past + 1 + future, 4)`` for ``(n, 2)`` raw.
 
     Channels 0-1: both elbows, bounded-interpolated as above (dense, every frame from v - past to
     v + future); channels 2-3: 1.0 where that sample is missing. Frame v sits at index ``past``.
+    ``dtype``: of the result (the kernel's float32 saves it a conversion).
     """
     offsets = masked_offsets(past, future)
     x = np.asarray(raw, dtype=np.float64).reshape(len(raw), 2)
     count = len(x) if rows is None else len(rows)
-    out = np.empty((count, len(offsets), 4))
+    out = np.empty((count, len(offsets), 4), dtype=dtype)
     for k in range(2):
         values, known = _bounded(x[:, k], offsets, future, rows)
         out[:, :, k] = values

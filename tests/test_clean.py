@@ -17,6 +17,7 @@ from mocapfilter.models.cleanfile import (
     phases,
 )
 from mocapfilter.models.inference import load_model
+from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.skeleton.amc import read_amc
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
 from mocapfilter.skeleton.asf import read_asf
@@ -93,20 +94,22 @@ def test_csv_of_any_length_and_with_a_whole_arm_missing(model, tmp_path, n):
     again = read_angle_csv(dst)
     assert len(again) == n and np.all(np.isfinite(again.left)) and np.all(np.isfinite(again.right))
     np.testing.assert_array_equal(again.left, report.cleaned.left)
-    np.testing.assert_array_equal(again.left, model.clean(np.column_stack([left, right]))[:, 0])
+    np.testing.assert_allclose(again.left, model.clean(np.column_stack([left, right]))[:, 0],
+                               atol=KERNEL_TOLERANCE, rtol=0)
     np.testing.assert_array_equal(again.left_filled, np.zeros(n, bool))
     np.testing.assert_array_equal(again.right_filled, np.ones(n, bool))
     assert report.filled == {"left": 0, "right": n} and report.still_missing["right"] == 0
 
 
-def test_the_streaming_blocks_equal_the_whole_take_bit_for_bit(shipped, cmu):
+def test_the_streaming_blocks_equal_the_whole_take(shipped, cmu):
+    """To float32 rounding: the kernel's blocks differ in size (models/kernel.py)."""
     take = cmu_angles(cmu, "79_01")
     raw = np.tile(resample(np.column_stack([take.left, take.right]), take.fps), (30, 1))
     raw[np.random.default_rng(0).random(raw.shape) < 0.2] = np.nan
     raw[500:900, 1] = np.nan
     assert len(raw) > 2 * 4096
     out, replaced = clean30(shipped, raw)
-    np.testing.assert_array_equal(out, shipped.clean(raw))
+    np.testing.assert_allclose(out, shipped.clean(raw), atol=KERNEL_TOLERANCE, rtol=0)
     assert not replaced.any()  # a live model replaces no seen sample
 
 
@@ -133,7 +136,8 @@ def test_csv_keeps_its_rows_frame_numbers_and_times_at_any_rate(either, cmu, tmp
         grid = np.full((frame[-1] - frame[0] + 1, 2), np.nan)
         grid[frame - frame[0]] = np.column_stack([back.left, back.right])
         expected = either.clean(grid)[frame - frame[0]]
-        np.testing.assert_array_equal(np.column_stack([out.left, out.right]), expected)
+        np.testing.assert_allclose(np.column_stack([out.left, out.right]), expected,
+                                   atol=KERNEL_TOLERANCE, rtol=0)
 
 
 @pytest.mark.parametrize("fps", [15.0, 24.0, 29.97, 30.0, 50.0, 60.0, 100.0, 120.0, 240.0])
@@ -462,7 +466,8 @@ def test_clean_command_runs_the_offline_model_unless_told_otherwise(offline, shi
     for flags, model in (([], offline), (["--model", "default"], shipped)):
         assert main(["clean", str(src), "-o", str(dst), *flags]) == 0
         out = read_angle_csv(dst)
-        np.testing.assert_array_equal(np.column_stack([out.left, out.right]), model.clean(raw))
+        np.testing.assert_allclose(np.column_stack([out.left, out.right]), model.clean(raw),
+                                   atol=KERNEL_TOLERANCE, rtol=0)  # the live model: its blocks
         assert np.all(np.isfinite(out.left)) and out.left_filled.sum() == 15
         err = capsys.readouterr().err
         assert f"(model {model.name})" in err and "left         15        0       15        0" in err
