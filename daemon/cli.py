@@ -191,18 +191,28 @@ def cmd_clean(args: argparse.Namespace, config: dict) -> int:
     return 1 if failed else 0
 
 
-# Intel MKL (torch's CPU BLAS) may pick code paths by memory alignment and thread count, so the
-# same seed gave other weights in 3 of 9 `mocapfilter train` runs (first-layer weights off by up
-# to 2.6e-3 from the first epoch); with these, 8 of 8 came out byte-identical
-# (docs/model_experiments.md). Read when MKL loads, so set before torch is imported.
-MKL_REPRODUCIBLE = {"MKL_CBWR": "AUTO,STRICT", "MKL_DYNAMIC": "FALSE"}
+# The same data and seed give the same model files on any x86-64 CPU only if every kernel runs
+# the same code path with the same split of the work (docs/model_experiments.md, "Reproducible
+# training"): Intel MKL (torch's BLAS and LAPACK) on its SSE2 path, the one it keeps on every
+# Intel or AMD CPU, in its strict reproducible mode; torch's own kernels (ATen: tanh, sums,
+# optimiser steps) without the AVX2/AVX-512 variants it picks per CPU; one thread. Read when
+# torch loads, so set before it is imported; a value already in the environment wins.
+TRAIN_ENV = {"MKL_CBWR": "COMPATIBLE,STRICT", "MKL_DYNAMIC": "FALSE", "ATEN_CPU_CAPABILITY": "default"}
+TRAIN_THREADS = 1  # torch (OpenMP and MKL) threads of train and eval, whatever OMP_NUM_THREADS says
+
+
+def pin_training() -> None:
+    """Set TRAIN_ENV (where the environment has no value) and import torch with TRAIN_THREADS
+    threads; ImportError when torch is missing."""
+    for key, value in TRAIN_ENV.items():
+        os.environ.setdefault(key, value)
+    importlib.import_module("torch").set_num_threads(TRAIN_THREADS)
 
 
 def _from_train_extra(module: str, name: str, command: str):
     """``module.name``, or None (said on stderr) when the training extra (torch) is missing."""
-    for key, value in MKL_REPRODUCIBLE.items():
-        os.environ.setdefault(key, value)
     try:
+        pin_training()
         return getattr(importlib.import_module(module), name)
     except ImportError as exc:
         print(f"mocapfilter {command} needs the training extra (pip install -e '.[train]'): {exc}",

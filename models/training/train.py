@@ -15,6 +15,7 @@ out-of-view arm on the other arm.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
 
@@ -237,8 +238,7 @@ def random_noise(rng: np.random.Generator) -> Corruption:
     with chance SPREAD_SHARE, Student-t tails (2-6 degrees of freedom), spikes (0.5-3 % of the
     frames, 10-40 deg), a slow wobble (up to 0.5 deg RMS), a level changing in segments of 1-5 s
     by up to 1.5-4x."""
-    lo, hi = np.log(SPREAD_SIGMA)
-    sigma = float(np.exp(rng.uniform(lo, hi)))
+    sigma = math.exp(rng.uniform(*map(math.log, SPREAD_SIGMA)))  # math: see _speed
     on = rng.uniform(size=4) < SPREAD_SHARE
     values = rng.uniform(size=6)  # drawn whatever is on, so one choice does not shift the others
     return Corruption(jitter_sigma=sigma,
@@ -285,7 +285,8 @@ def draws_per_subject(takes: list[Take], base: int) -> dict[str, int]:
 def _speed(fps: float, cfg: TrainConfig, rng: np.random.Generator) -> float:
     """The take's rate times a log-uniform speed factor (motion-speed augmentation)."""
     if cfg.default_speed_max > cfg.default_speed_min:
-        fps *= float(np.exp(rng.uniform(np.log(cfg.default_speed_min), np.log(cfg.default_speed_max))))
+        # math, not numpy: numpy has its own exp and log loops on AVX-512 CPUs (glibc's elsewhere)
+        fps *= math.exp(rng.uniform(math.log(cfg.default_speed_min), math.log(cfg.default_speed_max)))
     return fps
 
 
@@ -432,21 +433,33 @@ def _jittered_draws(takes: list[Take], cfg: TrainConfig, draws: int, stream: int
             yield corrupt(_capped(take, cfg), fps, noise, rng)
 
 
+def _f64(a: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64))
+
+
+def _weighted_solve(a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor | None,
+                    penalty: float) -> torch.Tensor:
+    """``c`` minimising sum w (b - a c)^2 + ``penalty`` sum(w) |c|^2 (w = ``weight``, or ones).
+
+    In torch, not numpy: torch's BLAS and LAPACK (MKL) run on the code path `mocapfilter train`
+    pins, while numpy's OpenBLAS picks its kernels and threads per CPU, which changed the fitted
+    weights' last bits (docs/model_experiments.md, "Reproducible training")."""
+    aw = a if weight is None else weight[:, None] * a
+    total = len(a) if weight is None else float(weight.sum())
+    eye = torch.eye(a.shape[1], dtype=torch.float64)
+    return torch.linalg.solve(aw.T @ a + penalty * total * eye, aw.T @ b)
+
+
 def ridge(x: np.ndarray, y: np.ndarray, penalty: float, weight: np.ndarray | None = None
           ) -> tuple[np.ndarray, float]:
     """Least squares ``y ~ x @ w + b`` with an L2 penalty of ``penalty`` per row on ``w``
     (``weight``: per-row weights, the penalty per unit of weight)."""
-    if weight is None:
-        mx, my = x.mean(axis=0), float(y.mean())
-        xc = x - mx
-        w = np.linalg.solve(xc.T @ xc + penalty * len(x) * np.eye(x.shape[1]), xc.T @ (y - my))
-        return w, my - float(mx @ w)
-    total = float(weight.sum())
-    mx, my = weight @ x / total, float(weight @ y) / total
-    xc = x - mx
-    w = np.linalg.solve(xc.T @ (weight[:, None] * xc) + penalty * total * np.eye(x.shape[1]),
-                        xc.T @ (weight * (y - my)))
-    return w, my - float(mx @ w)
+    xt, yt = _f64(x), _f64(y)
+    wt = None if weight is None else _f64(weight)
+    mx = xt.mean(dim=0) if wt is None else wt @ xt / wt.sum()
+    my = yt.mean() if wt is None else wt @ yt / wt.sum()
+    w = _weighted_solve(xt - mx, yt - my, wt, penalty)
+    return w.numpy(), float(my - mx @ w)
 
 
 def fit_smoother(takes: list[Take], cfg: TrainConfig, draws: int = 2
@@ -492,9 +505,8 @@ def fit_bank(x: np.ndarray, level: np.ndarray, y: np.ndarray, bank: int,
         else:
             others = np.delete(np.arange(x.shape[1]), centre)
             d = x[:, others] - x[:, centre:centre + 1]
-            w = weight if weight is not None else np.ones(len(x))
-            gram = d.T @ (w[:, None] * d) + 1e-3 * w.sum() * np.eye(d.shape[1])
-            rest = np.linalg.solve(gram, d.T @ (w * (y - x[:, centre])))
+            rest = _weighted_solve(_f64(d), _f64(y - x[:, centre]),
+                                   None if weight is None else _f64(weight), 1e-3).numpy()
             fits.append((np.insert(rest, centre, 1.0 - rest.sum()), 0.0))
     members = fits[1:] or fits
     return np.stack([m[0] for m in members]), np.array([m[1] for m in members])
