@@ -15,14 +15,14 @@ from __future__ import annotations
 import argparse
 import ast
 import json
-import os
 import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
 
-os.environ.setdefault("MKL_CBWR", "AUTO,STRICT")  # as mocapfilter train/eval (daemon/cli.py)
-os.environ.setdefault("MKL_DYNAMIC", "FALSE")
+from mocapfilter.daemon.cli import pin_training
+
+pin_training()  # the kernels and thread count of mocapfilter train/eval, before torch loads
 
 from mocapfilter.models.training.evaluate import evaluate, format_table  # noqa: E402
 from mocapfilter.models.training.train import config_dict  # noqa: E402
