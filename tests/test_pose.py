@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from mocapfilter.skeleton import pose
@@ -77,13 +77,15 @@ def test_roi_rotation_conventions() -> None:
 
 
 @given(st.floats(-math.pi, math.pi), st.floats(20, 300))
+@example(-2.1953125, 295.0)  # 1e-5 px off in float32: failed CI at atol 1e-6
 def test_roi_crop_puts_end_point_straight_up(angle: float, dist: float) -> None:
     centre = np.array([320.0, 240.0])
     end = centre + dist * np.array([math.cos(angle), math.sin(angle)])
     roi = roi_from_points(centre, end)
     m = crop_to_image_matrix(roi, 256)
     assert np.allclose(apply_affine(m, [128, 128]), centre)
-    assert np.allclose(apply_affine(m, [128, 128 - 128 / 1.25]), end, atol=1e-6)
+    # cv2.getAffineTransform works in float32: ~1e-7 of a 300-px distance is 3e-5 px
+    assert np.allclose(apply_affine(m, [128, 128 - 128 / 1.25]), end, atol=1e-4)
 
 
 def test_letterbox_is_corner_aligned_with_zero_border() -> None:
