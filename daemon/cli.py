@@ -319,6 +319,22 @@ def cmd_import_rgbd(args: argparse.Namespace, config: dict) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace, config: dict) -> int:
+    from mocapfilter.daemon.view import SessionView, serve_view
+    from mocapfilter.models.inference import load_model
+
+    view = SessionView(args.session, load_model(config["filter"]["model"]), host=args.host,
+                       port=args.port, fps=config["stream"]["fps"],
+                       threshold=config["camera"]["min_confidence"])
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    report = serve_view(view, stop, args.fast, say=lambda line: print(line, file=sys.stderr))
+    print(f"showed {report.frames} frames of {args.session} (a person in {report.posed}), "
+          f"{report.cleaned} cleaned", file=sys.stderr)
+    return 0
+
+
 def cmd_keys(args: argparse.Namespace, config: dict) -> int:
     from mocapfilter.daemon.security import create_keys
 
@@ -410,6 +426,16 @@ def _positive(text: str) -> float:
     if not 0 < value < math.inf:
         raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number")
     return value
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 0-65535, got {text!r}")
+    return port
 
 
 def _subscribers(text: str) -> int:
@@ -599,6 +625,21 @@ def build_parser() -> argparse.ArgumentParser:
                      help="keep the colour files' own bytes (PNG) instead of JPEG q95: exact, but "
                           "2.5x larger and ~4x slower to replay")
     imp.set_defaults(func=cmd_import_rgbd)
+
+    vw = sub.add_parser(
+        "view", help="show an RGB-D session live in Foxglove: image, keypoints, raw + cleaned angles",
+        description="Serve SESSION.mcap through the Foxglove SDK's WebSocket server: per frame the "
+                    "colour image (/camera/color) with the arms' shoulder, elbow and wrist drawn "
+                    "(/camera/keypoints), and the raw and cleaned elbow angles as the foxglove "
+                    "plugin publishes them (docs/plugins.md). Pose, lifting and cleaning are the "
+                    "daemon's. Starts when a client subscribes to /camera/color; exits at the end.")
+    vw.add_argument("session", help="an RGB-D session (.mcap: record, import-rgbd)")
+    vw.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    vw.add_argument("--port", type=_port, default=8765, help="WebSocket port (default 8765; 0 = any "
+                    "free port, printed)")
+    vw.add_argument("--fast", action="store_true", help="as fast as pose runs, not at the "
+                    "recorded rate")
+    vw.set_defaults(func=cmd_view)
 
     keys = sub.add_parser("keys", help="create CurveZMQ key pairs for [network].curve",
                           description="Write NAME.key (public) and NAME.key_secret (readable by "

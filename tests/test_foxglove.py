@@ -41,6 +41,8 @@ def _decoder(channel: dict):
     for file in files.file:
         pool.Add(file)
     cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
+    if channel["schemaName"] != "foxglove.JointStates":
+        return cls.FromString  # the protobuf message itself
 
     def decode(data: bytes) -> dict:
         message = cls.FromString(data)
@@ -51,11 +53,12 @@ def _decoder(channel: dict):
 
 
 class Client:
-    """A Foxglove WebSocket client in a thread: subscribes to every advertised channel and keeps
-    (topic, log time, decoded message) of every message."""
+    """A Foxglove WebSocket client in a thread: once ``channels`` are advertised, subscribes to
+    every one (to ``last`` in a second request, after the others) and keeps (topic, log time,
+    decoded message) of every message."""
 
-    def __init__(self, port: int) -> None:
-        self.port = port
+    def __init__(self, port: int, channels: int = 3, last: str | None = None) -> None:
+        self.port, self.expect, self.last = port, channels, last
         self.channels: dict[int, dict] = {}
         self.got: list[tuple[str, int, dict]] = []
         self.subscribed = threading.Event()
@@ -80,9 +83,12 @@ class Client:
                         for channel in op["channels"]:
                             self.channels[channel["id"]] = channel
                             decoders[channel["id"]] = _decoder(channel)
-                        if len(self.channels) == 3:
-                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                                {"id": cid, "channelId": cid} for cid in self.channels]}))
+                        if len(self.channels) == self.expect:
+                            ids = sorted(self.channels, key=lambda c: self.channels[c]["topic"]
+                                         == self.last)  # False first: ``last`` at the end
+                            for group in (ids[:-1], ids[-1:]) if self.last else (ids,):
+                                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                                    {"id": cid, "channelId": cid} for cid in group]}))
                             self.subscribed.set()
                     continue
                 assert raw[0] == MESSAGE_DATA
