@@ -9,7 +9,9 @@ daemon's own :class:`~mocapfilter.daemon.pipeline.Pipeline` and model, and serve
 ``foxglove`` plugin's WebSocket server, so the angle topics are the plugin's (docs/plugins.md).
 Per session frame it adds:
 
-- ``/camera/color``, ``foxglove.CompressedImage``: the frame's colour image (JPEG);
+- ``/camera/color``, ``foxglove.CompressedImage``: the frame's colour image, JPEG (re-encoded at
+  the sessions' q95: the session reader hands out decoded frames, and encoding one costs 1.1 ms
+  against 24 ms for its pose);
 - ``/camera/keypoints``, ``foxglove.ImageAnnotations``: per arm the shoulder, elbow and wrist in
   image pixels as points joined by a line (left arm orange, right arm blue); none when the pose
   model found nobody.

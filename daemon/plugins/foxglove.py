@@ -13,7 +13,8 @@ Open Foxglove, "Open connection", ``ws://HOST:PORT`` (default ``ws://127.0.0.1:8
 Every message is stamped (its ``timestamp`` and its log time) with the frame's capture time on the
 wall clock (:class:`~mocapfilter.daemon.plugins.clock.CaptureClock`), so raw and cleaned plot on
 one time axis at the source's own spacing. The daemon publishes angles only, so there is no camera
-image here; a recorded session's colour images open in Foxglove from its ``.mcap`` file.
+image here: ``mocapfilter view SESSION.mcap`` (daemon/view.py) serves an RGB-D session's colour
+images with the arms' keypoints drawn, beside these same angle topics.
 
 Options: ``host`` (default 127.0.0.1), ``port`` (default 8765; 0 = any free port, logged). Needs
 ``pip install 'mocapfilter[foxglove]'`` (foxglove-sdk).
