@@ -95,7 +95,7 @@ class Stage:
         """The outputs (float64) for the rows ``x`` (and their levels), _BATCH rows at a time."""
         if self.takes_level and level is None:
             raise ValueError("this network needs the measured jitter levels")
-        with np.errstate(all="ignore"), _one_blas_thread(len(x)):  # as onnxruntime: log(0) =
+        with np.errstate(all="ignore"), one_blas_thread(len(x)):  # as onnxruntime: log(0) =
             # -inf, inf - inf = NaN, quietly
             return np.concatenate([self.kernel(x[s:s + _BATCH], None if level is None else
                                                level[s:s + _BATCH]).astype(np.float64)
@@ -123,7 +123,7 @@ _BLAS = ThreadpoolController()
 _THREADED_ROWS = 256  # from this many rows on, the BLAS would start its second thread
 
 
-def _one_blas_thread(rows: int) -> contextlib.AbstractContextManager:
+def one_blas_thread(rows: int) -> contextlib.AbstractContextManager:
     """One BLAS thread for a block of ``rows`` rows: measured on the shared 2-core machine, the
     BLAS's second thread made the kernel's matrix products 2-4x slower (it waits on a busy core),
     as onnxruntime's second thread did; the live path's one-row products never start it."""

@@ -24,7 +24,7 @@ import numpy as np
 import onnxruntime as ort
 from numpy.lib.stride_tricks import sliding_window_view
 
-from mocapfilter.models.inference import FLEXION_RANGE, ModelError, _session
+from mocapfilter.models.inference import FLEXION_RANGE, ModelError, _session, one_blas_thread
 from mocapfilter.models.windows import BRIDGE_BINS, bridge_gaps
 
 OFFLINE_MODEL = "offline"
@@ -271,9 +271,11 @@ def cycle_length(col: np.ndarray, seen: np.ndarray) -> tuple[int, float]:
     x = np.where(seen, col - col[seen].mean(), 0.0)
     m = seen.astype(np.float64)
     # The sums over lags 0..hi directly: an FFT of the whole take held ~100 bytes per frame at
-    # once (1M frames: 100 MB); hi + 1 dot products need nothing beyond x and m.
-    xx = np.array([x @ x] + [x[:-lag] @ x[lag:] for lag in range(1, hi + 1)])
-    mm = np.array([m @ m] + [m[:-lag] @ m[lag:] for lag in range(1, hi + 1)])
+    # once (1M frames: 100 MB); hi + 1 products need nothing beyond x and m. einsum, not a BLAS
+    # dot: OpenBLAS's threads made those 30x slower on a busy machine (0.24 s against 0.008 s
+    # for 60 lags of 300k frames; einsum 0.017 s).
+    xx = np.array([np.einsum("i,i->", x[:len(x) - lag], x[lag:]) for lag in range(hi + 1)])
+    mm = np.array([np.einsum("i,i->", m[:len(m) - lag], m[lag:]) for lag in range(hi + 1)])
     energy = xx[0] / max(mm[0], 1.0)
     if energy <= 1e-9:
         return 0, 0.0
@@ -357,7 +359,8 @@ def adaptive_smooth(v: np.ndarray, seen: np.ndarray, level: np.ndarray, fitted: 
     out = np.empty(n)
     for a in range(0, n, ROW_BLOCK):  # bounded memory on long takes
         b = a + ROW_BLOCK
-        smooths = windows[a:b] @ fitted.filters.T  # (m, K)
+        with one_blas_thread(min(b, n) - a):  # as the live kernel's blocks (busy cores)
+            smooths = windows[a:b] @ fitted.filters.T  # (m, K)
         i, j = rows[a:b] - a, lo[a:b]
         out[a:b] = smooths[i, j] * (1.0 - frac[a:b]) + smooths[i, j + 1] * frac[a:b]
     return np.where(seen, out, np.nan)
