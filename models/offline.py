@@ -274,8 +274,9 @@ def cycle_length(col: np.ndarray, seen: np.ndarray) -> tuple[int, float]:
     # once (1M frames: 100 MB); hi + 1 products need nothing beyond x and m. einsum, not a BLAS
     # dot: OpenBLAS's threads made those 30x slower on a busy machine (0.24 s against 0.008 s
     # for 60 lags of 300k frames; einsum 0.017 s).
-    xx = np.array([np.einsum("i,i->", x[:len(x) - lag], x[lag:]) for lag in range(hi + 1)])
-    mm = np.array([np.einsum("i,i->", m[:len(m) - lag], m[lag:]) for lag in range(hi + 1)])
+    n = len(x)  # lags beyond the take sum nothing (0, as the FFT gave)
+    xx = np.array([np.einsum("i,i->", x[:max(n - lag, 0)], x[lag:]) for lag in range(hi + 1)])
+    mm = np.array([np.einsum("i,i->", m[:max(n - lag, 0)], m[lag:]) for lag in range(hi + 1)])
     energy = xx[0] / max(mm[0], 1.0)
     if energy <= 1e-9:
         return 0, 0.0

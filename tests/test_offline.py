@@ -17,6 +17,7 @@ from mocapfilter.models.offline import (
     CHANNELS,
     CHANNELS_PER_ARM,
     EDGE_REACH,
+    PERIOD_RANGE,
     SMOOTHER_HALF,
     Fitted,
     adaptive_smooth,
@@ -106,6 +107,33 @@ def test_cycle_length_and_the_half_cycle_copy():
     copy = half_cycle_copy(x[:, 0], period)
     assert np.abs(copy[20:-20] - x[20:-20, 1]).max() < 1e-9  # antiphase: half a cycle away
     assert cycle_length(np.random.default_rng(0).normal(0, 1, 300), np.ones(300, bool))[1] < 0.3
+
+
+@pytest.mark.parametrize("n", [40, 41, 59, 60, 61, 75, 300])
+def test_cycle_length_of_short_and_gappy_takes_is_the_fft_autocorrelations(n):
+    """The lag sums (einsum, lags up to the period range's end, also beyond a short take) give
+    the cycle the whole-take FFT autocorrelation gave."""
+    rng = np.random.default_rng(n)
+    x = two_arms(n)[:, 0] + rng.normal(0, 0.5, n)
+    seen = rng.uniform(size=n) > 0.1
+    seen[:40] = True  # enough seen samples to be measured at all
+    got = cycle_length(x, seen)
+    lo, hi = PERIOD_RANGE
+    centred = np.where(seen, x - x[seen].mean(), 0.0)
+    size = 1 << int(np.ceil(np.log2(2 * n)))
+    fx, fm = np.fft.rfft(centred, size), np.fft.rfft(seen.astype(float), size)
+    xx = np.fft.irfft(fx * np.conj(fx), size)[:hi + 1]
+    mm = np.fft.irfft(fm * np.conj(fm), size)[:hi + 1]
+    pairs = mm[1:]
+    corr = np.where(pairs >= lo, xx[1:] / np.maximum(pairs, 1.0) / (xx[0] / mm[0]), np.nan)
+    if not np.isfinite(corr[lo - 1:]).any():
+        assert got == (0, 0.0)
+        return
+    dip = np.fmin.accumulate(np.where(np.isfinite(corr), corr, np.inf))
+    score = np.where(np.isfinite(corr), (corr - dip) / 2, -1.0)[lo - 1:]
+    best = int(np.argmax(score))
+    assert got[0] == (lo + best if score[best] > 0 else 0)
+    assert got[1] == pytest.approx(float(np.clip(score[best], 0, 1)), abs=1e-9)
 
 
 def test_template_fill_recovers_a_gap_from_the_neighbouring_cycle():
