@@ -1,13 +1,17 @@
 """Screen a default-model variant on part of the benchmark: ``mocapfilter eval``'s folds and rows.
 
     .venv/bin/python bench/screen.py NAME [key=value ...] [--subjects 07 35 79] [--seeds 0]
-                                     [--work .mocapfilter-eval] [--base base]
+                                     [--work .mocapfilter-eval] [--base base] [--reuse]
+                                     [--out docs [--kinect ../shared/data/kinect]]
 
 Trains the default model with the TrainConfig overrides ``key=value`` (Python literals) on all
 subjects but each of ``--subjects`` in turn (cached in WORK/NAME; the paper model and the tuned
 baselines are copied from WORK/BASE when there), runs every benchmark row on the held-out
 subject and prints the RMSE table and the default model's ratios to the best baseline, as
 ``mocapfilter eval`` does. With all five subjects and seeds 0 1 2 it is the full benchmark.
+``--out DIR`` writes the whole page as ``mocapfilter eval --out`` does (accuracy.md, the JSON,
+the figures; ``--kinect``: the real recordings, cleaned by the shipped models), for the folds
+given only: for when the folds that ``mocapfilter eval`` would still train do not fit.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from pathlib import Path
 os.environ.setdefault("MKL_CBWR", "AUTO,STRICT")  # as mocapfilter train/eval (daemon/cli.py)
 os.environ.setdefault("MKL_DYNAMIC", "FALSE")
 
+from mocapfilter.models.training.evalrun import run_eval  # noqa: E402
 from mocapfilter.models.training.evaluate import evaluate, format_table  # noqa: E402
 from mocapfilter.models.training.train import config_dict  # noqa: E402
 from mocapfilter.models.training.trainrun import train_config  # noqa: E402
@@ -40,6 +45,8 @@ def main() -> int:
     parser.add_argument("--base", default="base")
     parser.add_argument("--reuse", action="store_true",
                         help="score the cached default models of WORK/NAME whatever their config")
+    parser.add_argument("--out", type=Path, help="write accuracy.md, its JSON and figures here")
+    parser.add_argument("--kinect", help="with --out: real recordings (mocapfilter eval --kinect)")
     args = parser.parse_args()
     cfg = train_config(0)
     for item in args.overrides:
@@ -59,9 +66,20 @@ def main() -> int:
             saved = json.loads(record.read_text())
             saved["config"] = config_dict(cfg)
             record.write_text(json.dumps(saved, indent=1) + "\n")
+    title = (f"{args.name}: {' '.join(args.overrides)} (subjects {' '.join(args.subjects)}, "
+             f"seeds {' '.join(map(str, args.seeds))})")
+    if args.out:  # the page, for the default recipe as it stands (overrides are not pages)
+        if args.overrides:
+            parser.error("--out writes the page of the default recipe: no key=value overrides")
+        command = " ".join(["bench/screen.py", args.name, "--subjects", *args.subjects,
+                            "--seeds", *map(str, args.seeds), "--out", str(args.out)]
+                           + (["--kinect", args.kinect] if args.kinect else []))
+        print(title)
+        print(run_eval(args.data, work, args.out, tuple(args.seeds), None, args.kinect,
+                       folds=args.subjects, command=command))
+        return 0
     results = evaluate(args.data, work, tuple(args.seeds), cfg, folds=args.subjects)
-    print(f"{args.name}: {' '.join(args.overrides)} (subjects {' '.join(args.subjects)}, "
-          f"seeds {' '.join(map(str, args.seeds))})")
+    print(title)
     print(format_table(results.table).split("\n\n| protocol")[0])
     return 0
 

@@ -64,18 +64,21 @@ def _figure_hook(out: Path):
 
 
 def run_eval(data: str, work: Path, out: Path, seeds: tuple[int, ...], subjects: list[str] | None,
-             kinect: str | None = None, update_cards: bool = False, quick: bool = False) -> str:
+             kinect: str | None = None, update_cards: bool = False, quick: bool = False,
+             folds: list[str] | None = None, command: str = "") -> str:
     """The benchmark (and, with ``kinect``, the real recordings under that folder: Kinect v2
-    labanotation and Kinect v1 PRECOG CSVs, found in it or its subfolders)."""
+    labanotation and Kinect v1 PRECOG CSVs, found in it or its subfolders). ``folds``: hold out
+    only these subjects (each still trained on all the others; bench/screen.py), ``command``:
+    how it was run, for the page (default: the ``mocapfilter eval`` command line)."""
     cfg = train_config(0, quick)
     start = time.monotonic()
-    results = evaluate(data, work, seeds, cfg, subjects, on_take=_figure_hook(out))
+    results = evaluate(data, work, seeds, cfg, subjects, on_take=_figure_hook(out), folds=folds)
     text = format_table(results.table)
     record = to_json(results)
     out.mkdir(parents=True, exist_ok=True)
-    command = (f"mocapfilter eval --data {data} --seeds {' '.join(map(str, seeds))}"
-               + (f" --subjects {' '.join(subjects)}" if subjects else "")
-               + (f" --kinect {kinect}" if kinect else ""))
+    command = command or (f"mocapfilter eval --data {data} --seeds {' '.join(map(str, seeds))}"
+                          + (f" --subjects {' '.join(subjects)}" if subjects else "")
+                          + (f" --kinect {kinect}" if kinect else ""))
     sections = [f"Measured with `{command}`; methods: {', '.join(m for m in METHODS if m != 'corrupt')}"
                 " (RMSE in degrees, held-out subjects, mean over the seeds).", "", CONDITIONS, "",
                 text, "", "Tuned parameters, per condition and fold (grid search on the training "
