@@ -29,6 +29,10 @@ from mocapfilter.models.windows import BRIDGE_BINS, NEUTRAL_ANGLE, bridge_gaps, 
 
 TINY = TrainConfig(**(QUICK | {"paper_gap_epochs": 40, "paper_noise_iterations": 40,
                                "default_epochs": 8, "batch": 128}))
+# The recipe before issue 11 (one Gaussian jitter size, nothing measured): the defaults turned off.
+CLASSIC = {"default_noise_spread": False, "default_despike": False, "default_jitter_input": False,
+           "default_bank": 1, "default_bridge_levels": False, "default_smoother_seen": False,
+           "default_noise_gate": False, "default_noise_bank": 0}
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +168,7 @@ def test_fitted_smoother_and_regression_beat_the_naive_estimates(walks):
     value, the regression beats holding NEUTRAL_ANGLE for an arm never seen."""
     from mocapfilter.models.corruption import protocol_arm_missing, protocol_jitter
 
-    cfg = TrainConfig(**(TINY.__dict__ | {"max_frames_per_take": 0}))
+    cfg = TrainConfig(**(TINY.__dict__ | CLASSIC | {"max_frames_per_take": 0}))
     (w,), (b,) = fit_smoother(walks[:3], cfg)
     assert abs(w.sum() - 1.0) < 0.05  # a smoother keeps the level
     c = protocol_jitter(walks[3].elbows, walks[3].fps, np.random.default_rng(0))
@@ -182,6 +186,36 @@ def test_fitted_smoother_and_regression_beat_the_naive_estimates(walks):
         0.7 * np.sqrt(np.mean((NEUTRAL_ANGLE - c.clean[:, arm]) ** 2))
 
 
+def test_the_regression_fitted_on_the_narrow_jitter_beats_the_one_fitted_on_the_spread():
+    """An arm missing all take, estimated from the other arm (fitted on subject 07's walks,
+    scored on subject 35's): the regression fitted on the narrow jitter is closer to the clean
+    curve than the one fitted on the spread, at 0.59 deg and at 3 deg (sixth round: 7.71 against
+    8.43 deg, fitted on four subjects)."""
+    from dataclasses import replace
+
+    from mocapfilter.models.corruption import Corruption, protocol_arm_missing
+    from mocapfilter.models.training.train import stage_stream
+    from tests.conftest import CMU, need
+
+    takes = [t for t in load_takes(need(CMU), ["07", "35"]) if t.walking]
+    cfg = TrainConfig(**(TINY.__dict__ | {"max_frames_per_take": 0}))
+    assert cfg.default_noise_spread and cfg.default_regression_narrow
+    fits = [fit_regression([t for t in takes if t.subject == "07"], c)
+            for c in (cfg, replace(cfg, default_regression_narrow=False))]
+    for sigma in (0.59, 3.0):
+        errors = []
+        for w, b in fits:
+            se = 0.0
+            for take in (t for t in takes if t.subject == "35"):
+                c = protocol_arm_missing(take.elbows, take.fps, np.random.default_rng(0),
+                                         noise=Corruption(jitter_sigma=sigma))
+                arm = int(np.isnan(c.raw[:, 1]).all())
+                win = masked_windows(stage_stream(c.raw, cfg)[0], cfg.default_past, 14)
+                se += np.sum((win[:, :, 1 - arm] @ w + b - c.clean[:, arm]) ** 2)
+            errors.append(se)
+        assert errors[0] < 0.95 * errors[1], sigma
+
+
 def test_a_bank_of_smoothers_follows_the_measured_level(walks):
     """Fitted on a spread of jitter, the bank blended by the measured level beats one smoother
     fitted on the old 0.59-deg jitter at 4 deg (on held-out 07_04, fitted on the other walks of
@@ -193,7 +227,7 @@ def test_a_bank_of_smoothers_follows_the_measured_level(walks):
 
     others = [t for t in load_takes(CMU, ["07"]) if t.name != "07_04"]
 
-    base = TINY.__dict__ | {"max_frames_per_take": 0}
+    base = TINY.__dict__ | CLASSIC | {"max_frames_per_take": 0}
     one = TrainConfig(**base)
     bank = TrainConfig(**(base | {"default_noise_spread": True, "default_despike": True,
                                   "default_bank": 6}))
@@ -227,7 +261,8 @@ def test_fitted_bridge_curve_fills_held_out_gaps_better_than_the_line():
     from tests.conftest import CMU, need
 
     takes = [t for t in load_takes(need(CMU), ["07", "35"]) if t.walking]
-    curve = fit_bridge_curve([t for t in takes if t.subject == "07"], TrainConfig(), draws=2)
+    curve = fit_bridge_curve([t for t in takes if t.subject == "07"],
+                             TrainConfig(**CLASSIC), draws=2)
     assert len(curve) == len(BRIDGE_BINS) + 1 and all(0.0 <= d <= 1.0 for d in curve)
     assert curve[0] > 0.2  # short gaps: clearly bent
     errors = {"line": 0.0, "curve": 0.0}
@@ -292,7 +327,7 @@ def test_bridge_curve_factors_per_jitter_level(walks):
     from mocapfilter.models.windows import curve_sizes
 
     base = TINY.__dict__ | {"default_noise_spread": True, "default_despike": True,
-                            "default_jitter_input": True}
+                            "default_jitter_input": True, "default_bridge_levels": False}
     plain = fit_bridge_curve(walks, TrainConfig(**base), draws=2)
     levels = fit_bridge_curve(walks, TrainConfig(**(base | {"default_bridge_levels": True})), draws=2)
     assert (len(plain), len(levels)) == curve_sizes()
@@ -307,3 +342,58 @@ def test_bridge_curve_fit_without_shrinkage_leaves_an_empty_bin_straight(walks):
     curve = fit_bridge_curve(walks[:1], cfg, draws=1)
     assert all(0.0 <= d <= 1.0 for d in curve)
     assert curve[-1] == 0.0  # no gap over 25 frames in one short walk without occlusions
+
+
+def test_the_shipped_default_is_the_noise_adaptive_default_recipe():
+    """models/trained/default is what `mocapfilter train --model default` makes today (its
+    recorded configuration is TrainConfig's defaults), and it measures the levels, rejects spikes
+    and gates its noise stage, as the recipe says; its card says so too."""
+    import json
+
+    from mocapfilter.models.inference import MODELS_DIR
+    from mocapfilter.models.training.train import config_dict, delay
+    from mocapfilter.models.training.trainrun import train_config
+    from mocapfilter.models.windows import LATENCY, NOISE_HALF
+
+    folder = MODELS_DIR / "default"
+    record = json.loads((folder / "training.json").read_text())
+    cfg = train_config(0)
+    assert record["config"] == config_dict(cfg)
+    model = load_model(folder)
+    assert model.despike == cfg.default_despike and model.noise_gate == cfg.default_noise_gate
+    assert model.measures and model.gap.takes_level and model.noise.takes_level
+    assert model.delay + model.lookahead + NOISE_HALF == LATENCY and model.delay == delay(cfg) == 2
+    card = (folder / "MODEL_CARD.md").read_text()
+    assert "bank of 6 smoothers" in card and "Outlier spikes are rejected" in card
+    assert "2 for despiking, 14 lookahead + 4 for the noise stage" in card
+
+
+def test_the_card_names_only_the_options_a_model_has(tmp_path):
+    from mocapfilter.models.training.card import description
+
+    adaptive = description("default", {"default_despike": True, "default_bank": 6,
+                                        "default_noise_bank": 0, "default_noise_gate": False})
+    assert "Outlier spikes" in adaptive and "bank of 6 smoothers" in adaptive
+    assert "noise stage cleans only" not in adaptive and "linear filters" not in adaptive
+    classic = description("default", {"default_despike": False, "default_bank": 1})
+    assert "Outlier" not in classic and "bank of" not in classic
+    assert description("paper", {"default_despike": True}).startswith("The source paper's")
+
+
+@pytest.mark.parametrize("net, shape", [(MaskedGapNet(47, 32, jitter_input=True, bank=6), (8, 47, 4)),
+                                        (ResidualNoiseNet(jitter_input=True, bank=6), (8, 9, 2))])
+def test_a_level_of_zero_gives_finite_outputs_in_torch_and_onnx_alike(net, shape):
+    """A sample-exact constant stretch measures a level of 0: the networks floor it
+    (nets.LEVEL_FLOOR) instead of taking ln(0) and giving NaN for every output."""
+    import onnxruntime as ort
+
+    net = net.double()
+    x = torch.full(shape, 30.0, dtype=torch.float64)
+    if shape[-1] == 4:
+        x[:, :, 2:] = 0.0
+    level = torch.zeros((shape[0], 2), dtype=torch.float64)
+    level[::2, 1] = 1.5
+    want = net(x, level).detach().numpy()
+    got = ort.InferenceSession(to_onnx(net, {}).SerializeToString()).run(
+        None, {"x": x.numpy(), "level": level.numpy()})[0]
+    assert np.all(np.isfinite(want)) and np.abs(got - want).max() <= 1e-9

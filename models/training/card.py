@@ -40,6 +40,47 @@ DESCRIPTIONS = {
                "cover, which train nothing).",
 }
 
+# What each noise-adaptive option of the default recipe adds to its description (issue 11).
+ADAPTIVE = {
+    "default_despike": "Outlier spikes are rejected first: a sample farther than max(4 measured "
+                       "levels, 8 deg) from the line through three of its four neighbours becomes "
+                       "a missing sample (final 2 frames later, so the gap stage sees 14 frames of "
+                       "the despiked stream ahead).",
+    "default_jitter_input": "Each arm's jitter level, measured from the stream (a robust MAD of "
+                            "third differences over the last 31, about one second, the same "
+                            "value live and in batch), is an input of both networks.",
+    "default_bank": "The fixed-lag smoother is a bank of {default_bank} smoothers fitted for "
+                    "levels 0.25 x 2^k deg, blended by the arm's measured level.",
+    "default_smoother_seen": "The smoother is the gap stage's base at every seen centre sample "
+                             "(the network's bounded correction on top where the window has gaps).",
+    "default_noise_gate": "The noise stage cleans only samples missing in the stream; a seen "
+                          "sample is the gap stage's output.",
+    "default_noise_bank": "The noise stage's base is a bank of {default_noise_bank} linear filters "
+                          "of the gap outputs blended by the level, its MLP a correction of it.",
+    "default_bridge_levels": "The bridges' damping factors are fitted per gap length and jitter "
+                             "level.",
+    "default_noise_spread": "Training jitter: a spread, log-uniform 0.2-6 deg, with Student-t "
+                            "tails, spikes, slow wobble and a level changing within the take.",
+    "default_regression_narrow": "The out-of-view regression is fitted on the narrow jitter "
+                                 "(0.3-1.2 deg) all the same: fitted on the spread, it was worse "
+                                 "at every level.",
+}
+
+
+def description(name: str, cfg: dict) -> str:
+    """The model's description, with a sentence for every noise-adaptive option ``cfg`` has on."""
+    extra = [text.format(**cfg) for key, text in ADAPTIVE.items()
+             if name == "default" and _on(key, cfg.get(key))
+             and (key != "default_regression_narrow" or cfg.get("default_noise_spread"))]
+    return " ".join([DESCRIPTIONS.get(name, ""), *extra])
+
+
+def _on(key: str, value: object) -> bool:
+    """Whether an option is on: True, or a bank of more than one member (noise bank: any)."""
+    if isinstance(value, bool) or value is None:
+        return bool(value)
+    return float(value) > (1 if key == "default_bank" else 0)
+
 
 def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
     """Write ``MODEL_CARD.md`` from ``training.json`` (and held-out metrics, when given)."""
@@ -51,7 +92,7 @@ def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
     lines = [
         f"# Model card: `{name}`",
         "",
-        DESCRIPTIONS.get(name, ""),
+        description(name, cfg),
         "",
         "## Files",
         "",
@@ -61,7 +102,9 @@ def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
         "",
         "Inputs and outputs are degrees (0 = straight arm) at 30 fps; the ONNX metadata "
         "(`mocapfilter.kind`, `mocapfilter.past`) says which window layout the gap stage takes. "
-        f"Latency: {cfg.get('latency_frames', 20)} frames (16 lookahead + 4 for the noise stage).",
+        f"Latency: {cfg.get('latency_frames', 20)} frames ("
+        + ("2 for despiking, 14 lookahead" if cfg.get("default_despike") else "16 lookahead")
+        + " + 4 for the noise stage).",
         "",
         "## Training",
         "",

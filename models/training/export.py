@@ -17,6 +17,7 @@ from torch import nn
 from mocapfilter.models.training.nets import (
     BANK_BASE,
     CENTER,
+    LEVEL_FLOOR,
     LEVEL_SCALE,
     REL_SCALE,
     SCALE,
@@ -71,7 +72,8 @@ class _Graph:
 
     def level_features(self) -> str:
         """:func:`~mocapfilter.models.training.nets.level_features` of the ``level`` input."""
-        return self.op("Div", [self.op("Log", ["level"]), self.const(LEVEL_SCALE)])
+        floored = self.op("Max", ["level", self.const(LEVEL_FLOOR)])
+        return self.op("Div", [self.op("Log", [floored]), self.const(LEVEL_SCALE)])
 
     def blend(self, members: str, bank: int) -> str:
         """``(B, 2 bank)`` members (arm-major) -> ``(B, 2)`` blended by each arm's level, as

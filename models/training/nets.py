@@ -23,12 +23,16 @@ from mocapfilter.models.windows import NEUTRAL_ANGLE
 CENTER = 40.0  # deg: input/output normalisation, (x - CENTER) / SCALE
 SCALE = 40.0
 LEVEL_SCALE = 2.0  # a measured jitter level (deg) enters a network as ln(level) / LEVEL_SCALE
+# deg: ... at least this: a sample-exact constant stretch measures 0, and ln(0) made every output
+# NaN; far below any level the training sees (its jitter is at least 0.2 deg), so training is
+# unchanged by it
+LEVEL_FLOOR = 1e-3
 BANK_BASE = 0.25  # deg: the smoother bank's levels are BANK_BASE x 2^k, k = 0 .. bank - 1
 
 
 def level_features(level: torch.Tensor) -> torch.Tensor:
     """``(B, 2)`` measured levels (deg) -> the two network inputs."""
-    return torch.log(level) / LEVEL_SCALE
+    return torch.log(torch.clamp(level, min=LEVEL_FLOOR)) / LEVEL_SCALE
 
 
 def bank_weights(level: torch.Tensor, bank: int) -> torch.Tensor:

@@ -81,21 +81,24 @@ class TrainConfig:
     default_smoother: bool = True  # an arm seen all window: a fitted fixed-lag linear smoother
     default_regression: bool = True  # an arm out of view: a fitted regression on the other arm
     default_regression_walking: bool = True  # ... fitted on the walking takes only (Fig. 7's case)
+    default_regression_narrow: bool = True  # ... and on the narrow jitter (0.3-1.2 deg) even with
+    # the noise spread: fitted on the spread, it was worse at every level (sixth round)
     default_linear_bridges: bool = True  # a gap whose end is in the window stays interpolated
     default_bridge: int = 20  # frames: a gap ending within this many is output interpolated (<= 20)
     default_bridge_curve: bool = True  # ... on a fitted curve through the gap's end slopes, not a line
     default_bridge_prior: int = 50  # gaps: a curve bin fitted on this many keeps half its fitted bend
-    # Noise adaptivity (issue 11; models/noise.py, docs/model_experiments.md):
-    default_noise_spread: bool = False  # train on a spread of jitter (log-uniform 0.2-6 deg,
+    # Noise adaptivity (issue 11; models/noise.py, docs/model_experiments.md, sixth round for the
+    # choice of these defaults):
+    default_noise_spread: bool = True  # train on a spread of jitter (log-uniform 0.2-6 deg,
     # heavy tails, spikes, wobble, a level changing within the take), not one Gaussian size
-    default_despike: bool = False  # reject outlier spikes before the gap stage (2 frames of delay)
-    default_jitter_input: bool = False  # the measured levels as inputs of both networks
-    default_bank: int = 1  # > 1: this many fixed-lag smoothers, blended by the measured level
-    default_bridge_levels: bool = False  # the bridges' damping factors per jitter level too
-    default_smoother_seen: bool = False  # the smoother is the gap stage's base at any seen centre
+    default_despike: bool = True  # reject outlier spikes before the gap stage (2 frames of delay)
+    default_jitter_input: bool = True  # the measured levels as inputs of both networks
+    default_bank: int = 6  # > 1: this many fixed-lag smoothers, blended by the measured level
+    default_bridge_levels: bool = True  # the bridges' damping factors per jitter level too
+    default_smoother_seen: bool = True  # the smoother is the gap stage's base at any seen centre
     default_bound_level: float = 0.0  # > 0: the seen bound is at least this many measured levels
-    default_noise_gate: bool = False  # the noise stage only where the centre sample is missing
-    default_noise_bank: int = 0  # > 0: the noise stage's base is this many linear filters of the
+    default_noise_gate: bool = True  # the noise stage only where the centre sample is missing
+    default_noise_bank: int = 6  # > 0: the noise stage's base is this many linear filters of the
     # gap outputs blended by the level (not the centre value), its network a correction of it
     batch: int = 1024
     lr: float = 2e-3
@@ -419,15 +422,17 @@ def _set_linear(w: torch.Tensor, b: torch.Tensor, weights: np.ndarray,
     b.copy_(torch.from_numpy(np.asarray(offset, dtype=np.float32).reshape(b.shape)))
 
 
-def _jittered_draws(takes: list[Take], cfg: TrainConfig, draws: int, stream: int
-                    ) -> Iterator[CorruptTake]:
+def _jittered_draws(takes: list[Take], cfg: TrainConfig, draws: int, stream: int,
+                    spread: bool | None = None) -> Iterator[CorruptTake]:
     """``draws`` jitter-only corruptions of every take (training speeds and jitter range or
-    spread), from their own random stream so that fitting does not shift the networks' data."""
+    spread; ``spread`` overrides ``cfg.default_noise_spread``), from their own random stream so
+    that fitting does not shift the networks' data."""
     rng = np.random.default_rng([cfg.seed, stream])
+    spread = cfg.default_noise_spread if spread is None else spread
     for take in takes:
         for _ in range(draws):
             fps = _speed(take.fps, cfg, rng)
-            noise = random_noise(rng) if cfg.default_noise_spread else \
+            noise = random_noise(rng) if spread else \
                 Corruption(jitter_sigma=DEFAULT_JITTER_SIGMA * rng.uniform(*JITTER_RANGE))
             yield corrupt(_capped(take, cfg), fps, noise, rng)
 
@@ -503,11 +508,14 @@ def fit_bank(x: np.ndarray, level: np.ndarray, y: np.ndarray, bank: int,
 def fit_regression(takes: list[Take], cfg: TrainConfig, draws: int = 4) -> tuple[np.ndarray, float]:
     """The out-of-view estimate of :class:`MaskedGapNet`: an elbow from the other elbow's window,
     fitted on jittered takes with that elbow missing all take, both arms pooled (mirror
-    symmetry); on walking takes only when ``default_regression_walking`` (and there are any)."""
+    symmetry); on walking takes only when ``default_regression_walking`` (and there are any); on
+    the narrow jitter when ``default_regression_narrow``: the other arm's 47 taps average the
+    jitter out, while the spread's tails, spikes and wobble pull a least-squares fit off."""
     chosen = [t for t in takes if t.walking] if cfg.default_regression_walking else []
     xs, ys = [], []
     lookahead = GAP_LOOKAHEAD - delay(cfg)
-    for c in _jittered_draws(chosen or takes, cfg, draws, stream=2):
+    spread = cfg.default_noise_spread and not cfg.default_regression_narrow
+    for c in _jittered_draws(chosen or takes, cfg, draws, stream=2, spread=spread):
         for arm in (0, 1):
             raw = c.raw.copy()
             raw[:, arm] = np.nan
