@@ -286,7 +286,7 @@ def test_an_implausible_sample_is_a_counted_gap_that_leaves_the_other_arm_alone(
     """A capture with one left sample of 1000 deg and one of 1e300 through the daemon with the
     shipped model: published as missing, counted in the heartbeat, cleaned exactly as if those
     samples were missing, and the right arm moves by less than 0.1 deg (as for any missing left
-    sample), where the raw values would bend it by degrees."""
+    sample); the shipped model's own despiking would reject them too."""
     n = 300
     t = np.arange(n) / 30
     raw = np.column_stack([40 + 30 * np.sin(2 * t), 60 + 20 * np.cos(1.3 * t)])
@@ -311,8 +311,10 @@ def test_an_implausible_sample_is_a_counted_gap_that_leaves_the_other_arm_alone(
     gaps[[150, 200], 0] = np.nan
     np.testing.assert_array_equal(got, model.clean(gaps))
     assert np.abs(got[:, 1] - model.clean(raw)[:, 1]).max() < 0.1
+    # unscreened, the shipped model's own despiking rejects them too (issue 11): the right arm
+    # is as with those samples missing
     assert np.abs(model.clean(np.where(np.isfinite(bad), bad, 1e300))[:, 1]
-                  - model.clean(raw)[:, 1]).max() > 1.0  # what screening saves the other arm
+                  - model.clean(gaps)[:, 1]).max() < 0.1
 
 
 # ------------------------------------------------------------------ long gaps, flat memory
