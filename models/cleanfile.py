@@ -72,8 +72,9 @@ def clean30(model: Model, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     seen samples the model replaced as outliers.
 
     A live model (CleaningModel) runs as the streaming cleaner, a block of frames at a time: the
-    values of ``model.clean`` bit for bit (the live == batch property), in memory that does not
-    grow with the take; it replaces none. Any other model is called on the whole take, as
+    values the daemon publishes, and ``model.clean``'s within KERNEL_TOLERANCE (one float32
+    kernel, rows summed in another order), in memory that does not grow with the take; it
+    replaces none. Any other model is called on the whole take, as
     ``model.clean_marked(raw)`` where it has that (the offline model), else ``model.clean(raw)``.
     """
     raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
