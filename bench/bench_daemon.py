@@ -332,15 +332,19 @@ def alternate(baseline: Path, n: int, runs: int, folder: Path) -> list[tuple[str
 def lossless(n: int, runs: int, folder: Path) -> tuple[str, str, str]:
     """Issue 12's done-when: `replay --fast` with the default config (only the ports moved), a
     plain subscriber process; every raw and cleaned frame in order, the cleaned ones equal to
-    ``CleaningModel.clean`` of the same 30-fps CSV, in how many of ``runs``."""
+    ``mocapfilter clean --live`` of the same 30-fps CSV (``clean30``: the streaming cleaner) within
+    KERNEL_TOLERANCE (the daemon feeds the float32 kernel blocks of other sizes, whose sums may
+    round differently), in how many of ``runs``; and the largest difference seen."""
     import json
 
+    from mocapfilter.models.cleanfile import clean30
+    from mocapfilter.models.kernel import KERNEL_TOLERANCE
     from mocapfilter.skeleton.anglestream import read_angle_csv
 
     recording = long_take(folder / "lossless.csv", n)
     stream = read_angle_csv(recording)
-    want = load_model("default").clean(np.column_stack([stream.left, stream.right]))
-    whole = 0
+    want = clean30(load_model("default"), np.column_stack([stream.left, stream.right]))[0]
+    whole, largest = 0, 0.0
     for _ in range(runs):
         out = replay_process(recording, folder, None, keep=True)
         raw, clean = [], []
@@ -350,11 +354,15 @@ def lossless(n: int, runs: int, folder: Path) -> tuple[str, str, str]:
                 raw.append(json.loads(payload)["seq"])
             elif topic == b"angles.clean":
                 clean.append(json.loads(payload))
-        got = np.array([[p["left"]["angle"], p["right"]["angle"]] for p in clean])
-        whole += (out["code"] == 0 and raw == list(range(n))
-                  and [p["seq"] for p in clean] == list(range(n)) and np.array_equal(got, want))
-    return ("replay --fast, default config: whole, in order, = CleaningModel.clean",
-            f"{whole} of {runs} runs ({n:,} frames)", f"{runs} of {runs}")
+        got = np.array([[p["left"]["angle"], p["right"]["angle"]] for p in clean], dtype=float)
+        ordered = (out["code"] == 0 and raw == list(range(n))
+                   and [p["seq"] for p in clean] == list(range(n)))
+        if ordered:
+            largest = max(largest, float(np.nanmax(np.abs(got - want))))
+            whole += bool(np.allclose(got, want, rtol=0, atol=KERNEL_TOLERANCE, equal_nan=True))
+    return ("replay --fast, default config: whole, in order, = clean --live within "
+            f"{KERNEL_TOLERANCE:g} deg", f"{whole} of {runs} runs ({n:,} frames; largest "
+            f"difference {largest:.1e} deg)", f"{runs} of {runs}")
 
 
 def main() -> int:

@@ -2,11 +2,12 @@
 
 The output has the input's own frames: the same rows, frame numbers and times, at the source rate.
 The model is the whole-take offline model unless the caller names another (CLEAN_MODEL; ``clean
---live``: the daemon's live model, through the streaming cleaner, bit for bit what it publishes).
+--live``: the daemon's live model, through the streaming cleaner: what it publishes, within
+KERNEL_TOLERANCE where the daemon's blocks are of other sizes).
 The models run at 30 fps, so a stream at ``fps`` is cleaned as ``k = round(fps / 30)``
 interleaved phases (120 fps: frames 0, 4, 8, ..., then 1, 5, 9, ...), each a stream of about
-30 fps: a phase at exactly 30 fps is cleaned as it is (a 30-fps file: the daemon's values, bit for
-bit); a phase at any other rate goes to the 30-fps grid (skeleton.resample), is cleaned there, and
+30 fps: a phase at exactly 30 fps is cleaned as it is (a 30-fps file: the daemon's values); a
+phase at any other rate goes to the 30-fps grid (skeleton.resample), is cleaned there, and
 only the correction (cleaned - raw on the grid) is read back at its frames and added to their
 values. So every frame is cleaned by a network that saw it, nothing is held at the end, and an
 input the model leaves alone comes out exactly as it went in. bench/native_rates.py measures this
