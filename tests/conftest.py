@@ -39,3 +39,22 @@ def need(path: Path) -> Path:
 @pytest.fixture
 def cmu() -> Path:
     return need(CMU)
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    """The shipped live model, from a copy of its folder (real files, no torch needed)."""
+    from tests.modelkit import shipped_copies
+
+    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
+
+
+@pytest.fixture
+def context():
+    """A ZeroMQ context for one test; destroyed with linger 0, so what a failed test left open is
+    closed instead of hanging in term()."""
+    import zmq
+
+    ctx = zmq.Context()
+    yield ctx
+    ctx.destroy(linger=0)

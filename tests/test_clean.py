@@ -26,12 +26,6 @@ from mocapfilter.skeleton.convert import amc_to_bvh
 from mocapfilter.skeleton.errors import MocapFormatError
 from mocapfilter.skeleton.resample import resample
 from mocapfilter.skeleton.sources import native_stream
-from tests.modelkit import shipped_copies
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
 
 
 @pytest.fixture(scope="module")

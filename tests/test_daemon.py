@@ -18,19 +18,6 @@ from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.replay.capture import read_capture
 from mocapfilter.replay.source import SAMPLE_SESSION
 from tests.daemonkit import Collector, Running, config_for, request
-from tests.modelkit import shipped_copies
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
-
-
-@pytest.fixture
-def context():
-    ctx = zmq.Context()
-    yield ctx
-    ctx.destroy(linger=0)  # closes what a failed test left open, instead of hanging in term()
 
 
 def ended(c: Collector) -> bool:

@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import zmq
 
 from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS, RawFrame
@@ -20,21 +19,8 @@ from mocapfilter.models.inference import load_model
 from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
 from tests.daemonkit import Collector, Running, config_for, free_port, request
-from tests.modelkit import shipped_copies
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
-
-
-@pytest.fixture
-def context():
-    ctx = zmq.Context()
-    yield ctx
-    ctx.destroy(linger=0)
 
 
 def take(path: Path, n: int, seed: int = 0) -> Path:

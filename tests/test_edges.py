@@ -15,7 +15,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-import zmq
 
 from mocapfilter.daemon.config import ConfigError, load_config
 from mocapfilter.daemon.pipeline import MAX_BLOCK, MAX_INSERTED_FRAMES, Pipeline, screen
@@ -32,13 +31,6 @@ from mocapfilter.skeleton.lift import Intrinsics
 from mocapfilter.skeleton.resample import MAX_GAP_S
 from tests.daemonkit import Collector, Running, config_for
 from tests.modelkit import shipped_copies
-
-
-@pytest.fixture
-def context():
-    ctx = zmq.Context()
-    yield ctx
-    ctx.destroy(linger=0)
 
 
 def line(seq, t, left=10.0, right=20.0) -> str:

@@ -11,12 +11,6 @@ from mocapfilter.daemon.pipeline import GridResampler, Pipeline
 from mocapfilter.daemon.protocol import RawFrame
 from mocapfilter.models.kernel import KERNEL_TOLERANCE
 from mocapfilter.skeleton.resample import resample
-from tests.modelkit import shipped_copies
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
 
 
 def grid_of(frames, source_fps=30.0):

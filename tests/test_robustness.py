@@ -26,19 +26,6 @@ from hypothesis import strategies as st
 
 from mocapfilter.daemon.protocol import TOPIC_CLEAN, TOPIC_EVENT, TOPIC_RAW, TOPIC_STATUS
 from tests.daemonkit import Collector, Running, config_for, free_port, request
-from tests.modelkit import shipped_copies
-
-
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    return shipped_copies(tmp_path_factory.mktemp("m"))["default"]
-
-
-@pytest.fixture
-def context():
-    ctx = zmq.Context()
-    yield ctx
-    ctx.destroy(linger=0)
 
 
 @pytest.fixture(scope="module")
