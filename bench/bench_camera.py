@@ -49,7 +49,12 @@ from mocapfilter.replay.frames import SourceEvent  # noqa: E402
 from mocapfilter.replay.graph import DEPTH, END, RGB, GraphSource, angles_from_pair  # noqa: E402
 from mocapfilter.replay.rgbd_import import import_rgbd  # noqa: E402
 from mocapfilter.replay.session import SessionReader  # noqa: E402
-from mocapfilter.replay.session_source import SessionGraph, img_frame, session_source  # noqa: E402
+from mocapfilter.replay.session_source import (  # noqa: E402
+    SessionGraph,
+    host_sync,
+    img_frame,
+    session_source,
+)
 from mocapfilter.skeleton.lift import ArmLifter, Intrinsics  # noqa: E402
 from mocapfilter.skeleton.pose import (  # noqa: E402
     FULL_LANDMARK_FILE,
@@ -176,13 +181,7 @@ class DecodedGraph:
 
     def __init__(self, frames: list) -> None:
         self._frames = iter(frames)
-        self.pipeline = dai.Pipeline(createImplicitDevice=False)
-        sync = self.pipeline.create(dai.node.Sync)
-        sync.setRunOnHost(True)
-        self._rgb = sync.inputs[RGB].createInputQueue(blocking=True)
-        self._depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
-        self._out = sync.out.createOutputQueue(maxSize=4, blocking=True)
-        self.pipeline.start()
+        self.pipeline, self._rgb, self._depth, self._out = host_sync()
 
     def next_group(self, timeout: timedelta):
         frame = next(self._frames, None)

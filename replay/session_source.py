@@ -46,6 +46,19 @@ def img_frame(image: Any, kind: Any, seq: int, capture_time: float) -> dai.ImgFr
     return frame
 
 
+def host_sync() -> tuple[dai.Pipeline, Any, Any, Any]:
+    """A started host-side depthai ``Sync`` and its queues (colour in, depth in, paired groups
+    out): frames sent in come out as the ``MessageGroup``s an OAK's synced queue hands out."""
+    pipeline = dai.Pipeline(createImplicitDevice=False)
+    sync = pipeline.create(dai.node.Sync)
+    sync.setRunOnHost(True)
+    rgb = sync.inputs[RGB].createInputQueue(blocking=True)
+    depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
+    out = sync.out.createOutputQueue(maxSize=4, blocking=True)
+    pipeline.start()
+    return pipeline, rgb, depth, out
+
+
 class SessionGraph:
     """A session played into a host ``Sync``: the :class:`~mocapfilter.replay.graph.Graph` of a recording.
 
@@ -68,13 +81,7 @@ class SessionGraph:
         self._frames = RunAhead(self.reader.frames(), depth=PREFETCH, name="session-decode")
         self._pending: SessionFrame | None = None
         self._clock: tuple[float, float] | None = None  # (wall, capture time) of the first frame
-        self.pipeline = dai.Pipeline(createImplicitDevice=False)
-        sync = self.pipeline.create(dai.node.Sync)
-        sync.setRunOnHost(True)
-        self._rgb = sync.inputs[RGB].createInputQueue(blocking=True)
-        self._depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
-        self._out = sync.out.createOutputQueue(maxSize=4, blocking=True)
-        self.pipeline.start()
+        self.pipeline, self._rgb, self._depth, self._out = host_sync()
 
     def _due_in(self, frame: SessionFrame) -> float:
         if self.fast:
