@@ -6,15 +6,18 @@ filters, and its speed beside a bare onnxruntime run; prints markdown tables.
     .venv/bin/python bench/offline_eval.py speed [--frames 300000] [--repeat 3]
 
 accuracy: leave-one-subject-out on the CMU subjects, the same folds as ``mocapfilter eval``: for
-every held-out subject the offline model is trained on the other four (cached in ``--work``, keyed
-by its configuration), the classic baselines are tuned per condition on the other subjects' takes
+every held-out subject the offline model is trained on the other four (``mocapfilter eval``'s fold
+models: cached in ``--work`` as eval caches them, keyed by configuration and subjects; eval's own
+work folder shares them), the classic baselines are tuned per condition on the other subjects' takes
 under that condition (Savitzky-Golay window and order, One Euro's cutoff and beta, Kalman's noise
 ratio; ``baselines.tune``), and every method cleans the held-out takes, corrupted by each condition
 with every seed. ``offline_classical`` is the offline model's classical estimate without its
 network. ``live`` is the shipped default model (``load_model("default")``), trained on all
 five subjects, the held-out one included, so the comparison favours it; ``--fold-live`` adds
 ``live_fold``, the default model's recipe trained without the held-out subject, as the benchmark does.
-RMSE (deg) pooled over the takes of all folds per seed, mean over seeds.
+RMSE (deg) pooled over the takes of all folds per seed, mean over seeds. ``mocapfilter eval``
+scores the same fold models on its whole benchmark (docs/accuracy.md); this adds the classical
+estimate alone, the shipped live model, the gaps' RMSE and the share of gap samples left missing.
 
 speed: one 300,000-frame take (CMU walks and everyday actions end to end, jitter, the paper's
 gaps, occlusions), cleaned by the shipped offline model; beside it, in the same run, onnxruntime
@@ -114,41 +117,15 @@ def classical(model, raw: np.ndarray) -> np.ndarray:
     return np.where(f.known, np.clip(f.base, *FLEXION_RANGE), np.nan)
 
 
-def trained_with(record: Path, config: dict) -> bool:
-    """Whether the model whose ``training.json`` is ``record`` was trained with ``config`` (as
-    JSON stores it: tuples read back as lists)."""
-    return record.is_file() and (json.loads(record.read_text()).get("config")
-                                 == json.loads(json.dumps(config)))
+def fold_networks(train: list, held: str, work: Path, seed: int, live: bool) -> dict:
+    """The offline model (and, with ``live``, the default model's recipe) trained without
+    subject ``held``: ``mocapfilter eval``'s fold models, cached in ``work`` as eval caches them
+    (point ``--work`` at eval's work folder to share them)."""
+    from mocapfilter.models.training.evaluate import fold_models
+    from mocapfilter.models.training.trainrun import train_config
 
-
-def fold_offline(train: list, held: str, work: Path, seed: int):
-    """The offline model trained without subject ``held`` (cached under ``work``)."""
-    from mocapfilter.models.training.offline import OfflineConfig, config_dict, train_and_save
-
-    folder = work / f"fold-{held}" / "offline"
-    record = folder / "training.json"
-    cfg = OfflineConfig(seed=seed)
-    if not trained_with(record, config_dict(cfg)):
-        train_and_save(train, folder, cfg, command=f"bench/offline_eval.py (subject {held} held out)",
-                       progress=True)
-    return load_offline(folder)
-
-
-def fold_live(train: list, held: str, work: Path):
-    """The default (live) model's recipe trained without subject ``held`` (cached)."""
-    from mocapfilter.models.training.package import save_model
-    from mocapfilter.models.training.train import TrainConfig, config_dict, train_default
-    from mocapfilter.models.training.trainrun import model_options
-
-    folder = work / f"fold-{held}" / "default"
-    cfg = TrainConfig()
-    record = folder / "training.json"
-    if not trained_with(record, config_dict(cfg)):
-        gap, noise, log = train_default(train, cfg, progress=True)
-        save_model(folder, "default", "masked", gap, noise, cfg.default_past,
-                   {"config": config_dict(cfg), "held_out": held, "log": log},
-                   **model_options(cfg, "masked", log))
-    return load_model(folder)
+    names = ("offline", "default") if live else ("offline",)
+    return fold_models(train, held, train_config(seed), work, progress=True, names=names)
 
 
 def accuracy(args: argparse.Namespace) -> dict[str, dict[str, Scores]]:
@@ -162,11 +139,12 @@ def accuracy(args: argparse.Namespace) -> dict[str, dict[str, Scores]]:
     for held in folds:
         test = [t for t in takes if t.subject == held]
         train = [t for t in takes if t.subject != held]
-        offline = fold_offline(train, held, Path(args.work), args.train_seed)
+        nets = fold_networks(train, held, Path(args.work), args.train_seed, args.fold_live)
+        offline = nets["offline"]
         models = {"offline": offline.clean, "offline_classical": functools.partial(classical, offline),
                   "live": live.clean}
         if args.fold_live:
-            models["live_fold"] = fold_live(train, held, Path(args.work)).clean
+            models["live_fold"] = nets["default"].clean
         for label, protocol, sigma, which in CONDITIONS:
             chosen = _selected(test, which)
             if not chosen:

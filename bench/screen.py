@@ -5,9 +5,9 @@
                                      [--out docs [--kinect ../shared/data/kinect]]
 
 Trains the default model with the TrainConfig overrides ``key=value`` (Python literals) on all
-subjects but each of ``--subjects`` in turn (cached in WORK/NAME; the paper model and the tuned
-baselines are copied from WORK/BASE when there), runs every benchmark row on the held-out
-subject and prints the RMSE table and the default model's ratios to the best baseline, as
+subjects but each of ``--subjects`` in turn (cached in WORK/NAME; the paper and offline models
+and the tuned baselines are copied from WORK/BASE when there), runs every benchmark row on the
+held-out subject and prints the RMSE table and the default model's ratios to the best baseline, as
 ``mocapfilter eval`` does. With all five subjects and seeds 0 1 2 it is the full benchmark.
 ``--out DIR`` writes the whole page as ``mocapfilter eval --out`` does (accuracy.md, the JSON,
 the figures; ``--kinect``: the real recordings, cleaned by the shipped models), for the folds
@@ -29,7 +29,7 @@ from mocapfilter.daemon.cli import pin_training
 pin_training()  # the kernels and thread count of mocapfilter train/eval, before torch loads
 
 from mocapfilter.models.training.evalrun import run_eval  # noqa: E402
-from mocapfilter.models.training.evaluate import evaluate, format_table  # noqa: E402
+from mocapfilter.models.training.evaluate import METHODS, evaluate, format_table  # noqa: E402
 from mocapfilter.models.training.train import config_dict  # noqa: E402
 from mocapfilter.models.training.trainrun import train_config  # noqa: E402
 
@@ -57,8 +57,9 @@ def main() -> int:
         base = args.work / args.base / f"fold-{subject}"
         target = work / f"fold-{subject}"
         target.mkdir(parents=True, exist_ok=True)
-        if (base / "paper").is_dir() and not (target / "paper").exists():
-            shutil.copytree(base / "paper", target / "paper")
+        for model in ("paper", "offline"):  # neither depends on the default model's settings
+            if (base / model).is_dir() and not (target / model).exists():
+                shutil.copytree(base / model, target / model)
         if (base / "tuned.json").is_file() and not (target / "tuned.json").exists():
             shutil.copy(base / "tuned.json", target / "tuned.json")
     if args.reuse:  # as if each cached model had been trained with this config
@@ -78,9 +79,10 @@ def main() -> int:
         print(run_eval(args.data, work, args.out, tuple(args.seeds), None, args.kinect,
                        folds=args.subjects, command=command))
         return 0
-    results = evaluate(args.data, work, tuple(args.seeds), cfg, folds=args.subjects)
+    results = evaluate(args.data, work, tuple(args.seeds), cfg, folds=args.subjects,
+                       methods=tuple(m for m in METHODS if m != "offline"))  # live variants
     print(title)
-    print(format_table(results.table).split("\n\n| protocol")[0])
+    print(format_table(results.table).split("\n\nThe five protocols")[0])
     return 0
 
 

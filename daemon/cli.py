@@ -238,8 +238,13 @@ def cmd_eval(args: argparse.Namespace, config: dict) -> int:
     run_eval = _from_train_extra("mocapfilter.models.training.evalrun", "run_eval", "eval")
     if run_eval is None:
         return 1
+    if args.rgbd and not args.intrinsics:
+        print("mocapfilter eval: --rgbd needs --intrinsics FX FY CX CY (the colour camera's)",
+              file=sys.stderr)
+        return 1
     print(run_eval(args.data, Path(args.work), Path(args.out), tuple(args.seeds), args.subjects,
-                   kinect=args.kinect, update_cards=args.update_cards, quick=args.quick))
+                   kinect=args.kinect, update_cards=args.update_cards, quick=args.quick,
+                   rgbd=args.rgbd, intrinsics=tuple(args.intrinsics) if args.intrinsics else None))
     return 0
 
 
@@ -526,7 +531,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default="docs", help="where accuracy.md, accuracy.json and plots go")
     ev.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ev.add_argument("--subjects", nargs="+", help="only these subject folders")
-    ev.add_argument("--kinect", help="folder of real Kinect v2 CSVs to clean as well")
+    ev.add_argument("--kinect", help="folder of real Kinect v2 and v1 (PRECOG) CSVs to clean as well")
+    ev.add_argument("--rgbd", help="an RGB-D folder (rgb/, depth/, associations.txt; depth / 5000 "
+                    "= metres) whose elbows, through the pose + depth path, are cleaned as well")
+    ev.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
+                    help="with --rgbd: the colour camera's intrinsics (pixels)")
     ev.add_argument("--update-cards", action="store_true",
                     help="write the held-out metrics into the shipped models' cards")
     ev.add_argument("--quick", action="store_true", help="tiny training (smoke test)")

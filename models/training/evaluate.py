@@ -1,6 +1,7 @@
 """The accuracy benchmark: leave-one-subject-out on the CMU data, every method on the same inputs.
 
-For every subject, both networks are trained on the other subjects (cached in a work folder), the
+For every subject, the three networks (the paper's, the live default model and the whole-take
+offline model) are trained on the other subjects (cached in a work folder), the
 classic baselines are tuned on the other subjects' corrupted takes (for every condition on its
 own: each filter's parameters picked by a grid search on the training subjects' takes corrupted
 that way), and all methods clean the held-out subject's takes, corrupted by each condition with
@@ -30,7 +31,7 @@ import numpy as np
 
 from mocapfilter.models.corruption import PROTOCOLS, Corruption, CorruptTake
 from mocapfilter.models.inference import CleaningModel, load_model
-from mocapfilter.models.training import baselines
+from mocapfilter.models.training import baselines, offline
 from mocapfilter.models.training.data import Take, load_takes
 from mocapfilter.models.training.metrics import score
 from mocapfilter.models.training.package import save_model
@@ -82,10 +83,13 @@ FIXED = {"linear": ("linear", {}),
          "kalman_fixed": ("kalman", baselines.DEFAULT_PARAMS["kalman"])}
 TUNED = {"sg_tuned": "linear_savgol", "one_euro_tuned": "one_euro", "kalman_tuned": "kalman"}
 BASELINE_METHODS = ("corrupt", *FIXED, *TUNED)
-NET_METHODS = ("paper", "default")
+NET_METHODS = ("paper", "default", "offline")
 METHODS = BASELINE_METHODS + NET_METHODS
 TUNE_FRAMES = 6000  # source frames per training take used for tuning baselines (keeps it quick)
 GRID_GOAL, ROW_GOAL = 0.9, 1.0  # the live model's RMSE over the best baseline's: grid cells, any row
+# The offline model's RMSE over the live model's, by protocol (issue 11): jitter only, the paper's
+# gaps (every "+ gaps" row and non-walking protocol 5 too), one arm occluded, one arm missing.
+OFFLINE_GOALS = {"jitter": 1.0, "paper_gaps": 0.95, "occlusion": 0.8, "arm_missing": 0.8}
 
 
 @dataclass
@@ -119,15 +123,18 @@ def _selected(takes: list[Take], which: str) -> list[Take]:
     return [t for t in takes if t.walking == (which == "walking")]
 
 
-def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path,
-                progress: bool) -> dict[str, CleaningModel]:
-    """The two networks trained without subject ``held``, cached in ``work/fold-<held>``."""
+def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path, progress: bool,
+                quick: bool = False, names: tuple[str, ...] = NET_METHODS) -> dict[str, CleaningModel]:
+    """The networks ``names`` trained without subject ``held``, cached in ``work/fold-<held>``
+    (each retrained only when its cached training.json has other settings or subjects)."""
     out = {}
+    subjects = sorted({t.subject for t in train})
     for name, trainer, kind in (("paper", train_paper, "paper"), ("default", train_default, "masked")):
+        if name not in names:
+            continue
         folder = work / f"fold-{held}" / name
         record = folder / "training.json"
         wanted = config_dict(cfg)
-        subjects = sorted({t.subject for t in train})
         if record.is_file():
             saved = json.loads(record.read_text())
             if _knobs(saved.get("config"), name) == _knobs(wanted, name) and \
@@ -142,7 +149,32 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path,
                    {"config": wanted, "held_out": held, "log": log,
                     "subjects": subjects}, **model_options(cfg, kind, log))
         out[name] = load_model(folder)
+    if "offline" in names:
+        out["offline"] = fold_offline(train, held, cfg.seed, work, progress, quick)
     return out
+
+
+def offline_config(seed: int, quick: bool) -> offline.OfflineConfig:
+    """The shipped offline model's configuration (``mocapfilter train --model offline``), or the
+    tiny one of ``--quick``."""
+    return offline.OfflineConfig(seed=seed, **(offline.QUICK if quick else {}))
+
+
+def fold_offline(train: list[Take], held: str, seed: int, work: Path, progress: bool,
+                 quick: bool = False) -> CleaningModel:
+    """The whole-take offline model trained without subject ``held``, cached in
+    ``work/fold-<held>/offline``: reused when its training.json has the configuration and the
+    subjects that training would use (JSON compares tuples as lists), else trained (about 12 min
+    per fold on one thread)."""
+    folder = work / f"fold-{held}" / "offline"
+    record = folder / "training.json"
+    wanted = json.loads(json.dumps(offline.config_dict(offline_config(seed, quick))))
+    subjects = sorted({t.subject for t in train})
+    saved = json.loads(record.read_text()) if record.is_file() else {}
+    if saved.get("config") != wanted or saved.get("subjects") != subjects:
+        offline.train_and_save(train, folder, offline_config(seed, quick), progress=progress,
+                               command=f"mocapfilter eval (subject {held} held out)")
+    return load_model(folder)
 
 
 def _knobs(config: dict | None, name: str) -> dict | None:
@@ -206,10 +238,12 @@ def evaluate(data_dir: str | Path, work: str | Path, seeds: tuple[int, ...] = (0
              cfg: TrainConfig | None = None, subjects: list[str] | None = None,
              progress: bool = True, on_take: Callable[[str, str, Take, CorruptTake, dict], None]
              | None = None, rows: tuple[Condition, ...] = ROWS,
-             methods: tuple[str, ...] = METHODS, folds: list[str] | None = None) -> Results:
+             methods: tuple[str, ...] = METHODS, folds: list[str] | None = None,
+             quick: bool = False) -> Results:
     """Run the benchmark on ``rows`` with ``methods``, on the takes of ``subjects`` (default:
     all), holding out each of ``folds`` in turn (default: every subject; a few for screening,
-    still trained on all the others).
+    still trained on all the others). ``quick``: the offline model's tiny configuration (as
+    ``cfg`` is the live models' tiny one in a quick run).
 
     ``on_take(row, fold, take, corrupted, outputs)`` sees every cleaned take (used for the plots).
     """
@@ -223,7 +257,7 @@ def evaluate(data_dir: str | Path, work: str | Path, seeds: tuple[int, ...] = (0
     for held in folds:
         test = [t for t in takes if t.subject == held]
         train = [t for t in takes if t.subject != held]
-        models = fold_models(train, held, cfg, work, progress=False)
+        models = fold_models(train, held, cfg, work, progress=False, quick=quick, names=methods)
         for row in rows:
             chosen = _selected(test, row.which)
             if not chosen:
@@ -273,7 +307,8 @@ def format_table(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] 
         cells = table[r.label]
         lines.append(f"| {r.label} | " + " | ".join(_fmt(cells[m].mean("rmse")) if m in cells else "-"
                                                  for m in methods) + " |")
-    lines += ["", f"| condition | {model} | best baseline | its RMSE | {model} / best | "
+    lines += ["", f"The live `{model}` model against the best baseline of each row (its goal):", "",
+              f"| condition | {model} | best baseline | its RMSE | {model} / best | "
               f"{model} / SG9 | goal | met |", "|---|---:|---|---:|---:|---:|---:|---|"]
     for r in present:
         cells = table[r.label]
@@ -285,7 +320,13 @@ def format_table(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] 
         lines.append(f"| {r.label} | {d:.2f} | {best} | {value:.2f} | {d / value:.2f} | "
                      f"{d / cells['sg9'].mean('rmse'):.2f} | <= {goal:g} | "
                      f"{'yes' if d / value <= goal else 'no'} |")
-    lines += ["", "| protocol | method | RMSE | RMSE in gaps | p95 | smoothness | coverage |",
+    versus = format_offline(table, rows)
+    if versus.count("\n") > 1:  # a row with both models
+        lines += ["", "The whole-take `offline` model against the live `default` model (issue 11's "
+                  "goal for the row's protocol) and against the best baseline:", "", versus]
+    lines += ["", "The five protocols in detail (RMSE in the gaps: over the samples missing in the "
+              "input; smoothness: jerk over the truth's; coverage: the share of samples with a value):",
+              "", "| protocol | method | RMSE | RMSE in gaps | p95 | smoothness | coverage |",
               "|---|---|---:|---:|---:|---:|---:|"]
     for r in present:
         if r not in PROTOCOL_ROWS:
@@ -296,6 +337,30 @@ def format_table(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] 
                 lines.append(f"| {r.label} | {method} | {c.mean('rmse'):.2f} | "
                              f"{_fmt(c.mean('rmse_gaps'))} | {c.mean('p95'):.2f} | "
                              f"{c.mean('smoothness'):.2f} | {c.mean('coverage'):.2f} |")
+    return "\n".join(lines)
+
+
+def offline_goal(row: Condition) -> float:
+    """Issue 11's bound on the offline model's RMSE over the live model's for ``row``."""
+    return OFFLINE_GOALS[row.protocol]
+
+
+def format_offline(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] = ROWS) -> str:
+    """Markdown: the offline model against the live default model (with the goal of the row's
+    protocol) and against the best baseline, and the share of samples it gave a value (its RMSE
+    is over those)."""
+    lines = ["| condition | offline | default | offline / default | goal | met | best baseline "
+             "| offline / best | offline coverage |", "|---|---:|---:|---:|---:|---|---|---:|---:|"]
+    for r in rows:
+        cells = table.get(r.label, {})
+        if "offline" not in cells or "default" not in cells:
+            continue
+        o, d = cells["offline"].mean("rmse"), cells["default"].mean("rmse")
+        best, value = best_baseline(cells)
+        goal = offline_goal(r)
+        lines.append(f"| {r.label} | {o:.2f} | {d:.2f} | {o / d:.2f} | <= {goal:g} | "
+                     f"{'yes' if o / d <= goal else 'no'} | {best} ({value:.2f}) | {o / value:.2f} | "
+                     f"{cells['offline'].mean('coverage'):.3f} |")
     return "\n".join(lines)
 
 
