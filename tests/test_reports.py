@@ -171,6 +171,12 @@ def test_a_quick_eval_scores_the_offline_model_on_every_row_and_the_real_recordi
             assert row[3] == f"{jerk_sg9:.2f}"
             assert row[6] == ("yes" if jerk_sg9 <= 1 / JERK_GOAL and abs(rom - 1) <= ROM_GOAL else "no")
             assert 0.0 < scores["coverage"][model] <= 1.0 and row[7] == f"{scores['coverage'][model]:.3f}"
+    for sensor, scores in record["real"].items():  # the summary at the top says the same
+        assert f"- Real data, {sensor} " in text
+        for model in ("default", "offline"):
+            verdict = "met" if scores["goal_met"][model] else "not met"
+            assert f"`{model}` {verdict} (jerk {scores['jerk_over_sg9'][model]:.2f}x" in text
+    assert "- Whole-take `offline`: RMSE over the live default model's met in " in text
     rgbd = record["real"][RGBD_SENSOR]
     assert rgbd["curves"] == ["bonn_crowd left", "bonn_crowd right"]
     assert 0.5 < rgbd["level"] < 5.0  # the pose path's own jitter, measured

@@ -21,6 +21,7 @@ from mocapfilter.models.training.evaluate import (
     evaluate,
     format_params,
     format_table,
+    goal_ratios,
     to_json,
 )
 from mocapfilter.models.training.realdata import real_report
@@ -46,8 +47,9 @@ CONDITIONS = (
     "offline model (`mocapfilter clean`'s, docs/offline_model.md), each trained without the "
     "held-out subject. The goal of the live model: RMSE at most 0.9x the best baseline (fixed or "
     "tuned) in every cell of the grid, at most 1.0x elsewhere. The goal of the offline model "
-    "(second table): RMSE at most 0.8x the live model's with one arm occluded or missing, 0.95x "
-    "with the paper's gaps (every row with gaps), 1.0x with jitter only. The offline model leaves "
+    "(the table after the live model's): RMSE at most 0.8x the live model's with one arm "
+    "occluded or missing, 0.95x with the paper's gaps (every row with gaps), 1.0x with jitter "
+    "only. The offline model leaves "
     "a sample missing where nothing can be estimated (more than 1 s beyond an arm's first or last "
     "seen sample with no template there, an arm never seen beside one that does not repeat); its "
     "RMSE is over the samples it gave a value, and its coverage says how many that is.")
@@ -113,6 +115,7 @@ def run_eval(data: str, work: Path, out: Path, seeds: tuple[int, ...], subjects:
         summary, record["real"] = real_report(kinect, shipped, load_takes(data, subjects),
                                               out / "figures", rgbd, intrinsics)
         sections += ["", REAL, "", summary]
+    sections[1:1] = ["", goals_summary(goal_ratios(results.table), record.get("real", {}))]
     sections += ["", plot_links(out / "figures", started)]
     record["seconds"] = time.monotonic() - start
     (out / "accuracy.json").write_text(json.dumps(record, indent=1) + "\n")
@@ -124,6 +127,32 @@ def run_eval(data: str, work: Path, out: Path, seeds: tuple[int, ...], subjects:
                    "comparison with the classic filters and the other models is in "
                    "docs/accuracy.md):\n\n" + card_rows(results.table, name))
     return "\n".join(sections)
+
+
+def goals_summary(ratios: dict[str, dict[str, tuple[float, float]]], real: dict) -> str:
+    """Markdown: issue 11's goals and how far each model is from them, from the tables below."""
+    protocol_labels = {r.label for r in PROTOCOL_ROWS}
+
+    def rows(model: str, against: str) -> str:
+        cells = ratios[model]
+        met = [label for label, (ratio, goal) in cells.items() if ratio <= goal]
+        protocols = "; ".join(f"{label} {ratio:.2f}x (<= {goal:g}: {'met' if ratio <= goal else 'not met'})"
+                              for label, (ratio, goal) in cells.items() if label in protocol_labels)
+        return (f"RMSE over {against}'s met in {len(met)} of {len(cells)} rows; the five "
+                f"protocols: {protocols}")
+
+    lines = ["Issue 11's goals, as measured below:", ""]
+    if ratios["default"]:
+        lines.append(f"- Live `default`: {rows('default', 'the best baseline')}.")
+    if ratios["offline"]:
+        lines.append(f"- Whole-take `offline`: {rows('offline', 'the live default model')}.")
+    for sensor, scores in real.items():
+        models = [m for m in ("default", "offline") if m in scores["goal_met"]]
+        lines.append(f"- Real data, {sensor} (jerk <= 1/1.5 of SG9's, range of motion within 3 %): "
+                     + "; ".join(f"`{m}` {'met' if scores['goal_met'][m] else 'not met'} (jerk "
+                                 f"{scores['jerk_over_sg9'][m]:.2f}x SG9's, range of motion "
+                                 f"{scores['rom_over_sg9'][m]:.3f}x)" for m in models) + ".")
+    return "\n".join(lines)
 
 
 def plot_links(folder: Path, since: float) -> str:

@@ -316,10 +316,9 @@ def format_table(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] 
             continue
         best, value = best_baseline(cells)
         d = cells[model].mean("rmse")
-        goal = GRID_GOAL if r.grid else ROW_GOAL
         lines.append(f"| {r.label} | {d:.2f} | {best} | {value:.2f} | {d / value:.2f} | "
-                     f"{d / cells['sg9'].mean('rmse'):.2f} | <= {goal:g} | "
-                     f"{'yes' if d / value <= goal else 'no'} |")
+                     f"{d / cells['sg9'].mean('rmse'):.2f} | <= {live_goal(r):g} | "
+                     f"{'yes' if d / value <= live_goal(r) else 'no'} |")
     versus = format_offline(table, rows)
     if versus.count("\n") > 1:  # a row with both models
         lines += ["", "The whole-take `offline` model against the live `default` model (issue 11's "
@@ -340,9 +339,30 @@ def format_table(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] 
     return "\n".join(lines)
 
 
+def live_goal(row: Condition) -> float:
+    """Issue 11's bound on the live model's RMSE over the best baseline's for ``row``."""
+    return GRID_GOAL if row.grid else ROW_GOAL
+
+
 def offline_goal(row: Condition) -> float:
     """Issue 11's bound on the offline model's RMSE over the live model's for ``row``."""
     return OFFLINE_GOALS[row.protocol]
+
+
+def goal_ratios(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] = ROWS
+                ) -> dict[str, dict[str, tuple[float, float]]]:
+    """Per model ("default" against the best baseline, "offline" against "default"), per row:
+    (its RMSE ratio, the goal)."""
+    out: dict[str, dict[str, tuple[float, float]]] = {"default": {}, "offline": {}}
+    for r in rows:
+        cells = table.get(r.label, {})
+        if "default" not in cells:
+            continue
+        d = cells["default"].mean("rmse")
+        out["default"][r.label] = (d / best_baseline(cells)[1], live_goal(r))
+        if "offline" in cells:
+            out["offline"][r.label] = (cells["offline"].mean("rmse") / d, offline_goal(r))
+    return out
 
 
 def format_offline(table: dict[str, dict[str, Cell]], rows: tuple[Condition, ...] = ROWS) -> str:

@@ -177,6 +177,17 @@ def score_set(recordings: list[Recording], models: dict[str, CleaningModel], tak
     return SetScores(level, params, jerk, rom, curves, {m: v / max(samples, 1) for m, v in valued.items()})
 
 
+def rom_ratio(s: SetScores, method: str) -> float:
+    """The median over the curves of ``method``'s range of motion over SG9's."""
+    return float(np.median(np.array(s.rom[method]) / np.array(s.rom["sg9"])))
+
+
+def goal_met(s: SetScores, method: str) -> bool:
+    """Issue 11's real-data goal: jerk at least JERK_GOAL x lower than SG9's, the range of
+    motion within ROM_GOAL of SG9's (median over the curves)."""
+    return s.jerk[method] / s.jerk["sg9"] <= 1.0 / JERK_GOAL and abs(rom_ratio(s, method) - 1.0) <= ROM_GOAL
+
+
 def format_sets(sets: dict[str, SetScores], count: dict[str, int]) -> str:
     """Markdown: per sensor and method, jerk against the raw input and SG9, range of motion
     against SG9 (median and range over the curves, and the share within ROM_GOAL), and whether
@@ -192,8 +203,7 @@ def format_sets(sets: dict[str, SetScores], count: dict[str, int]) -> str:
         for m in s.jerk:
             ratio = np.array(s.rom[m]) / sg9_rom
             within = float(np.mean(np.abs(ratio - 1.0) <= ROM_GOAL))
-            jerk_sg9 = s.jerk[m] / s.jerk["sg9"]
-            met = jerk_sg9 <= 1.0 / JERK_GOAL and abs(float(np.median(ratio)) - 1.0) <= ROM_GOAL
+            jerk_sg9, met = s.jerk[m] / s.jerk["sg9"], goal_met(s, m)
             lines.append(f"| {label} | {m} | {s.jerk[m] / s.jerk['linear']:.2f} | {jerk_sg9:.2f} | "
                          f"{np.median(ratio):.3f} ({ratio.min():.2f}-{ratio.max():.2f}) | "
                          f"{within:.2f} | {'yes' if met else 'no'} | {s.coverage[m]:.3f} |")
@@ -231,6 +241,9 @@ def real_report(folder: str | Path | None, models: dict[str, CleaningModel], tak
         count[sensor] = len(chosen)
         sets[sensor] = score_set(chosen, models, takes, plot)
     record = {sensor: {"level": s.level, "tuned": s.params, "jerk": s.jerk,
-                       "range_of_motion": s.rom, "curves": s.curves, "coverage": s.coverage}
+                       "range_of_motion": s.rom, "curves": s.curves, "coverage": s.coverage,
+                       "jerk_over_sg9": {m: s.jerk[m] / s.jerk["sg9"] for m in s.jerk},
+                       "rom_over_sg9": {m: rom_ratio(s, m) for m in s.jerk},
+                       "goal_met": {m: goal_met(s, m) for m in s.jerk}}
               for sensor, s in sets.items()}
     return format_sets(sets, count), record
