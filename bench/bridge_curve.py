@@ -79,7 +79,7 @@ def fold_table(takes: list[Take], work: Path, refit: bool) -> None:
             for take in (t for t in _selected(takes, row.which) if t.subject == held):
                 for seed in (0, 1, 2):
                     c = benchmark_input(row, seed, take)
-                    stream, level = model.prepared(c.raw)
+                    stream, level, _ = model.prepared(c.raw)
                     gap = model.gap_outputs(stream, level)[0]
                     base = model.run_noise(windows.noise_windows(gap), level)
                     for j, curve in enumerate(((), model.curve)):

@@ -16,8 +16,9 @@ import numpy as np
 import onnxruntime as ort
 from threadpoolctl import ThreadpoolController
 
+from mocapfilter.models import kalman
 from mocapfilter.models.kernel import DTYPE, Kernel, KernelError
-from mocapfilter.models.noise import LEVEL_REACH, SPIKE_DELAY, measured
+from mocapfilter.models.noise import LEVEL_REACH, SPIKE_DELAY, level_after, measured_levels
 from mocapfilter.models.windows import (
     BRIDGE_HISTORY,
     BRIDGE_SLOPE,
@@ -142,7 +143,11 @@ class CleaningModel:
     after they arrive, so the gap stage sees that many frames less ahead of it and the latency
     stays LATENCY. The level a gap-stage row v gets is the one measured after raw frame v +
     GAP_LOOKAHEAD (the newest it can know; the last frame's at the end of the stream), and the
-    noise stage's row u gets gap row u's.
+    noise stage's row u gets gap row u's. With ``kalman_q`` (and the noise gate), a sample seen
+    in the despiked stream is output as the fixed-lag Kalman smoother's estimate
+    (models/kalman.py): the despiked stream with each sample's variance its arm's level after
+    raw frame k + SPIKE_DELAY, squared, smoothed with the :attr:`smoother_lag` frames after it
+    (the whole latency). The networks then only fill what is missing.
 
     Where nothing can be estimated, the output is NaN, never a constant: a frame at which
     neither arm has a sample within the gap stage's reach (a masked model's window has no known
@@ -160,7 +165,9 @@ class CleaningModel:
     curve: tuple[float, ...] = ()  # the bridges' damping per gap-length bin: curves, not lines
     despike: bool = False  # outlier spikes become missing samples before the gap stage
     noise_gate: bool = False  # the noise stage cleans only samples missing in the stages' stream;
-    # a seen one keeps its gap-stage output (which already smoothed it, by the level)
+    # a seen one keeps its gap-stage output (which already smoothed it, by the level) ...
+    kalman_q: float = 0.0  # ... or, when > 0, the level-driven fixed-lag Kalman smoother's
+    # (models/kalman.py: this white-acceleration density, each sample's variance its level^2)
 
     @property
     def delay(self) -> int:
@@ -177,12 +184,32 @@ class CleaningModel:
         """Whether the model measures the jitter levels (for its networks or the despiking)."""
         return self.despike or self.gap.takes_level or self.noise.takes_level
 
-    def prepared(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """``(n, 2)`` raw -> the stream the stages see (despiked or as it is) and each gap-stage
-        row's level ``(n, 2)`` (None when the model measures none)."""
+    @property
+    def smoother_lag(self) -> int:
+        """Frames of the stages' stream after a seen sample that its Kalman estimate sees: all
+        of the latency after despiking (:attr:`lookahead` + the noise stage's NOISE_HALF)."""
+        return self.lookahead + NOISE_HALF
+
+    def prepared(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """``(n, 2)`` raw -> the stream the stages see (despiked or as it is), each gap-stage
+        row's level ``(n, 2)`` and the level after every raw frame (both None when the model
+        measures none)."""
         if not self.measures:
-            return raw, None
-        return measured(raw, self.despike, GAP_LOOKAHEAD)
+            return raw, None, None
+        stream, level = measured_levels(raw, self.despike)
+        return stream, level_after(level, GAP_LOOKAHEAD), level
+
+    def smoother_variances(self, level: np.ndarray) -> np.ndarray:
+        """``(n, 2)`` measurement variances of the stages' stream frames: frame k's is its arm's
+        level after raw frame k + :attr:`delay` (when its despiking decision is made) squared."""
+        return np.square(np.maximum(level_after(level, self.delay), kalman.MIN_LEVEL))
+
+    def smoothed(self, stream: np.ndarray, variances: np.ndarray, first: int, count: int,
+                 carry: tuple[kalman.State, kalman.State] | None
+                 ) -> tuple[np.ndarray, tuple[kalman.State, kalman.State] | None]:
+        """:func:`kalman.estimates` with this model's q, lag and frame step."""
+        return kalman.estimates(stream, variances, self.kalman_q, kalman.STEP_S, self.smoother_lag, first,
+                                count, carry)
 
     def bridged(self, raw: np.ndarray, cleaned: np.ndarray, level: np.ndarray | None = None
                 ) -> np.ndarray:
@@ -306,26 +333,38 @@ class CleaningModel:
         raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
         n = len(raw)
         if n <= _TAKE_CHUNK:
-            return self._clean(raw)
+            return self._clean(raw, 0, n, None)[0]
         out = np.empty((n, 2))
+        carry = None  # the Kalman smoother's states after the last chunk (it has no margin)
         for a in range(0, n, _TAKE_CHUNK):
             b = min(a + _TAKE_CHUNK, n)
             lo, hi = max(0, a - _TAKE_BACK), min(n, b + _TAKE_AHEAD)
-            out[a:b] = self._clean(raw[lo:hi])[a - lo:b - lo]
+            part, carry = self._clean(raw[lo:hi], a - lo, b - a, carry)
+            out[a:b] = part
         return out
 
-    def _clean(self, raw: np.ndarray) -> np.ndarray:
-        """:meth:`clean` of one slice, in one pass."""
+    def _clean(self, raw: np.ndarray, first: int, count: int,
+               carry: tuple[kalman.State, kalman.State] | None
+               ) -> tuple[np.ndarray, tuple[kalman.State, kalman.State] | None]:
+        """:meth:`clean` of frames first .. first + count - 1 of a slice, in one pass (and the
+        Kalman smoother's states after them, continued from ``carry``)."""
         if len(raw) == 0:
-            return np.zeros((0, 2))
-        stream, level = self.prepared(raw)
+            return np.zeros((0, 2)), carry
+        stream, level, after = self.prepared(raw)
         gap, unseen = self.gap_outputs(stream, level)
         cleaned = self.run_noise(noise_windows(gap), level)
         if self.noise_gate:
-            cleaned = np.where(np.isnan(stream), cleaned, np.clip(gap, *FLEXION_RANGE))
+            seen_value = gap
+            if self.kalman_q and after is not None:
+                rows = slice(first, first + count)
+                estimate, carry = self.smoothed(stream, self.smoother_variances(after), first,
+                                                count, carry)
+                seen_value = gap.copy()
+                seen_value[rows] = estimate
+            cleaned = np.where(np.isnan(stream), cleaned, np.clip(seen_value, *FLEXION_RANGE))
         out = self.bridged(stream, cleaned, level)
         out[unseen] = np.nan
-        return out
+        return out[first:first + count], carry
 
 
 def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR) -> CleaningModel:
@@ -359,9 +398,19 @@ def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR
     if not 0 <= bridge <= limit:
         raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.bridge {bridge} is outside 0..{limit}"
                          " (the cleaner's latency after despiking)")
+    try:
+        kalman_q = kalman.check_q(float(meta["mocapfilter.kalman_q"])) \
+            if "mocapfilter.kalman_q" in meta else 0.0
+    except ValueError:
+        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.kalman_q must be a positive number"
+                         f" (got {meta['mocapfilter.kalman_q']!r})") from None
+    gate = meta.get("mocapfilter.noise_gate", "0") == "1"
+    if kalman_q and not (gate and despiked):
+        raise ModelError(f"{folder / 'gap.onnx'}: mocapfilter.kalman_q needs the noise gate and "
+                         "the despiking (it estimates the seen samples of the despiked stream)")
     return CleaningModel(meta.get("mocapfilter.name", folder.name), kind, past, gap,
                          Stage.load(folder / "noise.onnx"), folder, bridge, _curve(folder, meta),
-                         despiked, meta.get("mocapfilter.noise_gate", "0") == "1")
+                         despiked, gate, kalman_q)
 
 
 def _curve(folder: Path, meta: dict[str, str]) -> tuple[float, ...]:

@@ -272,8 +272,18 @@ def measured(raw: np.ndarray, despiking: bool, lookahead: int) -> tuple[np.ndarr
     """``(n, 2)`` raw -> the stream a cleaner's stages see (despiked when ``despiking``) and the
     level each row v gets: the one after raw frame v + ``lookahead`` (the newest it can know),
     or after the last frame near the end."""
+    stream, level = measured_levels(raw, despiking)
+    return stream, level_after(level, lookahead)
+
+
+def measured_levels(raw: np.ndarray, despiking: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`measured` with the level after every raw frame (unshifted)."""
     x = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
     level = levels(x)
-    stream = despike(x, level) if despiking else x
-    n = len(x)
-    return stream, level[np.minimum(np.arange(n) + lookahead, n - 1)]
+    return (despike(x, level) if despiking else x), level
+
+
+def level_after(level: np.ndarray, lookahead: int) -> np.ndarray:
+    """Row v's level: the one after frame v + ``lookahead``, or after the last frame."""
+    n = len(level)
+    return level[np.minimum(np.arange(n) + lookahead, n - 1)]

@@ -4,7 +4,10 @@ When frame t arrives, the gap stage runs for frame t - 16 (its lookahead is now 
 noise stage for frame t - 20 (its 4 gap outputs ahead are now known). A model that rejects spikes
 first (``CleaningModel.despike``) sees each frame's despiked value 2 frames after it arrives, so
 its gap stage looks 2 frames less ahead (:class:`~mocapfilter.models.noise.LiveNoise` does the
-measuring and despiking one frame at a time). At the end of the stream,
+measuring and despiking one frame at a time). A model with a Kalman smoother for its seen samples
+(``CleaningModel.kalman_q``) steps it with every despiked frame and outputs frame t - 20's
+estimate from the 18 despiked frames after it (:class:`~mocapfilter.models.kalman.LiveKalman`).
+At the end of the stream,
 :meth:`StreamingCleaner.flush` computes the remaining frames as if missing samples followed. Every
 stage uses the same rules as batch cleaning, on a bounded history, so the output equals
 ``CleaningModel.clean`` on the whole take (to float32 rounding), first and last frames included
@@ -25,6 +28,7 @@ import math
 
 import numpy as np
 
+from mocapfilter.models import kalman
 from mocapfilter.models.inference import FLEXION_RANGE, CleaningModel
 from mocapfilter.models.noise import LiveNoise
 from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, NOISE_HALF, LiveBridge
@@ -58,6 +62,8 @@ class StreamingCleaner:
         self.gap_done = 0  # frames whose gap output exists
         self.emitted = 0  # frames whose cleaned value was returned
         self._bridge = LiveBridge(FLEXION_RANGE, model.bridge, model.curve) if model.bridge else None
+        self._kalman = tuple(kalman.LiveKalman(model.kalman_q, kalman.STEP_S, model.smoother_lag)
+                             for _ in range(2)) if model.kalman_q else ()
 
     @property
     def raw(self) -> np.ndarray:
@@ -82,6 +88,8 @@ class StreamingCleaner:
             left, right = despiked
         self.raw_left.append(left)
         self.raw_right.append(right)
+        if self._kalman:
+            self._smooth_step(self.received, left, right)
         self.received += 1
         v = self.received - self.lookahead - 1  # the frame whose lookahead just became complete
         if v != self.gap_done:  # not the steady state (the first frames, or after push_many)
@@ -122,13 +130,29 @@ class StreamingCleaner:
             seen_l = self.raw_left[u - self.raw_start] == self.raw_left[u - self.raw_start]
             seen_r = self.raw_right[u - self.raw_start] == self.raw_right[u - self.raw_start]
             if seen_l and seen_r:  # no network call at all
-                return _clip(self.gap_left[c]), _clip(self.gap_right[c])
+                return self._seen(0, u, c), self._seen(1, u, c)
         cl, cr = self.model.noise_row(self.gap_left[lo:lo + _NOISE_SPAN],
                                       self.gap_right[lo:lo + _NOISE_SPAN], self.gap_level[c])
         if self.model.noise_gate:
-            cl = _clip(self.gap_left[c]) if seen_l else cl
-            cr = _clip(self.gap_right[c]) if seen_r else cr
+            cl = self._seen(0, u, c) if seen_l else cl
+            cr = self._seen(1, u, c) if seen_r else cr
         return cl, cr
+
+    def _seen(self, arm: int, u: int, c: int) -> float:
+        """The output of seen sample ``u`` under the noise gate: the Kalman smoother's estimate
+        when the model has one, else its gap output ``c`` (clipped as run_noise clips)."""
+        if self._kalman:
+            return _clip(self._kalman[arm].angle(u))
+        return _clip((self.gap_left, self.gap_right)[arm][c])
+
+    def _smooth_step(self, k: int, left: float, right: float) -> None:
+        """Stage-stream frame ``k`` into the Kalman smoothers, with the measurement variances of
+        its level after raw frame k + delay (the newest one near the end: as
+        CleaningModel.smoother_variances)."""
+        assert self.noise is not None  # a Kalman model despikes (checked when loaded)
+        lv = self.noise.level_at(min(k + self.model.delay, self.noise.received - 1))
+        self._kalman[0].step(left, kalman.variance(lv[0]))
+        self._kalman[1].step(right, kalman.variance(lv[1]))
 
     def push_many(self, values: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add ``(k, 2)`` frames at once."""
@@ -162,6 +186,8 @@ class StreamingCleaner:
         """Frames ``values`` (of the stages' stream) in; the cleaned frames up to ``end`` out."""
         self.raw_left.extend(values[:, 0].tolist())
         self.raw_right.extend(values[:, 1].tolist())
+        for k, (left, right) in enumerate(values.tolist(), self.received) if self._kalman else ():
+            self._smooth_step(k, left, right)
         self.received += len(values)
         self._gap_until(self.received if final else self.received - self.lookahead)
         out = self._noise_block(end)
@@ -208,7 +234,11 @@ class StreamingCleaner:
         if self.model.noise_gate:
             a, b = first - self.raw_start, end - self.raw_start
             seen = ~np.isnan(np.array((self.raw_left[a:b], self.raw_right[a:b])).T)
-            cleaned = np.where(seen, np.clip(self.gap[rows], *FLEXION_RANGE), cleaned)
+            if self._kalman:
+                estimate = np.array([[f.angle(u) for f in self._kalman] for u in frames])
+            else:
+                estimate = self.gap[rows]
+            cleaned = np.where(seen, np.clip(estimate, *FLEXION_RANGE), cleaned)
         if self._bridge is not None:
             v = first - self.raw_start
             self._bridge.apply_block(self.raw_left, v, first, cleaned[:, 0], 0,
@@ -235,6 +265,8 @@ class StreamingCleaner:
             self.gap_start += keep_gap
         if self.noise is not None:
             self.noise.trim(min(self.gap_done + GAP_LOOKAHEAD, self.noise.received - 1))
+        for f in self._kalman:
+            f.trim(self.emitted)
 
 
 def _clip(value: float) -> float:

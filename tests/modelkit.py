@@ -49,7 +49,8 @@ def adaptive_model(folder: Path, seed: int = 0) -> CleaningModel:
     """A default-layout model that measures the jitter levels and rejects spikes: level inputs to
     both networks, a bank of four smoothers as the gap stage's base at every seen centre, the
     regression, a noise stage on a bank of three filters for missing samples only (the gate),
-    the bridges with damping factors per gap length and jitter level (random weights)."""
+    seen samples from the Kalman smoother, the bridges with damping factors per gap length and
+    jitter level (random weights)."""
     import torch
 
     from mocapfilter.models.training.nets import MaskedGapNet, ResidualNoiseNet
@@ -67,7 +68,7 @@ def adaptive_model(folder: Path, seed: int = 0) -> CleaningModel:
         noise.body[-1].weight.normal_(0.0, 0.05)
     curve = (0.9, 0.7, 0.5, 0.2, 0.6, 0.5, 0.3, 0.1, 0.3, 0.2, 0.1, 0.0)
     save_model(folder / "adaptive", "adaptive", "masked", gap, noise, 32, {}, bridge=18,
-               curve=curve, despike=True, noise_gate=True)
+               curve=curve, despike=True, noise_gate=True, kalman_q=5e4)
     return load_model(folder / "adaptive")
 
 

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mocapfilter.models.kalman import PRIOR_VAR as KALMAN_PRIOR_VAR
 from mocapfilter.models.training.baselines import (
     BASELINES,
     DEFAULT_PARAMS,
-    KALMAN_PRIOR_VAR,
     NEUTRAL_POSE_DEG,
     corrupt,
     kalman_fixed_lag,

@@ -51,7 +51,7 @@ def take(n: int, seed: int) -> np.ndarray:
 
 
 def stage_rows(model, raw):
-    stream, level = model.prepared(raw)
+    stream, level, _ = model.prepared(raw)
     rows = model.gap_inputs(stream)
     gap_level = level
     noise_rows = np.random.default_rng(1).uniform(-20, 200, (len(stream), 9, 2))

@@ -19,11 +19,12 @@ from typing import Any
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from mocapfilter.models import kalman
 from mocapfilter.models.training.metrics import abs_errors
+from mocapfilter.models.windows import NEUTRAL_ANGLE
 
-NEUTRAL_POSE_DEG = 20.0  # elbow flexion of a relaxed, hanging arm: the value when nothing is known
+NEUTRAL_POSE_DEG = NEUTRAL_ANGLE  # elbow flexion of a relaxed, hanging arm: when nothing is known
 PIPELINE_FPS = 30.0
-KALMAN_PRIOR_VAR = 1e6  # Kalman prior variance (deg^2, (deg/s)^2): uninformative at angle scale
 
 Cleaner = Callable[..., np.ndarray]
 
@@ -164,74 +165,6 @@ def one_euro(
     return _per_column(raw, lambda x: _one_euro_column(x, fps, min_cutoff, beta, d_cutoff))
 
 
-def _kalman_forward(z: np.ndarray, dt: float, q: float, r: float) -> tuple[np.ndarray, ...]:
-    """Constant-velocity Kalman filter; returns predicted and filtered (mean, covariance) rows.
-
-    Each row is (angle, velocity, P11, P12, P22). Scalar arithmetic in a plain loop: for a 2-state
-    filter that is several times faster than numpy calls on 2x2 arrays.
-    """
-    q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt  # white-acceleration noise
-    a, v, p11, p12, p22 = NEUTRAL_POSE_DEG, 0.0, KALMAN_PRIOR_VAR, 0.0, KALMAN_PRIOR_VAR
-    pred: list[tuple[float, float, float, float, float]] = []
-    filt: list[tuple[float, float, float, float, float]] = []
-    for t, zt in enumerate(z.tolist()):
-        if t:
-            a += dt * v
-            p11 += dt * (2.0 * p12 + dt * p22) + q11
-            p12 += dt * p22 + q12
-            p22 += q22
-        pred.append((a, v, p11, p12, p22))
-        if zt == zt:  # a missing sample skips the update
-            s = p11 + r
-            k1, k2 = p11 / s, p12 / s
-            innovation = zt - a
-            a += k1 * innovation
-            v += k2 * innovation
-            p22 -= k2 * p12
-            p12 -= k1 * p12
-            p11 -= k1 * p11
-        filt.append((a, v, p11, p12, p22))
-    return np.asarray(pred).reshape(-1, 5), np.asarray(filt).reshape(-1, 5)
-
-
-def _rts_gains(pred: np.ndarray, filt: np.ndarray, dt: float) -> np.ndarray:
-    """RTS smoother gains ``C_k = Pf_k F^T Pp_{k+1}^-1`` for k = 0..n-2, as ``(n-1, 2, 2)``."""
-    f11, f12, f22 = filt[:-1, 2], filt[:-1, 3], filt[:-1, 4]
-    p11, p12, p22 = pred[1:, 2], pred[1:, 3], pred[1:, 4]
-    pf_ft = np.stack([f11 + dt * f12, f12, f12 + dt * f22, f22], axis=-1).reshape(-1, 2, 2)
-    det = p11 * p22 - p12 * p12
-    inv = np.stack([p22, -p12, -p12, p11], axis=-1).reshape(-1, 2, 2) / det[:, None, None]
-    return pf_ft @ inv
-
-
-def _fixed_lag_column(z: np.ndarray, dt: float, lag: int, q: float, r: float) -> np.ndarray:
-    """Angle at t smoothed with the measurements up to ``min(t + lag, n - 1)``.
-
-    RTS: ``s_k = f_k + C_k (s_{k+1} - p_{k+1})``, started at ``s_T = f_T``. The gains do not depend
-    on T, so ``s_t = sum_{j<T-t} (C_t..C_{t+j-1}) b_{t+j} + (C_t..C_{T-1}) f_T`` with
-    ``b_k = f_k - C_k p_{k+1}``; that sum is accumulated for every t at once, one lag step per
-    pass, keeping only the first row of the running product (only the angle is output).
-    """
-    pred, filt = _kalman_forward(z, dt, q, r)
-    n = len(z)
-    gains = _rts_gains(pred, filt, dt)
-    xf, xp = filt[:, :2], pred[:, :2]
-    b = xf[:-1] - np.einsum("kij,kj->ki", gains, xp[1:])
-    row = np.zeros((n, 2))
-    row[:, 0] = 1.0
-    angle = np.zeros(n)
-    for j in range(min(lag, n)):
-        angle[n - 1 - j] += row[n - 1 - j] @ xf[n - 1]  # t whose horizon T = n - 1 is reached
-        m = n - 1 - j  # t with t + j < n - 1 go on
-        if m > 0:
-            angle[:m] += np.einsum("ki,ki->k", row[:m], b[j : j + m])
-            row[:m] = np.einsum("ki,kij->kj", row[:m], gains[j : j + m])
-    if lag < n:
-        m = n - lag  # t with T = t + lag
-        angle[:m] += np.einsum("ki,ki->k", row[:m], xf[lag:])
-    return angle
-
-
 def kalman_fixed_lag(
     raw: np.ndarray,
     fps: float = PIPELINE_FPS,
@@ -254,7 +187,8 @@ def kalman_fixed_lag(
     if q <= 0 or r <= 0:
         raise ValueError(f"kalman_fixed_lag needs q > 0 and r > 0, got q={q}, r={r}")
     dt = 1.0 / fps
-    return _per_column(raw, lambda z: _fixed_lag_column(z, dt, int(lag), q, r))
+    return _per_column(raw, lambda z: kalman.smoothed(
+        *kalman.forward(z.tolist(), [float(r)] * len(z), q, dt, None), int(lag), dt))
 
 
 BASELINES: dict[str, Cleaner] = {

@@ -55,6 +55,11 @@ ADAPTIVE = {
                              "(the network's bounded correction on top where the window has gaps).",
     "default_noise_gate": "The noise stage cleans only samples missing in the stream; a seen "
                           "sample is the gap stage's output.",
+    "default_kalman": "In place of that, a seen sample is the estimate of a constant-velocity "
+                      "Kalman filter with a "
+                      "fixed-lag (18-frame) RTS smoother, each sample's measurement variance its "
+                      "arm's measured level squared, its white-acceleration density q fitted on "
+                      "the training takes' jitter draws ({kalman_q} deg^2/s^3).",
     "default_noise_bank": "The noise stage's base is a bank of {default_noise_bank} linear filters "
                           "of the gap outputs blended by the level, its MLP a correction of it.",
     "default_bridge_levels": "The bridges' damping factors are fitted per gap length and jitter "
@@ -67,11 +72,14 @@ ADAPTIVE = {
 }
 
 
-def description(name: str, cfg: dict) -> str:
-    """The model's description, with a sentence for every noise-adaptive option ``cfg`` has on."""
-    extra = [text.format(**cfg) for key, text in ADAPTIVE.items()
+def description(name: str, cfg: dict, log: dict | None = None) -> str:
+    """The model's description, with a sentence for every noise-adaptive option ``cfg`` has on
+    (and the values its training fitted, ``log``)."""
+    values = cfg | {"kalman_q": f"{(log or {}).get('kalman_q', 0.0):g}"}
+    extra = [text.format(**values) for key, text in ADAPTIVE.items()
              if name == "default" and _on(key, cfg.get(key))
-             and (key != "default_regression_narrow" or cfg.get("default_noise_spread"))]
+             and (key != "default_regression_narrow" or cfg.get("default_noise_spread"))
+             and (key != "default_kalman" or "kalman_q" in (log or {}))]
     return " ".join([DESCRIPTIONS.get(name, ""), *extra])
 
 
@@ -92,7 +100,7 @@ def write_card(folder: str | Path, metrics_md: str | None = None) -> Path:
     lines = [
         f"# Model card: `{name}`",
         "",
-        description(name, cfg),
+        description(name, cfg, log),
         "",
         "## Files",
         "",

@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import zlib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +32,17 @@ from mocapfilter.models.corruption import PROTOCOLS, Corruption, CorruptTake
 from mocapfilter.models.inference import CleaningModel, load_model
 from mocapfilter.models.training import baselines
 from mocapfilter.models.training.data import Take, load_takes
+from mocapfilter.models.training.kalman_fit import fit_q
 from mocapfilter.models.training.metrics import score
 from mocapfilter.models.training.package import save_model
 from mocapfilter.models.training.progress import Progress
-from mocapfilter.models.training.train import TrainConfig, config_dict, train_default, train_paper
+from mocapfilter.models.training.train import (
+    TrainConfig,
+    config_dict,
+    kalman_on,
+    train_default,
+    train_paper,
+)
 from mocapfilter.models.training.trainrun import model_options
 
 
@@ -132,7 +139,7 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path,
             saved = json.loads(record.read_text())
             if _knobs(saved.get("config"), name) == _knobs(wanted, name) and \
                     saved.get("subjects") == subjects:
-                out[name] = load_model(folder)
+                out[name] = _with_kalman(load_model(folder), name, train, cfg)
                 continue
         trainable = [t for t in train if t.walking] if name == "paper" else train
         if not trainable:
@@ -141,8 +148,21 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path,
         save_model(folder, name, kind, gap, noise, cfg.default_past if kind == "masked" else 0,
                    {"config": wanted, "held_out": held, "log": log,
                     "subjects": subjects}, **model_options(cfg, kind, log))
-        out[name] = load_model(folder)
+        out[name] = _with_kalman(load_model(folder), name, train, cfg)
     return out
+
+
+def _with_kalman(model: CleaningModel, name: str, train: list[Take], cfg: TrainConfig
+                 ) -> CleaningModel:
+    """The default model with its Kalman smoother's q fitted on ``train`` (kalman_fit; cheap,
+    and the networks do not depend on it, so a cached fold model trained before it existed
+    stays valid: the value a fresh training writes into its metadata)."""
+    if name != "default" or not kalman_on(cfg):
+        return model
+    return replace(model, kalman_q=fit_q(train, max_frames=cfg.max_frames_per_take)[0])
+
+
+INFERENCE_ONLY = {"default_kalman"}  # options that change no network (see _with_kalman)
 
 
 def _knobs(config: dict | None, name: str) -> dict | None:
@@ -151,7 +171,7 @@ def _knobs(config: dict | None, name: str) -> dict | None:
     if config is None:
         return None
     other = "default_" if name == "paper" else "paper_"
-    return {k: v for k, v in config.items() if not k.startswith(other)}
+    return {k: v for k, v in config.items() if not k.startswith(other) and k not in INFERENCE_ONLY}
 
 
 def tuned_baselines(train: list[Take], row: Condition) -> dict[str, dict]:

@@ -18,13 +18,13 @@ def sha256(path: Path) -> str:
 
 def save_model(folder: str | Path, name: str, kind: str, gap: nn.Module, noise: nn.Module,
                past: int, training: dict, bridge: int = 0, curve: tuple[float, ...] = (),
-               despike: bool = False, noise_gate: bool = False) -> Path:
+               despike: bool = False, noise_gate: bool = False, kalman_q: float = 0.0) -> Path:
     """Write ``gap.onnx``, ``noise.onnx`` and ``training.json`` into ``folder``; returns it.
 
     ``training`` holds the config, the data (subjects, takes, frames) and the loss history; it is
-    what the model card is written from (:func:`write_card`). ``bridge``, ``curve``, ``despike``
-    and ``noise_gate``: see :class:`mocapfilter.models.inference.CleaningModel` (stored as ONNX
-    metadata; 0, () and False = none).
+    what the model card is written from (:func:`write_card`). ``bridge``, ``curve``, ``despike``,
+    ``noise_gate`` and ``kalman_q``: see :class:`mocapfilter.models.inference.CleaningModel`
+    (stored as ONNX metadata; 0, () and False = none).
     """
     folder = Path(folder)
     meta = {"mocapfilter.name": name, "mocapfilter.kind": kind, "mocapfilter.past": str(past)}
@@ -36,6 +36,8 @@ def save_model(folder: str | Path, name: str, kind: str, gap: nn.Module, noise: 
         meta["mocapfilter.despike"] = "1"
     if noise_gate:
         meta["mocapfilter.noise_gate"] = "1"
+    if kalman_q:
+        meta["mocapfilter.kalman_q"] = repr(float(kalman_q))
     save_onnx(gap, folder / "gap.onnx", meta | {"mocapfilter.stage": "gap"})
     save_onnx(noise, folder / "noise.onnx", meta | {"mocapfilter.stage": "noise"})
     record = dict(training)

@@ -99,6 +99,8 @@ class TrainConfig:
     default_smoother_seen: bool = True  # the smoother is the gap stage's base at any seen centre
     default_bound_level: float = 0.0  # > 0: the seen bound is at least this many measured levels
     default_noise_gate: bool = True  # the noise stage only where the centre sample is missing
+    default_kalman: bool = True  # ... and a seen sample is the level-driven fixed-lag Kalman
+    # smoother's estimate (models/kalman.py; its q fitted on the training takes, kalman_fit.py)
     default_noise_bank: int = 6  # > 0: the noise stage's base is this many linear filters of the
     # gap outputs blended by the level (not the centre value), its network a correction of it
     batch: int = 1024
@@ -414,7 +416,16 @@ def train_default(takes: list[Take], cfg: TrainConfig, progress: bool = True
     log = {"gap_loss": gap_losses, "noise_loss": noise_losses, "windows": int(len(x))}
     if cfg.default_bridge and cfg.default_bridge_curve:
         log["bridge_curve"] = list(fit_bridge_curve(takes, cfg))
+    if kalman_on(cfg):
+        from mocapfilter.models.training.kalman_fit import fit_q
+        log["kalman_q"], log["kalman_scores"] = fit_q(takes, max_frames=cfg.max_frames_per_take)
     return gap, noise, log
+
+
+def kalman_on(cfg: TrainConfig) -> bool:
+    """Whether the default model estimates its seen samples with the Kalman smoother (it needs
+    the noise gate and the despiking: models/inference.py)."""
+    return cfg.default_kalman and cfg.default_noise_gate and cfg.default_despike
 
 
 def _set_linear(w: torch.Tensor, b: torch.Tensor, weights: np.ndarray,

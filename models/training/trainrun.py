@@ -31,12 +31,13 @@ def train_config(seed: int = 0, quick: bool = False) -> TrainConfig:
 def model_options(cfg: TrainConfig, kind: str, log: dict) -> dict:
     """What a model of ``kind`` ships with beside its networks (``save_model``'s options): the
     default model's bridges (frames of the despiked stream, the curve fitted in its training,
-    ``log``), despiking and noise-stage gate; the paper's none."""
+    ``log``), despiking, noise-stage gate and the Kalman smoother's q (fitted, ``log``); the
+    paper's none."""
     if kind != "masked":
         return {}
     return {"bridge": cfg.default_bridge - delay(cfg) if cfg.default_bridge else 0,
             "curve": tuple(log.get("bridge_curve", ())), "despike": cfg.default_despike,
-            "noise_gate": cfg.default_noise_gate}
+            "noise_gate": cfg.default_noise_gate, "kalman_q": float(log.get("kalman_q", 0.0))}
 
 
 def train_and_save(name: str, data: str | Path, folder: str | Path, seed: int = 0,

@@ -1,0 +1,209 @@
+"""A constant-velocity Kalman filter with a fixed-lag RTS smoother, whose measurement variance
+may change every sample: the live model's estimate of every seen sample (issue 11).
+
+Why: on the benchmark's jitter rows a network-plus-smoother-bank output lost 8-19 % to a Kalman
+smoother tuned for each condition. The same smoother with the measurement variance set from each
+arm's *measured* jitter level (models/noise.py) and one white-acceleration density ``q`` for every
+level needs no tuning per condition and came within a few per cent of the tuned one
+(docs/model_experiments.md, seventh round). A missing sample skips the update.
+
+One forward step is plain scalar arithmetic (for a 2-state filter several times faster than numpy on
+2x2 arrays) and is shared by the batch and the live path, so their forward states are
+equal bit for bit; the smoother is vectorised over a whole block in batch and one backward pass of
+at most ``lag`` steps per output frame live (equal to rounding, ~1e-13 deg).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mocapfilter.models.windows import NEUTRAL_ANGLE
+from mocapfilter.skeleton.resample import PIPELINE_FPS
+
+STEP_S = 1.0 / PIPELINE_FPS  # s between the samples of the networks' stream
+PRIOR_VAR = 1e6  # prior variance of angle (deg^2) and velocity ((deg/s)^2)
+MIN_LEVEL = 0.1  # deg: a measured level below this is taken as this (a frozen input reads 0)
+
+State = tuple[float, float, float, float, float]  # angle, velocity, P11, P12, P22
+PRIOR: State = (NEUTRAL_ANGLE, 0.0, PRIOR_VAR, 0.0, PRIOR_VAR)
+
+
+def variance(level: float) -> float:
+    """Measurement variance (deg^2) for a measured jitter level (deg)."""
+    level = level if level == level else 1.0  # NaN: no level known (not expected)
+    return max(level, MIN_LEVEL) ** 2
+
+
+def forward(z: list[float], r: list[float], q: float, dt: float, last: State | None
+            ) -> tuple[list[State], list[State]]:
+    """Predicted and filtered states of the samples ``z`` (NaN = missing) with measurement
+    variances ``r``, after the filtered state ``last`` of the sample before them (None: the
+    first sample of a stream, which starts from the prior without a prediction step)."""
+    q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt  # white-acceleration noise
+    a, v, p11, p12, p22 = last if last is not None else PRIOR
+    pred: list[State] = []
+    filt: list[State] = []
+    first = last is None
+    for zt, rt in zip(z, r, strict=True):
+        if not first:
+            a += dt * v
+            p11 += dt * (2.0 * p12 + dt * p22) + q11
+            p12 += dt * p22 + q12
+            p22 += q22
+        first = False
+        pred.append((a, v, p11, p12, p22))
+        if zt == zt:  # a missing sample skips the update
+            s = p11 + rt
+            k1, k2 = p11 / s, p12 / s
+            innovation = zt - a
+            a += k1 * innovation
+            v += k2 * innovation
+            p22 -= k2 * p12
+            p12 -= k1 * p12
+            p11 -= k1 * p11
+        filt.append((a, v, p11, p12, p22))
+    return pred, filt
+
+
+def _gains(pred: np.ndarray, filt: np.ndarray, dt: float) -> np.ndarray:
+    """RTS gains ``C_k = Pf_k F^T Pp_{k+1}^-1`` for k = 0..n-2, as ``(n-1, 2, 2)``."""
+    f11, f12, f22 = filt[:-1, 2], filt[:-1, 3], filt[:-1, 4]
+    p11, p12, p22 = pred[1:, 2], pred[1:, 3], pred[1:, 4]
+    pf_ft = np.stack([f11 + dt * f12, f12, f12 + dt * f22, f22], axis=-1).reshape(-1, 2, 2)
+    det = p11 * p22 - p12 * p12
+    inv = np.stack([p22, -p12, -p12, p11], axis=-1).reshape(-1, 2, 2) / det[:, None, None]
+    return pf_ft @ inv
+
+
+def smoothed(pred: list[State], filt: list[State], lag: int, dt: float, count: int | None = None
+             ) -> np.ndarray:
+    """The angle of each of the first ``count`` (default: all) states smoothed with the states up
+    to ``min(t + lag, len - 1)``: a stream delayed by ``lag`` samples could output it.
+
+    RTS: ``s_k = f_k + C_k (s_{k+1} - p_{k+1})`` from ``s_T = f_T``. The gains do not depend on
+    T, so ``s_t = sum_{j<T-t} (C_t..C_{t+j-1}) b_{t+j} + (C_t..C_{T-1}) f_T`` with
+    ``b_k = f_k - C_k p_{k+1}``, accumulated for every t at once, one lag step per pass, keeping
+    only the first row of the running product (only the angle is output).
+    """
+    n = len(filt)
+    count = n if count is None else count
+    if n == 0 or count == 0:
+        return np.zeros(0)
+    p, f = np.asarray(pred).reshape(-1, 5), np.asarray(filt).reshape(-1, 5)
+    gains = _gains(p, f, dt)
+    xf, xp = f[:, :2], p[:, :2]
+    b = xf[:-1] - np.einsum("kij,kj->ki", gains, xp[1:])
+    row = np.zeros((n, 2))
+    row[:, 0] = 1.0
+    angle = np.zeros(n)
+    for j in range(min(lag, n)):
+        angle[n - 1 - j] += row[n - 1 - j] @ xf[n - 1]  # t whose horizon n - 1 is reached
+        m = n - 1 - j  # t with t + j < n - 1 go on
+        if m > 0:
+            angle[:m] += np.einsum("ki,ki->k", row[:m], b[j:j + m])
+            row[:m] = np.einsum("ki,kij->kj", row[:m], gains[j:j + m])
+    if lag < n:
+        m = n - lag  # t with horizon t + lag
+        angle[:m] += np.einsum("ki,ki->k", row[:m], xf[lag:])
+    return angle[:count]
+
+
+def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, lag: int,
+              first: int = 0, count: int | None = None,
+              carry: tuple[State, State] | None = None
+              ) -> tuple[np.ndarray, tuple[State, State] | None]:
+    """Both arms' smoothed angles ``(count, 2)`` of frames first .. first + count - 1 of
+    ``stream`` ``(n, 2)`` (NaN = missing) with measurement ``variances`` ``(n, 2)``, from the
+    filtered states ``carry`` of frame first - 1 (None: the stream's first frame), and the
+    filtered states of their last frame, to continue the next block from. The frames up to
+    ``lag`` after them must be in ``stream`` (or it ends there): a take cleaned a block at a time
+    gets the values of one pass."""
+    count = len(stream) - first if count is None else count
+    end = min(first + count + lag, len(stream))
+    out = np.empty((count, 2))
+    states: list[State | None] = []
+    for k in range(2):
+        z, r = stream[first:end, k].tolist(), variances[first:end, k].tolist()
+        last = None if carry is None else carry[k]
+        pred, filt = forward(z[:count], r[:count], q, dt, last)
+        states.append(filt[-1] if filt else last)
+        more_p, more_f = forward(z[count:], r[count:], q, dt, filt[-1]) if filt else ([], [])
+        out[:, k] = smoothed(pred + more_p, filt + more_f, lag, dt, count)
+    left, right = states
+    return out, (None if left is None or right is None else (left, right))
+
+
+class LiveKalman:
+    """One arm's filter and smoother, one sample at a time: ``step`` per sample, ``angle(t)``
+    once samples up to ``t + lag`` (or the stream's end) are in, ``trim`` to keep memory flat.
+    The same values as :func:`estimates` on the whole stream (to rounding).
+
+    Each sample k keeps its RTS step as an affine map of the next one's smoothed state,
+    ``s_k = b_k + C_k s_{k+1}`` (``b_k = f_k - C_k p_{k+1}``): one backward pass of at most
+    ``lag`` such steps per output, about 0.3 us each."""
+
+    def __init__(self, q: float, dt: float, lag: int) -> None:
+        self.q, self.dt, self.lag = q, dt, lag
+        self.filt: list[State] = []  # filtered states of samples start .. received - 1
+        self.steps: list[tuple[float, ...]] = []  # (b0, b1, C11, C12, C21, C22), start .. - 2
+        self.start = 0  # the sample of filt[0]
+        self.received = 0
+
+    def step(self, z: float, r: float) -> None:
+        """Add the next sample (NaN = missing) with its measurement variance (:func:`forward`'s
+        arithmetic, in the same order, for one sample)."""
+        if not self.filt:
+            (f,) = forward([z], [r], self.q, self.dt, None)[1]
+            self.filt.append(f)
+            self.received += 1
+            return
+        dt, q = self.dt, self.q
+        last = self.filt[-1]
+        a, v, p11, p12, p22 = last
+        a += dt * v
+        p11 += dt * (2.0 * p12 + dt * p22) + q * dt**3 / 3.0
+        p12 += dt * p22 + q * dt**2 / 2.0
+        p22 += q * dt
+        # the RTS step of the sample before: C = Pf F^T Pp^-1, b = f - C p (as _gains)
+        m11, m12, m21, m22 = last[2] + dt * last[3], last[3], last[3] + dt * last[4], last[4]
+        det = p11 * p22 - p12 * p12
+        c11, c12 = (m11 * p22 - m12 * p12) / det, (m12 * p11 - m11 * p12) / det
+        c21, c22 = (m21 * p22 - m22 * p12) / det, (m22 * p11 - m21 * p12) / det
+        self.steps.append((last[0] - c11 * a - c12 * v, last[1] - c21 * a - c22 * v,
+                           c11, c12, c21, c22))
+        if z == z:
+            s = p11 + r
+            k1, k2 = p11 / s, p12 / s
+            innovation = z - a
+            a += k1 * innovation
+            v += k2 * innovation
+            p22 -= k2 * p12
+            p12 -= k1 * p12
+            p11 -= k1 * p11
+        self.filt.append((a, v, p11, p12, p22))
+        self.received += 1
+
+    def angle(self, t: int) -> float:
+        """Sample t smoothed with the samples up to ``min(t + lag, received - 1)``."""
+        top = min(t + self.lag, self.received - 1) - self.start
+        s0, s1 = self.filt[top][0], self.filt[top][1]
+        for b0, b1, c11, c12, c21, c22 in reversed(self.steps[t - self.start:top]):
+            s0, s1 = b0 + c11 * s0 + c12 * s1, b1 + c21 * s0 + c22 * s1
+        return s0
+
+    def trim(self, first: int) -> None:
+        """Forget the samples before ``first`` (no later ``angle`` call asks for them)."""
+        drop = min(first - self.start, len(self.filt) - 1)
+        if drop > 0:
+            del self.filt[:drop]
+            del self.steps[:drop]
+            self.start += drop
+
+
+def check_q(q: float) -> float:
+    """``q`` as the white-acceleration density (deg^2/s^3) of a model's smoother."""
+    if not (math.isfinite(q) and q > 0):
+        raise ValueError(f"the Kalman smoother's q must be a positive number, got {q!r}")
+    return q

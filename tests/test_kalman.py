@@ -1,0 +1,114 @@
+"""The level-driven fixed-lag Kalman smoother (models/kalman.py): the same values one sample at a
+time as in one pass and a block at a time, the baselines' smoother when the variance is constant,
+and what it is for: strong smoothing where the measured level is high, detail kept where low."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mocapfilter.models import kalman
+from mocapfilter.models.inference import ModelError, load_model
+from mocapfilter.models.noise import SPIKE_DELAY, level_after, measured_levels
+from mocapfilter.models.training.baselines import kalman_fixed_lag, savitzky_golay
+
+
+def _take(n: int, seed: int, sigma: float = 1.0, gap_chance: float = 0.1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 30.0
+    clean = np.column_stack([70 + 40 * np.sin(2 * np.pi * 0.9 * t), 60 + 30 * np.cos(2 * np.pi * 0.7 * t)])
+    raw = clean + rng.normal(0, sigma, clean.shape)
+    raw[rng.random(raw.shape) < gap_chance] = np.nan
+    return raw
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(1, 300), lag=st.integers(0, 25), seed=st.integers(0, 2**16),
+       gap_chance=st.sampled_from([0.0, 0.2, 0.9]), q=st.sampled_from([3.0, 5.6e4, 1e7]))
+def test_one_sample_at_a_time_equals_one_pass(n, lag, seed, gap_chance, q):
+    raw = _take(n, seed, gap_chance=gap_chance)
+    r = np.random.default_rng(seed).uniform(0.01, 30.0, raw.shape)
+    whole, _ = kalman.estimates(raw, r, q, kalman.STEP_S, lag)
+    for arm in range(2):
+        live = kalman.LiveKalman(q, kalman.STEP_S, lag)
+        got = []
+        for k in range(n):
+            live.step(float(raw[k, arm]), float(r[k, arm]))
+            if k >= lag:
+                got.append(live.angle(k - lag))
+                live.trim(k - lag + 1)
+        got += [live.angle(t) for t in range(max(0, n - lag), n)]  # the end of the stream
+        np.testing.assert_allclose(got, whole[:, arm], rtol=0, atol=1e-6)  # rounding
+        assert len(live.filt) <= lag + 1  # memory stays flat
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(2, 400), seed=st.integers(0, 2**16), cuts=st.lists(st.integers(1, 399), max_size=4))
+def test_a_block_at_a_time_with_the_carried_states_equals_one_pass_bit_for_bit(n, seed, cuts):
+    raw = _take(n, seed, gap_chance=0.3)
+    r = np.random.default_rng(seed).uniform(0.01, 30.0, raw.shape)
+    whole, _ = kalman.estimates(raw, r, 5.6e4, kalman.STEP_S, 18)
+    edges = sorted({0, n, *(c for c in cuts if c < n)})
+    parts, carry = [], None
+    for a, b in itertools.pairwise(edges):
+        part, carry = kalman.estimates(raw, r, 5.6e4, kalman.STEP_S, 18, a, b - a, carry)
+        parts.append(part)
+    np.testing.assert_array_equal(np.concatenate(parts), whole)
+
+
+def test_a_constant_variance_is_the_baselines_fixed_lag_kalman():
+    raw = _take(500, 3, gap_chance=0.2)
+    q, r = 3e4, 2.5
+    got, _ = kalman.estimates(raw, np.full(raw.shape, r), q, kalman.STEP_S, 20)
+    np.testing.assert_array_equal(got, kalman_fixed_lag(raw, 30.0, lag=20, q=q, r=r))
+
+
+@pytest.mark.parametrize("sigma", [0.3, 1.0, 3.0, 6.0])
+def test_the_measured_level_sets_how_much_it_smooths(cmu, sigma):
+    """One q for every level, on a real take (CMU 79_90, everyday actions, 679 frames at 30 fps):
+    at 0.3 deg it keeps the fast detail a 9-tap Savitzky-Golay smooths away (about the raw
+    stream's error), from 1 deg on it removes most of the jitter."""
+    from mocapfilter.skeleton.resample import resample
+    from mocapfilter.skeleton.sources import native_stream
+
+    take = native_stream(cmu / "79" / "79_90.amc")
+    clean = resample(np.column_stack([take.left, take.right]), take.fps)
+    raw = clean + np.random.default_rng(int(sigma * 10)).normal(0, sigma, clean.shape)
+    stream, level = measured_levels(raw, True)
+    r = np.square(np.maximum(level_after(level, SPIKE_DELAY), kalman.MIN_LEVEL))
+    est, _ = kalman.estimates(stream, r, 5.6e4, kalman.STEP_S, 18)
+    seen = ~np.isnan(stream)
+    rmse = np.sqrt(np.mean((est[seen] - clean[seen]) ** 2))
+    if sigma < 1.0:  # measured: 0.305 against SG9's 0.745
+        sg9 = np.sqrt(np.mean((savitzky_golay(raw, 30.0, window=9, order=2) - clean) ** 2))
+        assert rmse < 0.5 * sg9 and rmse < 1.05 * sigma
+    else:  # measured: 0.74, 1.91, 3.18 deg
+        assert rmse < 0.75 * sigma
+
+
+def test_the_shipped_default_smooths_its_seen_samples_with_its_fitted_q():
+    model = load_model("default")
+    assert model.kalman_q > 0 and model.noise_gate and model.despike
+    assert model.smoother_lag == 18  # the latency after despiking: still 20 frames in all
+
+
+def test_a_bad_q_in_a_model_file_names_the_file(tmp_path):
+    pytest.importorskip("onnx")
+    import shutil
+
+    import onnx
+
+    from mocapfilter.models.inference import MODELS_DIR
+    shutil.copytree(MODELS_DIR / "default", tmp_path / "bad")
+    path = tmp_path / "bad" / "gap.onnx"
+    proto = onnx.load(str(path))
+    for entry in proto.metadata_props:
+        if entry.key == "mocapfilter.kalman_q":
+            entry.value = "-3"
+    onnx.save(proto, str(path))
+    with pytest.raises(ModelError, match=r"bad.gap\.onnx: mocapfilter.kalman_q must be a positive number"):
+        load_model(tmp_path / "bad")
