@@ -15,6 +15,7 @@ at most ``lag`` steps per output frame live (equal to rounding, ~1e-13 deg).
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -67,47 +68,49 @@ def forward(z: list[float], r: list[float], q: float, dt: float, last: State | N
     return pred, filt
 
 
-def _gains(pred: np.ndarray, filt: np.ndarray, dt: float) -> np.ndarray:
-    """RTS gains ``C_k = Pf_k F^T Pp_{k+1}^-1`` for k = 0..n-2, as ``(n-1, 2, 2)``."""
-    f11, f12, f22 = filt[:-1, 2], filt[:-1, 3], filt[:-1, 4]
-    p11, p12, p22 = pred[1:, 2], pred[1:, 3], pred[1:, 4]
-    pf_ft = np.stack([f11 + dt * f12, f12, f12 + dt * f22, f22], axis=-1).reshape(-1, 2, 2)
-    det = p11 * p22 - p12 * p12
-    inv = np.stack([p22, -p12, -p12, p11], axis=-1).reshape(-1, 2, 2) / det[:, None, None]
-    return pf_ft @ inv
-
-
 def smoothed(pred: list[State], filt: list[State], lag: int, dt: float, count: int | None = None
              ) -> np.ndarray:
     """The angle of each of the first ``count`` (default: all) states smoothed with the states up
     to ``min(t + lag, len - 1)``: a stream delayed by ``lag`` samples could output it.
 
-    RTS: ``s_k = f_k + C_k (s_{k+1} - p_{k+1})`` from ``s_T = f_T``. The gains do not depend on
-    T, so ``s_t = sum_{j<T-t} (C_t..C_{t+j-1}) b_{t+j} + (C_t..C_{T-1}) f_T`` with
-    ``b_k = f_k - C_k p_{k+1}``, accumulated for every t at once, one lag step per pass, keeping
-    only the first row of the running product (only the angle is output).
+    RTS: ``s_k = b_k + C_k s_{k+1}`` from ``s_T = f_T``, with the gain ``C_k = Pf_k F^T
+    Pp_{k+1}^-1`` and ``b_k = f_k - C_k p_{k+1}`` (as :class:`LiveKalman` keeps them). The gains
+    do not depend on T, so ``s_t = sum_{j<T-t} (C_t..C_{t+j-1}) b_{t+j} + (C_t..C_{T-1}) f_T``,
+    accumulated for every t at once, one lag step per pass, keeping only the first row of the
+    running product (only the angle is output); in components, as the arrays are long and 2x2.
     """
     n = len(filt)
     count = n if count is None else count
     if n == 0 or count == 0:
         return np.zeros(0)
-    p, f = np.asarray(pred).reshape(-1, 5), np.asarray(filt).reshape(-1, 5)
-    gains = _gains(p, f, dt)
-    xf, xp = f[:, :2], p[:, :2]
-    b = xf[:-1] - np.einsum("kij,kj->ki", gains, xp[1:])
-    row = np.zeros((n, 2))
-    row[:, 0] = 1.0
+    p, f = _array(pred), _array(filt)
+    fa, fv, f11, f12, f22 = (f[:-1, i] for i in range(5))
+    pa, pv, p11, p12, p22 = (p[1:, i] for i in range(5))
+    m11, m21 = f11 + dt * f12, f12 + dt * f22  # Pf F^T = [[m11, f12], [m21, f22]]
+    det = p11 * p22 - p12 * p12
+    c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
+    c21, c22 = (m21 * p22 - f22 * p12) / det, (f22 * p11 - m21 * p12) / det
+    b0, b1 = fa - c11 * pa - c12 * pv, fv - c21 * pa - c22 * pv
+    r0, r1 = np.ones(n), np.zeros(n)  # the first row of C_t..C_{t+j-1}, per t
     angle = np.zeros(n)
+    last_a, last_v = f[n - 1, 0], f[n - 1, 1]
     for j in range(min(lag, n)):
-        angle[n - 1 - j] += row[n - 1 - j] @ xf[n - 1]  # t whose horizon n - 1 is reached
+        angle[n - 1 - j] += r0[n - 1 - j] * last_a + r1[n - 1 - j] * last_v
         m = n - 1 - j  # t with t + j < n - 1 go on
         if m > 0:
-            angle[:m] += np.einsum("ki,ki->k", row[:m], b[j:j + m])
-            row[:m] = np.einsum("ki,kij->kj", row[:m], gains[j:j + m])
+            angle[:m] += r0[:m] * b0[j:j + m] + r1[:m] * b1[j:j + m]
+            r0[:m], r1[:m] = (r0[:m] * c11[j:j + m] + r1[:m] * c21[j:j + m],
+                              r0[:m] * c12[j:j + m] + r1[:m] * c22[j:j + m])
     if lag < n:
         m = n - lag  # t with horizon t + lag
-        angle[:m] += np.einsum("ki,ki->k", row[:m], xf[lag:])
+        angle[:m] += r0[:m] * f[lag:, 0] + r1[:m] * f[lag:, 1]
     return angle[:count]
+
+
+def _array(states: list[State]) -> np.ndarray:
+    """``(n, 5)`` float64 from a list of states (fromiter: ~4x faster than np.asarray on it)."""
+    return np.fromiter(itertools.chain.from_iterable(states), dtype=np.float64,
+                       count=5 * len(states)).reshape(-1, 5)
 
 
 def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, lag: int,
