@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import zlib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,10 +33,17 @@ from mocapfilter.models.corruption import PROTOCOLS, Corruption, CorruptTake
 from mocapfilter.models.inference import CleaningModel, load_model
 from mocapfilter.models.training import baselines, offline
 from mocapfilter.models.training.data import Take, load_takes
+from mocapfilter.models.training.kalman_fit import fit_q
 from mocapfilter.models.training.metrics import score
 from mocapfilter.models.training.package import save_model
 from mocapfilter.models.training.progress import Progress
-from mocapfilter.models.training.train import TrainConfig, config_dict, train_default, train_paper
+from mocapfilter.models.training.train import (
+    TrainConfig,
+    config_dict,
+    kalman_on,
+    train_default,
+    train_paper,
+)
 from mocapfilter.models.training.trainrun import model_options
 
 
@@ -139,7 +146,7 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path, prog
             saved = json.loads(record.read_text())
             if _knobs(saved.get("config"), name) == _knobs(wanted, name) and \
                     saved.get("subjects") == subjects:
-                out[name] = load_model(folder)
+                out[name] = _with_kalman(load_model(folder), name, train, cfg)
                 continue
         trainable = [t for t in train if t.walking] if name == "paper" else train
         if not trainable:
@@ -148,7 +155,7 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path, prog
         save_model(folder, name, kind, gap, noise, cfg.default_past if kind == "masked" else 0,
                    {"config": wanted, "held_out": held, "log": log,
                     "subjects": subjects}, **model_options(cfg, kind, log))
-        out[name] = load_model(folder)
+        out[name] = _with_kalman(load_model(folder), name, train, cfg)
     if "offline" in names:
         out["offline"] = fold_offline(train, held, cfg.seed, work, progress, quick)
     return out
@@ -177,13 +184,26 @@ def fold_offline(train: list[Take], held: str, seed: int, work: Path, progress: 
     return load_model(folder)
 
 
+def _with_kalman(model: CleaningModel, name: str, train: list[Take], cfg: TrainConfig
+                 ) -> CleaningModel:
+    """The default model with its Kalman smoother's q fitted on ``train`` (kalman_fit; cheap,
+    and the networks do not depend on it, so a cached fold model trained before it existed
+    stays valid: the value a fresh training writes into its metadata)."""
+    if name != "default" or not kalman_on(cfg):
+        return model
+    return replace(model, kalman_q=fit_q(train, max_frames=cfg.max_frames_per_take)[0])
+
+
+INFERENCE_ONLY = {"default_kalman"}  # options that change no network (see _with_kalman)
+
+
 def _knobs(config: dict | None, name: str) -> dict | None:
     """The part of a training config that shapes model ``name``: a cached paper model stays valid
     when only the default model's settings change, and the other way round."""
     if config is None:
         return None
     other = "default_" if name == "paper" else "paper_"
-    return {k: v for k, v in config.items() if not k.startswith(other)}
+    return {k: v for k, v in config.items() if not k.startswith(other) and k not in INFERENCE_ONLY}
 
 
 def tuned_baselines(train: list[Take], row: Condition) -> dict[str, dict]:
