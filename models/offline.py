@@ -17,7 +17,7 @@ of its receptive field, so memory stays flat and the output does not depend on t
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -69,17 +69,56 @@ CANDIDATES = ((ROW_SAME, ROW_SAME_FIT), (ROW_OTHER, ROW_OTHER_FIT), (ROW_HALF, R
 ROW_OPEN = 11  # 1 where the network's correction applies: a missing sample with no candidate
 CHANNELS_PER_ARM = 12
 CHANNELS = 2 * CHANNELS_PER_ARM + 1
-CHUNK = 16384  # frames per network call (plus margins)
+CHUNK = 16384  # frames per chunk of features and network call (plus margins)
+HALF_CYCLE_MAX = PERIOD_RANGE[1] // 2  # frames: the farthest half_cycle_copy() reads
+GAP_CONTEXT = TEMPLATE_CONTEXT + TEMPLATE_MAX_LAG + 1  # frames around a gap its fills read (the
+# bridge's end slopes and the smoothers' taps there reach less: BRIDGE_SLOPE + SMOOTHER_HALF + 1)
 
 
 # ---------------------------------------------------------------- classical parts (pure numpy)
 
 def interpolate(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """Straight lines across gaps, the nearest seen value held at the ends; NaN if none is seen."""
-    if not seen.any():
-        return np.full(len(col), np.nan)
-    frames = np.arange(len(col))
-    return np.interp(frames, frames[seen], col[seen])
+    return interpolate_span(col, seen, 0, len(col))
+
+
+def interpolate_span(col: np.ndarray, seen: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """``interpolate(col, seen)[lo:hi]`` from the seen samples in ``lo:hi`` and the nearest one
+    on each side of it (the ends of a gap the span cuts): the same values, bit for bit (np.interp
+    is pointwise), without the whole take's curve."""
+    inside = lo + np.flatnonzero(seen[lo:hi])
+    before, after = _last_seen(seen, lo), _next_seen(seen, hi)
+    points = np.concatenate([[before] if before >= 0 else [], inside,
+                             [after] if after < len(seen) else []]).astype(np.int64)
+    if not len(points):
+        return np.full(hi - lo, np.nan)
+    return np.interp(np.arange(lo, hi), points, col[points])
+
+
+def _last_seen(seen: np.ndarray, t: int) -> int:
+    """The last seen frame before ``t`` (-1: none), looked for in growing windows."""
+    width = 1024
+    while True:
+        a = max(0, t - width)
+        hit = np.flatnonzero(seen[a:t])
+        if len(hit):
+            return a + int(hit[-1])
+        if a == 0:
+            return -1
+        width *= 4
+
+
+def _next_seen(seen: np.ndarray, t: int) -> int:
+    """The first seen frame at or after ``t`` (len(seen): none), looked for in growing windows."""
+    n, width = len(seen), 1024
+    while True:
+        b = min(n, t + width)
+        hit = np.flatnonzero(seen[t:b])
+        if len(hit):
+            return t + int(hit[0])
+        if b == n:
+            return n
+        width *= 4
 
 
 def outliers(col: np.ndarray, seen: np.ndarray, level: np.ndarray) -> np.ndarray:
@@ -137,11 +176,19 @@ def seen_distance(seen: np.ndarray) -> np.ndarray:
 def noise_level(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """A robust local jitter level (deg) per frame: 1.4826 x the median of the seen samples'
     residuals from their neighbours over NOISE_SPAN blocks of NOISE_BLOCK frames, between block
-    centres linearly interpolated. A residual is a sample minus the cubic through its two
-    neighbours each side (/ sqrt(70/36), its std for white noise of std 1), where those are seen,
-    else minus the mean of its two neighbours (/ sqrt(1.5)): the cubic lets less of the motion
-    through (measured on the CMU walks: 0.19 deg on a clean take against 0.37). Blocks sit at
-    absolute frame numbers, so the level is a function of the take alone."""
+    centres linearly interpolated (:func:`noise_blocks`, :func:`level_at`)."""
+    return level_at(noise_blocks(col, seen), np.arange(len(col)))
+
+
+def noise_blocks(col: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The centres (frames) and levels (deg) of the blocks with enough residuals for a level of
+    their own, None if no block has (the level is NOISE_DEFAULT). A residual is a sample minus
+    the cubic through its two neighbours each side (/ sqrt(70/36), its std for white noise of
+    std 1), where those are seen, else minus the mean of its two neighbours (/ sqrt(1.5)): the
+    cubic lets less of the motion through (measured on the CMU walks: 0.19 deg on a clean take
+    against 0.37). Blocks sit at absolute frame numbers, so the level is a function of the take
+    alone; the blocks are few (one per NOISE_BLOCK frames), so a chunk reads its frames' levels
+    from the whole take's blocks."""
     n = len(col)
     d2 = np.full(n, np.nan)
     if n >= 3:
@@ -156,16 +203,20 @@ def noise_level(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
     pad = NOISE_BLOCK * (NOISE_SPAN // 2)
     padded = np.full(blocks * NOISE_BLOCK + 2 * pad, np.nan)
     padded[pad:pad + n] = d2
+    del d2
     windows = sliding_window_view(padded, NOISE_SPAN * NOISE_BLOCK)[::NOISE_BLOCK][:blocks]
-    counts = np.isfinite(windows).sum(axis=1)
-    level = np.full(blocks, np.nan)
-    enough = counts >= MIN_RESIDUALS
-    if enough.any():
-        level[enough] = _nanmedian_rows(windows, enough) * 1.4826
-    else:
-        return np.full(n, NOISE_DEFAULT)
+    enough = np.isfinite(windows).sum(axis=1) >= MIN_RESIDUALS
+    if not enough.any():
+        return None
     centres = np.arange(blocks) * NOISE_BLOCK + (NOISE_BLOCK - 1) / 2
-    return np.maximum(np.interp(np.arange(n), centres[enough], level[enough]), NOISE_FLOOR)
+    return centres[enough], _nanmedian_rows(windows, enough) * 1.4826
+
+
+def level_at(blocks: tuple[np.ndarray, np.ndarray] | None, frames: np.ndarray) -> np.ndarray:
+    """The noise level (deg) at ``frames`` from :func:`noise_blocks`' blocks, pointwise."""
+    if blocks is None:
+        return np.full(len(frames), NOISE_DEFAULT)
+    return np.maximum(np.interp(frames, *blocks), NOISE_FLOOR)
 
 
 def gap_length(seen: np.ndarray) -> np.ndarray:
@@ -350,21 +401,28 @@ class Fitted:
 def adaptive_smooth(v: np.ndarray, seen: np.ndarray, level: np.ndarray, fitted: Fitted) -> np.ndarray:
     """The seen samples of ``v`` smoothed by the bank's filter for each frame's noise ``level``
     (between two levels of the bank, the two smooths blended by log level); NaN where not seen.
-    ``v`` is interpolated across gaps; the windows read the end values beyond the take."""
+    ``v`` is interpolated across gaps; the windows read the end values beyond the take. Rows go
+    through the products ROW_BLOCK at a time (bounded memory), from the first frame on."""
     n, h = len(v), SMOOTHER_HALF
-    windows = sliding_window_view(np.concatenate([np.full(h, v[0]), v, np.full(h, v[-1])]), 2 * h + 1)
+    padded = np.concatenate([np.full(h, v[0]), v, np.full(h, v[-1])])
+    out = np.concatenate([smooth_rows(padded[a:min(n, a + ROW_BLOCK) + 2 * h], level[a:a + ROW_BLOCK],
+                                      fitted) for a in range(0, n, ROW_BLOCK)])
+    return np.where(seen, out, np.nan)
+
+
+def smooth_rows(padded: np.ndarray, level: np.ndarray, fitted: Fitted) -> np.ndarray:
+    """The bank's blended smooth of the ``len(level)`` frames whose windows are ``padded``
+    (SMOOTHER_HALF more values each side). The BLAS's product gives a row other last bits in
+    another place of its block (measured: 1 ulp), so a chunk of a take calls this on the same
+    blocks as the whole take (:meth:`Take.smooth`)."""
+    windows = sliding_window_view(padded, 2 * SMOOTHER_HALF + 1)
     pos = np.interp(np.log(level), np.log(fitted.sigmas), np.arange(len(fitted.sigmas)))
     lo = np.minimum(pos.astype(np.int64), len(fitted.sigmas) - 2)
     frac = pos - lo
-    rows = np.arange(n)
-    out = np.empty(n)
-    for a in range(0, n, ROW_BLOCK):  # bounded memory on long takes
-        b = a + ROW_BLOCK
-        with one_blas_thread(min(b, n) - a):  # as the live kernel's blocks (busy cores)
-            smooths = windows[a:b] @ fitted.filters.T  # (m, K)
-        i, j = rows[a:b] - a, lo[a:b]
-        out[a:b] = smooths[i, j] * (1.0 - frac[a:b]) + smooths[i, j + 1] * frac[a:b]
-    return np.where(seen, out, np.nan)
+    with one_blas_thread(len(level)):  # as the live kernel's blocks (busy cores)
+        smooths = windows @ fitted.filters.T  # (m, K)
+    rows = np.arange(len(level))
+    return smooths[rows, lo] * (1.0 - frac) + smooths[rows, lo + 1] * frac
 
 
 def bridged(values: np.ndarray, damping: tuple[float, ...]) -> np.ndarray:
@@ -402,8 +460,122 @@ def estimable(seen: np.ndarray, templated: np.ndarray) -> np.ndarray:
     return known
 
 
+@dataclass
+class Take:
+    """What every chunk of one take shares, measured once on the whole take (:func:`survey`):
+    the seen samples with the outliers dropped, and per arm the noise-level blocks, the bridges'
+    damping, the cycle and whether it counts as periodic; a handful of numbers per arm beside
+    the take and its (n, 2) mask. The adaptive smooths of the last two ROW_BLOCKs each arm was
+    read in are kept (:meth:`smooth`)."""
+
+    raw: np.ndarray  # (n, 2) deg, NaN = missing
+    fitted: Fitted
+    seen: np.ndarray  # (n, 2) bool: seen and not an outlier
+    blocks: tuple  # per arm: noise_blocks() (an arm never seen: the other arm's)
+    damping: tuple  # per arm: the bridges' damping per gap length (None: the arm is never seen)
+    cycles: tuple  # per arm: cycle_length()
+    periodic: tuple  # per arm: its templates are offered (PERIODIC_MIN, PERIODIC_SEEN)
+    observed: np.ndarray  # (2,) bool: the arm has a seen sample
+    fallback: tuple = (None, None)  # per arm: the base of an arm never seen beside one that
+    # does not repeat (the other arm's mean)
+    _smooths: dict = field(default_factory=dict)
+
+    def smooth(self, k: int, lo: int, hi: int) -> np.ndarray:
+        """``adaptive_smooth`` of arm ``k`` of the whole take on frames ``lo:hi``, bit for bit:
+        made a ROW_BLOCK of frames at a time, on the whole take's blocks (:func:`smooth_rows`)."""
+        n, h = len(self.seen), SMOOTHER_HALF
+        parts = []
+        for j in range(lo // ROW_BLOCK, (hi - 1) // ROW_BLOCK + 1):
+            a, b = j * ROW_BLOCK, min(n, (j + 1) * ROW_BLOCK)
+            if (k, j) not in self._smooths:
+                pa, pb = max(0, a - h), min(n, b + h)
+                v = interpolate_span(self.raw[:, k], self.seen[:, k], pa, pb)
+                padded = np.concatenate([np.full(pa - (a - h), v[0]), v, np.full(b + h - pb, v[-1])])
+                level = level_at(self.blocks[k], np.arange(a, b))
+                for old in [key for key in self._smooths if key[0] == k and key[1] < j - 1]:
+                    del self._smooths[old]
+                self._smooths[k, j] = np.where(self.seen[a:b, k],
+                                               smooth_rows(padded, level, self.fitted), np.nan)
+            parts.append(self._smooths[k, j][max(lo, a) - a:min(hi, b) - a])
+        return np.concatenate(parts)
+
+    def span(self, a: int, b: int, reach: int) -> tuple[int, int]:
+        """The frames ``lo:hi`` whose features give the network's output on ``a:b`` exactly as
+        the whole take's: the network's ``reach`` and the half cycle (the other arm's base half a
+        cycle away) around it, widened to hold every gap that this cuts, whole (a gap's bridge,
+        template fills and length need both of its ends), and GAP_CONTEXT frames beyond (the
+        templates' context and lags, the smoothers' taps at the gap's ends). A long gap makes
+        its chunk that much longer; the take's length does not."""
+        n = len(self.seen)
+        lo, hi = max(0, a - reach - HALF_CYCLE_MAX), min(n, b + reach + HALF_CYCLE_MAX)
+        start, end = lo, hi
+        for k in np.flatnonzero(self.observed):
+            col = self.seen[:, k]
+            if not col[lo]:
+                start = min(start, _last_seen(col, lo) + 1)
+            if not col[hi - 1]:
+                end = max(end, _next_seen(col, hi))
+        return max(0, start - GAP_CONTEXT), min(n, end + GAP_CONTEXT)
+
+
+def survey(raw: np.ndarray, fitted: Fitted, chunk: int = CHUNK) -> Take:
+    """The whole-take parts of :func:`features` for ``raw`` ``(n, 2)`` (NaN = missing) that a
+    chunk cannot see by itself, in memory of a few bytes per frame: the noise-level blocks, the
+    outliers (``chunk`` frames at a time: they are local), the cycle of each arm, the median noise
+    level (the bridges' damping) and the other arm's mean for an arm never seen beside one that
+    does not repeat."""
+    n = len(raw)
+    seen0 = np.isfinite(raw)
+    observed0 = np.array([seen0[:, k].any() for k in (0, 1)])
+    blocks = [noise_blocks(raw[:, k], seen0[:, k]) if observed0[k] else None for k in (0, 1)]
+    blocks = [blocks[k] if observed0[k] else blocks[1 - k] for k in (0, 1)]
+    seen = seen0.copy()
+    for a in range(0, n, chunk):
+        b = min(n, a + chunk)
+        lo, hi = max(0, a - SPIKE_HALF - 1), min(n, b + SPIKE_HALF + 1)
+        for k in np.flatnonzero(observed0):
+            level = level_at(blocks[k], np.arange(lo, hi))
+            seen[a:b, k] &= ~outliers(raw[lo:hi, k], seen0[lo:hi, k], level)[a - lo:b - lo]
+    del seen0
+    observed = np.array([seen[:, k].any() for k in (0, 1)])
+    # the interpolated curve at the seen samples is the raw one, so the cycle needs no curve
+    cycles = tuple(cycle_length(raw[:, k], seen[:, k]) for k in (0, 1))
+    periodic = tuple(bool(strength >= PERIODIC_MIN and seen[:, k].mean() >= PERIODIC_SEEN)
+                     for k, (_, strength) in enumerate(cycles))
+    damping = tuple(fitted.damping(float(np.median(level_at(blocks[k], np.arange(n)))))
+                    if observed[k] else None for k in (0, 1))
+    take = Take(raw, fitted, seen, tuple(blocks), damping, cycles, periodic, observed)
+    take.fallback = tuple(_seen_mean(take, 1 - k, chunk)
+                          if not observed[k] and observed[1 - k] and not periodic[1 - k] else None
+                          for k in (0, 1))
+    return take
+
+
+def _seen_mean(take: Take, k: int, chunk: int) -> float:
+    """The mean of arm ``k``'s adaptive smooth over its seen samples (its base there), the smooth
+    read ``chunk`` frames at a time."""
+    n = len(take.seen)
+    parts = [take.smooth(k, a, min(n, a + chunk))[take.seen[a:a + chunk, k]]
+             for a in range(0, n, chunk)]
+    return float(np.concatenate(parts).mean())
+
+
 def features(raw: np.ndarray, fitted: Fitted) -> Features:
-    """The input channels of a whole take ``raw`` ``(n, 2)`` at 30 fps (NaN = missing).
+    """The input channels of a whole take ``raw`` ``(n, 2)`` at 30 fps (NaN = missing):
+    :func:`span_features` of all of it."""
+    raw = np.asarray(raw, dtype=np.float64)
+    n = len(raw)
+    take = survey(raw, fitted)
+    if not take.observed.any():
+        x = np.zeros((CHANNELS, n), dtype=np.float32)
+        x[-1] = 1.0
+        return Features(x, np.zeros((n, 2)), False, np.zeros((n, 2), dtype=bool))
+    return span_features(take, 0, n)
+
+
+def span_features(take: Take, lo: int, hi: int) -> Features:
+    """The input channels of frames ``lo:hi`` of ``take`` (:func:`survey` of a take at 30
+    fps): the whole take's inside :meth:`Take.span`'s margins, bit for bit (tested).
 
     The base curve of each arm, the classical whole-take estimate the network corrects: its
     noise-adaptive smooth (:func:`adaptive_smooth`) at the seen samples, a curved bridge
@@ -416,33 +588,22 @@ def features(raw: np.ndarray, fitted: Fitted) -> Features:
     the base in noise levels, each candidate's difference from the base and its quality, and
     where the network's correction applies (a missing sample without candidates); then a row of
     ones (zero beyond the take, where the convolutions pad)."""
-    raw = np.asarray(raw, dtype=np.float64)
-    n = len(raw)
-    seen = np.isfinite(raw)
-    x = np.zeros((CHANNELS, n), dtype=np.float32)
+    m, raw = hi - lo, take.raw
+    seen = take.seen[lo:hi]
+    x = np.zeros((CHANNELS, m), dtype=np.float32)
     x[-1] = 1.0
-    if not seen.any():
-        return Features(x, np.zeros((n, 2)), False, np.zeros((n, 2), dtype=bool))
-    levels = [noise_level(raw[:, k], seen[:, k]) if seen[:, k].any() else None for k in (0, 1)]
-    levels = [lv if lv is not None else levels[1 - k] for k, lv in enumerate(levels)]
-    for k in (0, 1):
-        seen[:, k] &= ~outliers(raw[:, k], seen[:, k], levels[k])
-    interp = np.stack([interpolate(raw[:, k], seen[:, k]) for k in (0, 1)], axis=1)
+    frames = np.arange(lo, hi)
+    levels = [level_at(take.blocks[k], frames) for k in (0, 1)]
+    interp = np.stack([interpolate_span(raw[:, k], take.seen[:, k], lo, hi) for k in (0, 1)], axis=1)
     base = interp.copy()
-    for k in (0, 1):
-        if seen[:, k].any():
-            smooth = adaptive_smooth(interp[:, k], seen[:, k], levels[k], fitted)
-            base[:, k] = bridged(smooth, fitted.damping(float(np.median(levels[k]))))
-    cycles = [cycle_length(interp[:, k], seen[:, k]) for k in (0, 1)]
-    periodic = [strength >= PERIODIC_MIN and seen[:, k].mean() >= PERIODIC_SEEN
-                for k, (_, strength) in enumerate(cycles)]
-    for k in (0, 1):
-        if not seen[:, k].any():
-            o = 1 - k
-            base[:, k] = (half_cycle_copy(base[:, o], cycles[o][0]) if periodic[o]
-                          else base[seen[:, o], o].mean())
+    observed, cycles, periodic = take.observed, list(take.cycles), list(take.periodic)
+    for k in np.flatnonzero(observed):
+        base[:, k] = bridged(take.smooth(k, lo, hi), take.damping[k])
+    for k in np.flatnonzero(~observed):
+        o = 1 - k
+        base[:, k] = half_cycle_copy(base[:, o], cycles[o][0]) if periodic[o] else take.fallback[k]
     candidates = [_candidates(k, interp, seen, base, cycles, periodic) for k in (0, 1)]
-    known = np.zeros((n, 2), dtype=bool)
+    known = np.zeros((m, 2), dtype=bool)
     for k in (0, 1):
         s, fills = seen[:, k], candidates[k]
         exists = np.stack([e > 0 for _, e in fills])
@@ -512,9 +673,13 @@ class OfflineModel:
         for a in range(0, n, self.chunk):
             b = min(n, a + self.chunk)
             lo, hi = max(0, a - self.reach), min(n, b + self.reach)
-            y = self.session.run(None, {"x": np.ascontiguousarray(x[None, :, lo:hi])})[0]
-            out[a:b] = y[0, :, a - lo:b - lo].T
+            out[a:b] = self._network(x[:, lo:hi])[a - lo:b - lo]
         return out
+
+    def _network(self, x: np.ndarray) -> np.ndarray:
+        """One network call: ``(m, 2)`` float32 for ``(CHANNELS, m)``, the slice's ends padded as
+        the take's (exact ``reach`` frames inside them)."""
+        return self.session.run(None, {"x": np.ascontiguousarray(x[None])})[0][0].T
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
         """Cleaned ``(n, 2)`` elbows (deg) for a whole take ``(n, 2)`` at 30 fps, NaN = missing
@@ -530,19 +695,32 @@ class OfflineModel:
         NaN where nothing can be estimated (:func:`estimable`): both arms unseen all take, an
         arm never seen beside one whose motion does not repeat, more than EDGE_REACH frames
         before an arm's first (after its last) seen sample with no template there. An arm never
-        seen beside a periodic one is the other arm half a cycle away."""
+        seen beside a periodic one is the other arm half a cycle away.
+
+        After one pass over the whole take for what it shares (:func:`survey`), the features
+        and the network run ``chunk`` frames at a time, each from the frames
+        :meth:`Take.span` says it depends on: memory stays flat in the take's length, and the
+        output is the whole take's, bit for bit, for any chunk size (tested)."""
         raw = np.asarray(raw, dtype=np.float64)
         if raw.ndim != 2 or raw.shape[1] != 2:
             raise ValueError(f"raw must be (n, 2) degrees for (left, right), got shape {raw.shape}")
-        raw = np.where(np.isfinite(raw), raw, np.nan)
-        f = features(raw, self.fitted)
-        if not f.usable:
+        if np.isinf(raw).any():
+            raw = np.where(np.isfinite(raw), raw, np.nan)
+        n = len(raw)
+        take = survey(raw, self.fitted, self.chunk)
+        if not take.observed.any():
             return np.full(raw.shape, np.nan), np.zeros(raw.shape, dtype=bool)
-        if len(raw) == 0:
-            return np.zeros((0, 2)), np.zeros((0, 2), dtype=bool)
-        out = np.clip(f.base + self.corrections(f.x), *FLEXION_RANGE)
-        dropped = f.x[[ROW_MISSING, CHANNELS_PER_ARM + ROW_MISSING]].T > 0
-        return np.where(f.known, out, np.nan), np.isfinite(raw) & dropped
+        out = np.empty((n, 2))
+        for a in range(0, n, self.chunk):
+            b = min(n, a + self.chunk)
+            lo, hi = take.span(a, b, self.reach)
+            f = span_features(take, lo, hi)
+            xa, xb = max(0, a - self.reach), min(n, b + self.reach)
+            correction = self._network(f.x[:, xa - lo:xb - lo])[a - xa:b - xa]
+            core = slice(a - lo, b - lo)
+            out[a:b] = np.where(f.known[core], np.clip(f.base[core] + correction, *FLEXION_RANGE),
+                                np.nan)
+        return out, np.isfinite(raw) & ~take.seen
 
 
 def load_offline(folder: str | Path) -> OfflineModel:
