@@ -180,15 +180,38 @@ def noise_level(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
     return level_at(noise_blocks(col, seen), np.arange(len(col)))
 
 
-def noise_blocks(col: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """The centres (frames) and levels (deg) of the blocks with enough residuals for a level of
-    their own, None if no block has (the level is NOISE_DEFAULT). A residual is a sample minus
-    the cubic through its two neighbours each side (/ sqrt(70/36), its std for white noise of
-    std 1), where those are seen, else minus the mean of its two neighbours (/ sqrt(1.5)): the
-    cubic lets less of the motion through (measured on the CMU walks: 0.19 deg on a clean take
-    against 0.37). Blocks sit at absolute frame numbers, so the level is a function of the take
-    alone; the blocks are few (one per NOISE_BLOCK frames), so a chunk reads its frames' levels
-    from the whole take's blocks."""
+def noise_blocks(col: np.ndarray, seen: np.ndarray, chunk: int = CHUNK
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The centres (frames) and levels (deg) of the blocks with enough residuals
+    (:func:`residuals`) for a level of their own, None if no block has (the level is
+    NOISE_DEFAULT). Blocks sit at absolute frame numbers, so the level is a function of the take
+    alone; they are few (one per NOISE_BLOCK frames), so a chunk reads its frames' levels from
+    the whole take's blocks. Made about ``chunk`` frames at a time (the same values)."""
+    n = len(col)
+    total = -(-n // NOISE_BLOCK)
+    half, step = NOISE_SPAN // 2, max(1, chunk // NOISE_BLOCK)
+    centres, levels = [], []
+    for j0 in range(0, total, step):
+        j1 = min(total, j0 + step)
+        fa, fb = (j0 - half) * NOISE_BLOCK, (j1 + half) * NOISE_BLOCK  # the residuals they read
+        lo, hi = max(0, fa - 2), min(n, fb + 2)  # ... and the samples those read
+        padded = np.full(fb - fa, np.nan)
+        padded[max(fa, 0) - fa:min(fb, n) - fa] = residuals(col[lo:hi], seen[lo:hi])[
+            max(fa, 0) - lo:min(fb, n) - lo]
+        windows = sliding_window_view(padded, NOISE_SPAN * NOISE_BLOCK)[::NOISE_BLOCK][:j1 - j0]
+        enough = np.isfinite(windows).sum(axis=1) >= MIN_RESIDUALS
+        centres.append((j0 + np.flatnonzero(enough)) * NOISE_BLOCK + (NOISE_BLOCK - 1) / 2)
+        levels.append(_nanmedian_rows(windows, enough) * 1.4826)
+    if not sum(len(c) for c in centres):
+        return None
+    return np.concatenate(centres), np.concatenate(levels)
+
+
+def residuals(col: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Each seen sample minus the cubic through its two neighbours each side (/ sqrt(70/36), its
+    std for white noise of std 1), where those are seen, else minus the mean of its two
+    neighbours (/ sqrt(1.5)); NaN where those are not seen. The cubic lets less of the motion
+    through (measured on the CMU walks: 0.19 deg on a clean take against 0.37)."""
     n = len(col)
     d2 = np.full(n, np.nan)
     if n >= 3:
@@ -199,17 +222,7 @@ def noise_blocks(col: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndar
         cubic = (4.0 * (col[1:-3] + col[3:-1]) - col[:-4] - col[4:]) / 6.0
         d4 = np.abs(col[2:-2] - cubic) / np.sqrt(70.0 / 36.0)
         d2[2:-2] = np.where(ok, d4, d2[2:-2])
-    blocks = -(-n // NOISE_BLOCK)
-    pad = NOISE_BLOCK * (NOISE_SPAN // 2)
-    padded = np.full(blocks * NOISE_BLOCK + 2 * pad, np.nan)
-    padded[pad:pad + n] = d2
-    del d2
-    windows = sliding_window_view(padded, NOISE_SPAN * NOISE_BLOCK)[::NOISE_BLOCK][:blocks]
-    enough = np.isfinite(windows).sum(axis=1) >= MIN_RESIDUALS
-    if not enough.any():
-        return None
-    centres = np.arange(blocks) * NOISE_BLOCK + (NOISE_BLOCK - 1) / 2
-    return centres[enough], _nanmedian_rows(windows, enough) * 1.4826
+    return d2
 
 
 def level_at(blocks: tuple[np.ndarray, np.ndarray] | None, frames: np.ndarray) -> np.ndarray:
@@ -319,15 +332,17 @@ def cycle_length(col: np.ndarray, seen: np.ndarray) -> tuple[int, float]:
     lo, hi = PERIOD_RANGE
     if seen.sum() < 2 * lo:
         return 0, 0.0
-    x = np.where(seen, col - col[seen].mean(), 0.0)
-    m = seen.astype(np.float64)
+    x = col - col[seen].mean()
+    x[~seen] = 0.0
     # The sums over lags 0..hi directly: an FFT of the whole take held ~100 bytes per frame at
-    # once (1M frames: 100 MB); hi + 1 products need nothing beyond x and m. einsum, not a BLAS
+    # once (1M frames: 100 MB); hi + 1 products need nothing beyond x (8 bytes per frame) and
+    # the mask, whose products are counts (exact in float64 in any order). einsum, not a BLAS
     # dot: OpenBLAS's threads made those 30x slower on a busy machine (0.24 s against 0.008 s
     # for 60 lags of 300k frames; einsum 0.017 s).
     n = len(x)  # lags beyond the take sum nothing (0, as the FFT gave)
     xx = np.array([np.einsum("i,i->", x[:max(n - lag, 0)], x[lag:]) for lag in range(hi + 1)])
-    mm = np.array([np.einsum("i,i->", m[:max(n - lag, 0)], m[lag:]) for lag in range(hi + 1)])
+    mm = np.array([np.count_nonzero(seen[:max(n - lag, 0)] & seen[lag:]) for lag in range(hi + 1)],
+                  dtype=np.float64)
     energy = xx[0] / max(mm[0], 1.0)
     if energy <= 1e-9:
         return 0, 0.0
@@ -527,7 +542,7 @@ def survey(raw: np.ndarray, fitted: Fitted, chunk: int = CHUNK) -> Take:
     n = len(raw)
     seen0 = np.isfinite(raw)
     observed0 = np.array([seen0[:, k].any() for k in (0, 1)])
-    blocks = [noise_blocks(raw[:, k], seen0[:, k]) if observed0[k] else None for k in (0, 1)]
+    blocks = [noise_blocks(raw[:, k], seen0[:, k], chunk) if observed0[k] else None for k in (0, 1)]
     blocks = [blocks[k] if observed0[k] else blocks[1 - k] for k in (0, 1)]
     seen = seen0.copy()
     for a in range(0, n, chunk):
@@ -542,13 +557,21 @@ def survey(raw: np.ndarray, fitted: Fitted, chunk: int = CHUNK) -> Take:
     cycles = tuple(cycle_length(raw[:, k], seen[:, k]) for k in (0, 1))
     periodic = tuple(bool(strength >= PERIODIC_MIN and seen[:, k].mean() >= PERIODIC_SEEN)
                      for k, (_, strength) in enumerate(cycles))
-    damping = tuple(fitted.damping(float(np.median(level_at(blocks[k], np.arange(n)))))
-                    if observed[k] else None for k in (0, 1))
+    damping = tuple(fitted.damping(_median_level(blocks[k], n, chunk)) if observed[k] else None
+                    for k in (0, 1))
     take = Take(raw, fitted, seen, tuple(blocks), damping, cycles, periodic, observed)
     take.fallback = tuple(_seen_mean(take, 1 - k, chunk)
                           if not observed[k] and observed[1 - k] and not periodic[1 - k] else None
                           for k in (0, 1))
     return take
+
+
+def _median_level(blocks: tuple[np.ndarray, np.ndarray] | None, n: int, chunk: int) -> float:
+    """The median over the take's ``n`` frames of their noise level, in one array of them."""
+    levels = np.empty(n)
+    for a in range(0, n, chunk):
+        levels[a:a + chunk] = level_at(blocks, np.arange(a, min(n, a + chunk)))
+    return float(np.median(levels, overwrite_input=True))
 
 
 def _seen_mean(take: Take, k: int, chunk: int) -> float:
