@@ -2,12 +2,15 @@
 
     .venv/bin/python bench/bench_io.py [--repeat 3] [--frames 300000] [--base /tmp/base]
                                        [--rss-frames 300000 1000000] [--cmu ../shared/data/cmu]
+                                       [--tables 1 2 3 4]
 
 Tables (ratio first; the machine is shared, so only same-run ratios mean anything):
 1. `mocapfilter clean` of an angle-stream CSV of --frames frames (30 fps, 5 % of the left arm
    missing), this checkout vs the checkout at --base (a worktree of an older commit with its own
    venv, e.g. `git worktree add /tmp/base 55b7061`), run alternately, whole processes.
-2. Peak RSS of `mocapfilter clean` for each of --rss-frames (this checkout, and --base if given).
+2. Peak RSS of `mocapfilter clean` for each of --rss-frames: this checkout's default (the
+   offline model) beside `--model default` (the live model, the same-run reference) and the
+   ratio; and --base if given. Per frame: the slope between the smallest and largest size.
 3. The CSV reader and writer vs numpy references on the same data: np.fromstring of the same
    text (the numbers only, no checks) and a plain repr writer with byte-identical output.
 4. AMC read + both elbows for every trial of CMU subject 79 (goal: >= 50,000 frames/s) vs
@@ -51,11 +54,13 @@ def take(n: int, seed: int = 0) -> AngleStream:
     return AngleStream.from_angles(left, right, 30.0)
 
 
-def run_clean(root: Path, src: Path, dst: Path) -> tuple[float, float]:
-    """Seconds and peak RSS (MB) of one `mocapfilter clean` process of checkout ``root``."""
+def run_clean(root: Path, src: Path, dst: Path, model: str | None = None) -> tuple[float, float]:
+    """Seconds and peak RSS (MB) of one `mocapfilter clean` process of checkout ``root`` (with
+    ``--model model`` if given)."""
     start = time.perf_counter()
-    proc = subprocess.Popen([str(root / ".venv" / "bin" / "mocapfilter"), "clean", str(src), "-o",
-                             str(dst)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    command = [str(root / ".venv" / "bin" / "mocapfilter"), "clean", str(src), "-o", str(dst)]
+    proc = subprocess.Popen(command + (["--model", model] if model else []),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
     seconds = time.perf_counter() - start
     err = proc.stderr.read().decode() if proc.stderr else ""
@@ -107,21 +112,30 @@ def clean_table(args, folder: Path) -> None:
 
 
 def rss_table(args, folder: Path) -> None:
-    print("\n2. peak RSS of mocapfilter clean (MB; per frame: the slope between the sizes)")
-    print("| checkout | " + " | ".join(f"{n:,} frames" for n in args.rss_frames) + " | bytes/frame |")
+    print(f"\n2. peak RSS of mocapfilter clean (MB; per frame: the slope between the sizes), "
+          f"load average {os.getloadavg()[0]:.1f}")
+    print("| checkout, model | " + " | ".join(f"{n:,} frames" for n in args.rss_frames)
+          + " | bytes/frame |")
     print("|---|" + "---:|" * (len(args.rss_frames) + 1))
     paths = []
     for n in args.rss_frames:
         path = folder / f"rss{n}.csv"
         write_angle_csv(take(n, seed=1), path)
         paths.append(path)
-    for label, root in (("this", ROOT), ("base", args.base)):
-        if root is None:
-            continue
-        peaks = [run_clean(root, p, folder / "rss_out.csv")[1] for p in paths]
-        slope = ((peaks[-1] - peaks[0]) * 1024 * 1024 / (args.rss_frames[-1] - args.rss_frames[0])
-                 if len(peaks) > 1 else float("nan"))
-        print(f"| {label} | " + " | ".join(f"{p:.0f}" for p in peaks) + f" | {slope:.0f} |")
+    rows = [("this, default (offline)", ROOT, None), ("this, --model default (live)", ROOT, "default")]
+    if args.base is not None:
+        rows.append(("base, default", args.base, None))
+    peaks = {label: [] for label, _, _ in rows}
+    for p in paths:  # the models alternate at each size: the same minutes' load
+        for label, root, model in rows:
+            peaks[label].append(run_clean(root, p, folder / "rss_out.csv", model)[1])
+    for label, _, _ in rows:
+        mb = peaks[label]
+        slope = ((mb[-1] - mb[0]) * 1024 * 1024 / (args.rss_frames[-1] - args.rss_frames[0])
+                 if len(mb) > 1 else float("nan"))
+        print(f"| {label} | " + " | ".join(f"{v:.0f}" for v in mb) + f" | {slope:.0f} |")
+    ratios = [o / v for o, v in zip(peaks[rows[0][0]], peaks[rows[1][0]], strict=True)]
+    print("| ratio offline / live | " + " | ".join(f"{r:.2f}x" for r in ratios) + " | |")
 
 
 def csv_table(args, folder: Path) -> None:
@@ -183,16 +197,19 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=300_000)
     parser.add_argument("--rss-frames", type=int, nargs="+", default=[300_000, 1_000_000])
     parser.add_argument("--base", type=Path, help="an older checkout with its own .venv")
+    parser.add_argument("--tables", type=int, nargs="+", default=[1, 2, 3, 4],
+                        help="which of the tables to run")
     args = parser.parse_args()
     if args.base is not None and not (args.base / ".venv" / "bin" / "mocapfilter").is_file():
         print(f"{args.base}: no .venv/bin/mocapfilter there", file=sys.stderr)
         return 1
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        clean_table(args, folder)
-        rss_table(args, folder)
-        csv_table(args, folder)
-    amc_table(args)
+        for number, table in ((1, clean_table), (2, rss_table), (3, csv_table)):
+            if number in args.tables:
+                table(args, folder)
+    if 4 in args.tables:
+        amc_table(args)
     return 0
 
 

@@ -69,7 +69,8 @@ CANDIDATES = ((ROW_SAME, ROW_SAME_FIT), (ROW_OTHER, ROW_OTHER_FIT), (ROW_HALF, R
 ROW_OPEN = 11  # 1 where the network's correction applies: a missing sample with no candidate
 CHANNELS_PER_ARM = 12
 CHANNELS = 2 * CHANNELS_PER_ARM + 1
-CHUNK = 16384  # frames per chunk of features and network call (plus margins)
+CHUNK = 8192  # frames per chunk of features and network call (plus margins): onnxruntime
+# kept 12 MB for one of 8,192 (+ margins), 20 MB for one of 16,384, as fast (measured)
 HALF_CYCLE_MAX = PERIOD_RANGE[1] // 2  # frames: the farthest half_cycle_copy() reads
 GAP_CONTEXT = TEMPLATE_CONTEXT + TEMPLATE_MAX_LAG + 1  # frames around a gap its fills read (the
 # bridge's end slopes and the smoothers' taps there reach less: BRIDGE_SLOPE + SMOOTHER_HALF + 1)
@@ -429,7 +430,7 @@ def smooth_rows(padded: np.ndarray, level: np.ndarray, fitted: Fitted) -> np.nda
     """The bank's blended smooth of the ``len(level)`` frames whose windows are ``padded``
     (SMOOTHER_HALF more values each side). The BLAS's product gives a row other last bits in
     another place of its block (measured: 1 ulp), so a chunk of a take calls this on the same
-    blocks as the whole take (:meth:`Take.smooth`)."""
+    blocks as the whole take (:meth:`TakeSurvey.smooth`)."""
     windows = sliding_window_view(padded, 2 * SMOOTHER_HALF + 1)
     pos = np.interp(np.log(level), np.log(fitted.sigmas), np.arange(len(fitted.sigmas)))
     lo = np.minimum(pos.astype(np.int64), len(fitted.sigmas) - 2)
@@ -476,7 +477,7 @@ def estimable(seen: np.ndarray, templated: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class Take:
+class TakeSurvey:
     """What every chunk of one take shares, measured once on the whole take (:func:`survey`):
     the seen samples with the outliers dropped, and per arm the noise-level blocks, the bridges'
     damping, the cycle and whether it counts as periodic; a handful of numbers per arm beside
@@ -533,7 +534,7 @@ class Take:
         return max(0, start - GAP_CONTEXT), min(n, end + GAP_CONTEXT)
 
 
-def survey(raw: np.ndarray, fitted: Fitted, chunk: int = CHUNK) -> Take:
+def survey(raw: np.ndarray, fitted: Fitted, chunk: int = CHUNK) -> TakeSurvey:
     """The whole-take parts of :func:`features` for ``raw`` ``(n, 2)`` (NaN = missing) that a
     chunk cannot see by itself, in memory of a few bytes per frame: the noise-level blocks, the
     outliers (``chunk`` frames at a time: they are local), the cycle of each arm, the median noise
@@ -559,7 +560,7 @@ def survey(raw: np.ndarray, fitted: Fitted, chunk: int = CHUNK) -> Take:
                      for k, (_, strength) in enumerate(cycles))
     damping = tuple(fitted.damping(_median_level(blocks[k], n, chunk)) if observed[k] else None
                     for k in (0, 1))
-    take = Take(raw, fitted, seen, tuple(blocks), damping, cycles, periodic, observed)
+    take = TakeSurvey(raw, fitted, seen, tuple(blocks), damping, cycles, periodic, observed)
     take.fallback = tuple(_seen_mean(take, 1 - k, chunk)
                           if not observed[k] and observed[1 - k] and not periodic[1 - k] else None
                           for k in (0, 1))
@@ -574,7 +575,7 @@ def _median_level(blocks: tuple[np.ndarray, np.ndarray] | None, n: int, chunk: i
     return float(np.median(levels, overwrite_input=True))
 
 
-def _seen_mean(take: Take, k: int, chunk: int) -> float:
+def _seen_mean(take: TakeSurvey, k: int, chunk: int) -> float:
     """The mean of arm ``k``'s adaptive smooth over its seen samples (its base there), the smooth
     read ``chunk`` frames at a time."""
     n = len(take.seen)
@@ -596,9 +597,9 @@ def features(raw: np.ndarray, fitted: Fitted) -> Features:
     return span_features(take, 0, n)
 
 
-def span_features(take: Take, lo: int, hi: int) -> Features:
+def span_features(take: TakeSurvey, lo: int, hi: int) -> Features:
     """The input channels of frames ``lo:hi`` of ``take`` (:func:`survey` of a take at 30
-    fps): the whole take's inside :meth:`Take.span`'s margins, bit for bit (tested).
+    fps): the whole take's inside :meth:`TakeSurvey.span`'s margins, bit for bit (tested).
 
     The base curve of each arm, the classical whole-take estimate the network corrects: its
     noise-adaptive smooth (:func:`adaptive_smooth`) at the seen samples, a curved bridge
@@ -722,7 +723,7 @@ class OfflineModel:
 
         After one pass over the whole take for what it shares (:func:`survey`), the features
         and the network run ``chunk`` frames at a time, each from the frames
-        :meth:`Take.span` says it depends on: memory stays flat in the take's length, and the
+        :meth:`TakeSurvey.span` says it depends on: memory stays flat in the take's length, and the
         output is the whole take's, bit for bit, for any chunk size (tested)."""
         raw = np.asarray(raw, dtype=np.float64)
         if raw.ndim != 2 or raw.shape[1] != 2:

@@ -10,8 +10,9 @@ import shutil
 import numpy as np
 import pytest
 
-from mocapfilter.models.corruption import protocol_occlusion
-from mocapfilter.models.inference import MODELS_DIR, ModelError, load_model
+from mocapfilter.models import offline
+from mocapfilter.models.corruption import PROTOCOLS, protocol_occlusion
+from mocapfilter.models.inference import FLEXION_RANGE, MODELS_DIR, ModelError, load_model
 from mocapfilter.models.offline import (
     BRIDGE_NOISE_BINS,
     CHANNELS,
@@ -26,10 +27,15 @@ from mocapfilter.models.offline import (
     estimable,
     features,
     half_cycle_copy,
+    interpolate,
+    interpolate_span,
     load_offline,
+    noise_blocks,
     noise_level,
     outliers,
     seen_distance,
+    span_features,
+    survey,
     template_fill,
 )
 from mocapfilter.models.windows import BRIDGE_BINS
@@ -262,6 +268,115 @@ def test_estimable_spans_the_seen_samples_their_reach_and_the_templates():
     want[5:10] = True
     np.testing.assert_array_equal(known, want)
     assert not estimable(np.zeros(50, dtype=bool), np.zeros(50, dtype=bool)).any()
+
+
+def test_an_interpolated_span_is_the_whole_curves_slice():
+    rng = np.random.default_rng(4)
+    col = rng.normal(40, 10, 5000)
+    seen = rng.uniform(size=5000) < 0.6
+    seen[1000:3500] = False  # a gap far longer than the search window's first width
+    whole = interpolate(col, seen)
+    for lo, hi in ((0, 5000), (1200, 1300), (0, 10), (4990, 5000), (999, 3501), (2000, 4000)):
+        assert np.array_equal(interpolate_span(col, seen, lo, hi), whole[lo:hi])
+    assert np.isnan(interpolate_span(col, np.zeros(5000, bool), 10, 20)).all()
+
+
+def test_noise_blocks_do_not_depend_on_the_chunk():
+    rng = np.random.default_rng(3)
+    col = rng.normal(0, 1, 20003)
+    seen = rng.uniform(size=col.size) > 0.3
+    seen[5000:9000] = False
+    whole = noise_blocks(col, seen, 10**9)
+    for chunk in (32, 100, 1000, 8192):
+        got = noise_blocks(col, seen, chunk)
+        assert all(np.array_equal(a, b) for a, b in zip(whole, got, strict=True)), chunk
+
+
+def test_a_span_holds_every_gap_it_cuts_whole():
+    seen = np.ones((3000, 2), dtype=bool)
+    seen[700:1600, 0] = False  # holds the chunk 1000:1100 and its reach
+    seen[1150:1180, 1] = False
+    take = survey(np.where(seen, 40.0, NAN), identity_fit())
+    lo, hi = take.span(1000, 1100, 134)
+    assert (lo, hi) == (700 - offline.GAP_CONTEXT, 1600 + offline.GAP_CONTEXT)
+    seen[1200:2000, 1] = False  # the other arm's gap, cut at the right: held whole too
+    lo, hi = survey(np.where(seen, 40.0, NAN), identity_fit()).span(1000, 1100, 134)
+    assert (lo, hi) == (700 - offline.GAP_CONTEXT, 2000 + offline.GAP_CONTEXT)
+    lo, hi = take.span(2500, 2600, 134)  # no gap cut: the reach, the half cycle, the context
+    reach = 134 + offline.HALF_CYCLE_MAX + offline.GAP_CONTEXT
+    assert (lo, hi) == (2500 - reach, 2600 + reach)
+
+
+def whole_take(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The shipped model on the whole take at once, as before chunking: the features of all of
+    it and one network call."""
+    model = load_model("offline")
+    f = features(raw, model.fitted)
+    model.chunk = len(raw)
+    out = np.clip(f.base + model.corrections(f.x), *FLEXION_RANGE)
+    dropped = f.x[[offline.ROW_MISSING, CHANNELS_PER_ARM + offline.ROW_MISSING]].T > 0
+    return np.where(f.known, out, NAN), np.isfinite(raw) & dropped
+
+
+def corrupted_takes(walks) -> dict[str, np.ndarray]:
+    """Real CMU takes (walks of 07, everyday motion of 79) under every protocol, and a long take
+    of tiled walks with long gaps of one arm, of both, at the start, at the end, and spikes."""
+    from mocapfilter.models.training.data import load_takes
+    from tests.conftest import CMU
+
+    takes = list(walks[:2]) + load_takes(CMU, ["79"])[:2]
+    cases = {f"{t.name}/{name}": proto(t.elbows, t.fps, np.random.default_rng(i)).raw
+             for i, t in enumerate(takes) for name, proto in PROTOCOLS.items()}
+    rng = np.random.default_rng(7)
+    walk = PROTOCOLS["jitter"](walks[0].elbows, walks[0].fps, rng).raw
+    long = np.tile(walk, (3000 // len(walk) + 1, 1))[:3000]
+    long[rng.uniform(size=long.shape) < 0.05] = NAN
+    for s, length, arm in ((0, 90, 0), (400, 700, 1), (1500, 60, 0), (1530, 80, 1), (2100, 7, 0),
+                           (2950, 50, 1)):
+        long[s:s + length, arm] = NAN
+    long[rng.integers(0, 3000, 60), rng.integers(0, 2, 60)] += rng.choice([-30.0, 30.0], 60)
+    cases["long"] = long
+    left = long[:, 0].copy()
+    left[1000:1200] = NAN  # the unseen arm's base is this arm's half a cycle away, gap and all
+    cases["long, right arm never seen"] = np.column_stack([left, np.full(3000, NAN)])
+    return cases
+
+
+def test_chunks_give_the_whole_takes_output_bit_for_bit(walks, monkeypatch):
+    """Features and network a chunk at a time against the whole take at once, on real corrupted
+    takes, with chunks small enough that gaps, outlier windows, noise blocks, template searches
+    and the smoothers' product blocks (ROW_BLOCK, made small here) cross their boundaries."""
+    monkeypatch.setattr(offline, "ROW_BLOCK", 256)
+    model = load_offline(MODELS_DIR / "offline")
+    for name, raw in corrupted_takes(walks).items():
+        want, want_replaced = whole_take(raw)
+        assert np.isfinite(want).any(), name
+        for chunk in (1000, 150, 37):
+            model.chunk = chunk
+            out, replaced = model.clean_marked(raw)
+            assert np.array_equal(out, want, equal_nan=True), (name, chunk)
+            assert np.array_equal(replaced, want_replaced), (name, chunk)
+
+
+def test_a_spans_features_are_the_whole_takes_over_the_networks_reach(walks, monkeypatch):
+    """Every chunk's network input over its reach, its base curve and what it may estimate, as
+    the whole take's, bit for bit (more sensitive than the output: the network may round a
+    change at the edge of its reach away)."""
+    monkeypatch.setattr(offline, "ROW_BLOCK", 256)
+    fitted, reach = load_model("offline").fitted, load_model("offline").reach
+    for name, raw in corrupted_takes(walks).items():
+        whole = features(raw, fitted)
+        n = len(raw)
+        for chunk in (150, 37, 23):
+            take = survey(raw, fitted, chunk)
+            for a in range(0, n, chunk):
+                b = min(n, a + chunk)
+                lo, hi = take.span(a, b, reach)
+                f = span_features(take, lo, hi)
+                xa, xb = max(0, a - reach), min(n, b + reach)
+                assert np.array_equal(f.x[:, xa - lo:xb - lo], whole.x[:, xa:xb]), (name, chunk, a)
+                assert np.array_equal(f.base[a - lo:b - lo], whole.base[a:b]), (name, chunk, a)
+                assert np.array_equal(f.known[a - lo:b - lo], whole.known[a:b]), (name, chunk, a)
 
 
 def test_shipped_model_chunking_changes_nothing_bit_for_bit(shipped):
