@@ -9,9 +9,12 @@ picks the filter), the gaps bridged by the live cleaner's curved bridges with th
 lookahead, and in the long gaps of a periodic motion the average of that and template fills (the
 best-matching stretch of the same arm one cycle away, of the other arm at any lag, the other arm
 half a cycle away); then a non-causal dilated convolutional network (``offline.onnx``) corrects
-the base where a sample is missing and no template exists. The network runs on chunks with margins
-of its receptive field, so memory stays flat and the output does not depend on the chunking
-(tested, bit for bit). The fitted parts travel in the ONNX file's metadata (:class:`Fitted`).
+the base where a sample is missing and no template exists. What the whole take decides (the
+outliers, the noise levels' blocks, each arm's cycle, the bridges' damping) is measured once
+(:func:`survey`); then the features and the network run on chunks of CHUNK frames, each from the
+frames it depends on (:meth:`TakeSurvey.span`), so memory stays flat in the take's length and the
+output is the whole take's, bit for bit, for any chunk size (tested). The fitted parts travel in
+the ONNX file's metadata (:class:`Fitted`).
 """
 
 from __future__ import annotations

@@ -36,6 +36,7 @@ from mocapfilter.models.offline import (
     BRIDGE_NOISE_BINS,
     CHANNELS,
     CHANNELS_PER_ARM,
+    CHUNK,
     DIFF_SCALE,
     ONNX_FILE,
     ROW_OPEN,
@@ -507,9 +508,12 @@ def write_card(folder: str | Path, accuracy_md: str = "", speed_md: str = "") ->
         "Inputs and outputs are degrees (0 = straight arm) at 30 fps, NaN = missing; the output is "
         "clipped to 0-180 deg and is NaN where nothing can be estimated: neither arm seen all "
         "take, an arm never seen beside one whose motion does not repeat, more than 1 s before "
-        "an arm's first (after its last) seen sample with no template there. The network runs "
-        "on chunks of 16,384 frames with its reach as margin: the output does not depend on the "
-        "chunking (bit for bit, tested), memory stays flat.",
+        "an arm's first (after its last) seen sample with no template there. What the whole take "
+        "decides (outliers, noise levels, each arm's cycle) is measured once; then the features "
+        f"and the network run on chunks of {CHUNK:,} frames, each from the frames it depends on "
+        "(the network's reach, half a cycle, every gap it cuts, whole): the output does not "
+        "depend on the chunking (bit for bit, tested), and memory stays flat in the take's "
+        "length (docs/benchmarks.md).",
         "",
         "## Files",
         "",
