@@ -76,7 +76,8 @@ def clean30(model: Model, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     values the daemon publishes, and ``model.clean``'s within KERNEL_TOLERANCE (one float32
     kernel, rows summed in another order), in memory that does not grow with the take; it
     replaces none. Any other model is called on the whole take, as
-    ``model.clean_marked(raw)`` where it has that (the offline model), else ``model.clean(raw)``.
+    ``model.clean_marked(raw)`` where it has that (the offline model, which works through it in
+    chunks: beside ``raw`` and the output it holds 2 bytes per frame), else ``model.clean(raw)``.
     """
     raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
     none = np.zeros(raw.shape, dtype=bool)
