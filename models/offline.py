@@ -722,7 +722,11 @@ class OfflineModel:
         NaN where nothing can be estimated (:func:`estimable`): both arms unseen all take, an
         arm never seen beside one whose motion does not repeat, more than EDGE_REACH frames
         before an arm's first (after its last) seen sample with no template there. An arm never
-        seen beside a periodic one is the other arm half a cycle away.
+        seen beside a periodic one is the other arm half a cycle away. The network corrects
+        an arm only when one of the arms moves periodically (:attr:`TakeSurvey.periodic`): held
+        out, its correction changed walking takes by under 0.001 deg RMS and made the fill of
+        everyday motion worse (paper's gaps at 3 deg: 10.89 against 8.23 deg without it;
+        docs/offline_model.md, "The network only where the motion repeats").
 
         After one pass over the whole take for what it shares (:func:`survey`), the features
         and the network run ``chunk`` frames at a time, each from the frames
@@ -738,12 +742,15 @@ class OfflineModel:
         if not take.observed.any():
             return np.full(raw.shape, np.nan), np.zeros(raw.shape, dtype=bool)
         out = np.empty((n, 2))
+        corrected = np.array([take.periodic[k] or take.periodic[1 - k] for k in (0, 1)])
         for a in range(0, n, self.chunk):
             b = min(n, a + self.chunk)
             lo, hi = take.span(a, b, self.reach)
             f = span_features(take, lo, hi)
-            xa, xb = max(0, a - self.reach), min(n, b + self.reach)
-            correction = self._network(f.x[:, xa - lo:xb - lo])[a - xa:b - xa]
+            correction = np.zeros((b - a, 2))
+            if corrected.any():
+                xa, xb = max(0, a - self.reach), min(n, b + self.reach)
+                correction = self._network(f.x[:, xa - lo:xb - lo])[a - xa:b - xa] * corrected
             core = slice(a - lo, b - lo)
             out[a:b] = np.where(f.known[core], np.clip(f.base[core] + correction, *FLEXION_RANGE),
                                 np.nan)

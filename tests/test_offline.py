@@ -249,6 +249,30 @@ def test_an_arm_never_seen_beside_one_that_does_not_repeat_stays_missing(shipped
     assert np.isnan(shipped.clean(raw)[:, 1]).all()
 
 
+def test_the_network_corrects_only_where_the_motion_repeats(shipped, cmu, walks):
+    """Everyday motion with the paper's gaps: the output is the classical whole-take estimate,
+    the network's correction left out (held out it made those fills worse: 10.89 against 8.23
+    deg); on a walk with short gaps (no template fills those) the correction is there."""
+    from mocapfilter.models.offline import span_features, survey
+
+    take = native_stream(cmu / "79" / "79_01.amc")
+    everyday = PROTOCOLS["paper_gaps"](resample(np.column_stack([take.left, take.right]),
+                                                take.fps), 30.0, np.random.default_rng(3)).raw
+    walk = resample(walks[0].elbows, walks[0].fps)
+    walk = walk + np.random.default_rng(4).normal(0, 0.5, walk.shape)
+    walk[np.arange(len(walk)) % 20 < 3, 0] = NAN  # 3-frame gaps in the left arm
+    for raw, periodic in ((everyday, False), (walk, True)):
+        surveyed = survey(raw, shipped.fitted)
+        assert any(surveyed.periodic) == periodic
+        f = span_features(surveyed, 0, len(raw))
+        base = np.where(f.known, np.clip(f.base, *FLEXION_RANGE), np.nan)
+        out = shipped.clean(raw)
+        if periodic:
+            assert np.nanmax(np.abs(out - base)) > 0.01
+        else:
+            np.testing.assert_array_equal(out, base)
+
+
 def test_long_before_an_arms_first_sample_nothing_is_made_up(shipped):
     raw = np.column_stack([np.linspace(10, 60, 300), 40 + 10 * np.sin(np.arange(300) / 50)])
     raw[:100, 1] = NAN
@@ -309,11 +333,15 @@ def test_a_span_holds_every_gap_it_cuts_whole():
 
 def whole_take(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The shipped model on the whole take at once, as before chunking: the features of all of
-    it and one network call."""
+    it and one network call (its correction of an arm only when an arm's motion repeats)."""
+    from mocapfilter.models.offline import survey
+
     model = load_model("offline")
     f = features(raw, model.fitted)
     model.chunk = len(raw)
-    out = np.clip(f.base + model.corrections(f.x), *FLEXION_RANGE)
+    periodic = survey(raw, model.fitted).periodic
+    corrected = np.array([periodic[k] or periodic[1 - k] for k in (0, 1)])
+    out = np.clip(f.base + model.corrections(f.x) * corrected, *FLEXION_RANGE)
     dropped = f.x[[offline.ROW_MISSING, CHANNELS_PER_ARM + offline.ROW_MISSING]].T > 0
     return np.where(f.known, out, NAN), np.isfinite(raw) & dropped
 
