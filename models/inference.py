@@ -29,6 +29,7 @@ from mocapfilter.models.windows import (
     PAPER_STRIDE,
     PAPER_TAPS,
     LiveWindow,
+    StreamWindows,
     bridge_gaps,
     curve_sizes,
     masked_offsets,
@@ -97,9 +98,13 @@ class Stage:
             raise ValueError("this network needs the measured jitter levels")
         with np.errstate(all="ignore"), one_blas_thread(len(x)):  # as onnxruntime: log(0) =
             # -inf, inf - inf = NaN, quietly
-            return np.concatenate([self.kernel(x[s:s + _BATCH], None if level is None else
-                                               level[s:s + _BATCH]).astype(np.float64)
-                                   for s in range(0, max(len(x), 1), _BATCH)])
+            out = None
+            for s in range(0, max(len(x), 1), _BATCH):
+                y = self.kernel(x[s:s + _BATCH], None if level is None else level[s:s + _BATCH])
+                if out is None:
+                    out = np.empty((len(x), *y.shape[1:]))
+                out[s:s + len(y)] = y
+            return out
 
     def run_row(self, x: np.ndarray | list[float], level: tuple[float, float] | None) -> list[float]:
         """One row (the live path): ``x`` one row of the input as the kernel's row takes it."""
@@ -272,27 +277,29 @@ class CleaningModel:
         lo, hi = FLEXION_RANGE
         return (lo if a < lo else hi if a > hi else a), (lo if b < lo else hi if b > hi else b)
 
+    def stream_windows(self, raw: np.ndarray) -> StreamWindows:
+        """The gap stage's windows of every frame of the (despiked) ``raw``, to be made a block of
+        frames at a time (the same values as :meth:`gap_inputs`, in the kernel's float32)."""
+        if self.kind == "paper":
+            return StreamWindows(raw, PAPER_OFFSETS, GAP_LOOKAHEAD, DTYPE)
+        return StreamWindows(raw, masked_offsets(self.past, self.lookahead), self.lookahead, DTYPE)
+
     def gap_outputs(self, raw: np.ndarray, level: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
         """Gap-stage outputs ``(n, 2)`` of every frame of the (despiked) ``raw`` with its rows'
-        levels, and where nothing is seen (:meth:`unseen`), a chunk of frames at a time.
-
-        A frame's input depends only on the frames from ``reach`` before it to its lookahead
-        after it, so each chunk is computed from its own slice of ``raw`` with that much margin:
-        the same values as all at once (tested), with windows that stay in the cache instead of
-        a 300-MB array for a 200,000-frame take.
-        """
+        levels, and where nothing is seen (:meth:`unseen`), _CHUNK_FRAMES frames at a time: their
+        windows are made from :meth:`stream_windows` (one pass over the stream for all chunks),
+        so they stay in the cache instead of a 300-MB array for a 200,000-frame take."""
         n = len(raw)
-        back, ahead = self.reach, self.lookahead
-        outs, unseen = [], []
+        windows = self.stream_windows(raw)
+        gap, unseen = np.empty((n, 2)), np.empty(n, dtype=bool)
         for a in range(0, n, _CHUNK_FRAMES):
             b = min(a + _CHUNK_FRAMES, n)
-            lo, hi = max(0, a - back), min(n, b + ahead)
-            inputs = self.gap_inputs(raw[lo:hi], None if n <= _CHUNK_FRAMES else
-                                     np.arange(a - lo, b - lo))
-            outs.append(self.run_gap(inputs, None if level is None else level[a:b]))
-            unseen.append(self.unseen(inputs))
-        return np.concatenate(outs), np.concatenate(unseen)
+            inputs = windows.paper(a, b).reshape(-1, 18) if self.kind == "paper" else \
+                windows.masked(a, b)
+            gap[a:b] = self.run_gap(inputs, None if level is None else level[a:b])
+            unseen[a:b] = self.unseen(inputs)
+        return gap, unseen
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
         """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing;

@@ -64,34 +64,60 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
     the output frames, so the streaming cleaner computes one row with this same code. Returns the
     windows and where they hold a known (valid, in-reach) sample.
     """
-    x = np.asarray(raw, dtype=np.float64)
+    if rows is not None:
+        ext, valid, prev, nxt, pad, offsets, back = _extended(raw, offsets, lookahead)
+        return _bounded_rows(ext, valid, prev, nxt, np.asarray(rows, dtype=np.int64) + pad,
+                             offsets, lookahead, back, len(ext) - pad - 1)
+    steady, valid, pad, fix = _steady(raw, offsets, lookahead)
     offsets = np.asarray(offsets, dtype=np.int64)
+    span, step, start = int(offsets[-1] - offsets[0]) + 1, _step(offsets), pad + int(offsets[0])
+    n = len(steady) - 2 * pad
+    values = sliding_window_view(steady, span)[start:start + n, ::step].copy()
+    values[fix[0], fix[1]] = fix[2]
+    return values, sliding_window_view(valid, span)[start:start + n, ::step].copy()
+
+
+def _step(offsets: np.ndarray) -> int:
+    """The spacing of evenly spaced ``offsets`` (an error otherwise)."""
     step = int(offsets[1] - offsets[0]) if len(offsets) > 1 else 1
     if len(offsets) > 1 and not np.array_equal(np.diff(offsets), np.full(len(offsets) - 1, step)):
         raise ValueError("offsets must be evenly spaced")
-    n = len(x)
+    return step
+
+
+def _extended(raw: np.ndarray, offsets: np.ndarray, lookahead: int) -> tuple:
+    """The stream with ``pad`` missing samples before and after it (more than any window reaches),
+    where it is valid, each sample's last and next valid sample, pad, the offsets (int64) and the
+    reach."""
+    x = np.asarray(raw, dtype=np.float64)
+    offsets = np.asarray(offsets, dtype=np.int64)
+    _step(offsets)
     back = reach(offsets)
     pad = int(max(back, lookahead, np.abs(offsets).max())) + 1
     ext = np.concatenate([np.full(pad, np.nan), x, np.full(pad, np.nan)])
     valid = np.isfinite(ext)
     prev, nxt = _prev_next_valid(valid)
-    if rows is not None:
-        return _bounded_rows(ext, valid, prev, nxt, np.asarray(rows, dtype=np.int64) + pad,
-                             offsets, lookahead, back, pad + n - 1)
-    span = int(offsets[-1] - offsets[0]) + 1
-    start = pad + int(offsets[0])
-    last = pad + n - 1
-    # Every sample of a window lies at or after v - back (back >= -offsets[0]), so a window holds
-    # its valid samples as they are; a missing one reads its gap's fill: the same for every
-    # window that sees the gap's ends as the stream has them (its "steady" fill, one per sample),
-    # except where its next valid sample lies beyond the window's lookahead or its last valid one
-    # before the window's reach. Those few entries (about one per gap sample) are corrected.
+    return ext, valid, prev, nxt, pad, offsets, back
+
+
+def _steady(raw: np.ndarray, offsets: np.ndarray, lookahead: int
+            ) -> tuple[np.ndarray, np.ndarray, int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`_bounded` of every frame as parts no window is made of yet: the extended stream
+    (``pad`` samples each side) with every missing sample at its "steady" fill, where it is valid,
+    ``pad``, and the window entries that differ from the steady fill (output frame, tap, value).
+
+    Every sample of a window lies at or after v - back (back >= -offsets[0]), so a window holds
+    its valid samples as they are; a missing one reads its gap's fill: the same for every window
+    that sees the gap's ends as the stream has them (its steady fill, one per sample), except
+    where its next valid sample lies beyond the window's lookahead or its last valid one before
+    the window's reach. Those few entries (about one per gap sample) are the corrections."""
+    ext, valid, prev, nxt, pad, offsets, back = _extended(raw, offsets, lookahead)
+    step = _step(offsets)
+    last = len(ext) - pad - 1
     miss = np.flatnonzero(~valid)
     p, q = prev[miss], nxt[miss]
     steady = ext.copy()
     steady[miss] = _fill(ext, valid, p, q, miss, p >= 0, q <= last)
-    values = sliding_window_view(steady, span)[start:start + n, ::step].copy()
-    known = sliding_window_view(valid, span)[start:start + n, ::step].copy()
     taps, o0 = len(offsets), int(offsets[0])
     # window taps k (offset o0 + k step) at which sample s's gap ends are not as in the steady
     # fill: k < k_a (its last valid sample out of reach), k >= k_b (its next one out of view)
@@ -104,8 +130,68 @@ def _bounded(raw: np.ndarray, offsets: np.ndarray, lookahead: int = GAP_LOOKAHEA
     v = s - (o0 + k * step)  # the output frames of those entries, in extended indices
     inside = (v >= pad) & (v <= last)
     v, s, k = v[inside], s[inside], k[inside]
-    values[v - pad, k] = _missing_values(ext, valid, prev, nxt, v, s, lookahead, back, last)
-    return values, known
+    fixed = _missing_values(ext, valid, prev, nxt, v, s, lookahead, back, last)
+    return steady, valid, pad, (v - pad, k, fixed)
+
+
+class StreamWindows:
+    """The windows of both arms of every frame of a stream ``(n, 2)`` (:func:`_bounded` at
+    ``offsets``), made a block of output frames at a time: the same values as
+    :func:`masked_windows` and :func:`paper_gap_inputs` (tested), from one interleaved
+    ``(frames, 4)`` copy of the stream (both arms' steady fill, then 1.0 where missing) that the
+    rows of a block are strided views of, plus the few corrected entries. Batch cleaning takes
+    its blocks from one of these instead of computing every block's windows from scratch."""
+
+    def __init__(self, raw: np.ndarray, offsets: np.ndarray, lookahead: int,
+                 dtype: type = np.float64) -> None:
+        x = np.asarray(raw, dtype=np.float64).reshape(len(raw), 2)
+        offsets = np.asarray(offsets, dtype=np.int64)
+        parts = [_steady(x[:, k], offsets, lookahead) for k in (0, 1)]
+        pad = parts[0][2]
+        self.stream = np.empty((len(x) + 2 * pad, 4), dtype=dtype)
+        rows, taps, arms, values = [], [], [], []
+        for k, (steady, valid, _, (v, tap, value)) in enumerate(parts):
+            self.stream[:, k] = steady
+            self.stream[:, 2 + k] = ~valid
+            rows.append(v)
+            taps.append(tap)
+            arms.append(np.full(len(v), k))
+            values.append(value)
+        order = np.argsort(np.concatenate(rows), kind="stable")
+        self.fix_rows = np.concatenate(rows)[order]
+        self.fix_taps, self.fix_arms = np.concatenate(taps)[order], np.concatenate(arms)[order]
+        self.fix_values = np.concatenate(values)[order]
+        self.first, self.step, self.taps = pad + int(offsets[0]), _step(offsets), len(offsets)
+
+    def _view(self, a: int, b: int) -> tuple[np.ndarray, slice]:
+        """Output frames a..b-1: their windows as a strided view ``(b - a, taps, 4)`` of the
+        stream (not a copy) and the range of their corrections."""
+        frame, channel = self.stream.strides
+        view = np.lib.stride_tricks.as_strided(self.stream[self.first + a:],
+                                               (b - a, self.taps, 4),
+                                               (frame, frame * self.step, channel), writeable=False)
+        lo, hi = np.searchsorted(self.fix_rows, (a, b))
+        return view, slice(int(lo), int(hi))
+
+    def masked(self, a: int, b: int) -> np.ndarray:
+        """:func:`masked_windows` of output frames a..b-1 ``(b - a, taps, 4)``."""
+        view, fix = self._view(a, b)
+        out = view.copy()
+        out[self.fix_rows[fix] - a, self.fix_taps[fix], self.fix_arms[fix]] = self.fix_values[fix]
+        return out
+
+    def paper(self, a: int, b: int) -> np.ndarray:
+        """:func:`paper_gap_inputs` of output frames a..b-1 ``(2, b - a, 2 taps)``."""
+        view, fix = self._view(a, b)
+        taps = self.taps
+        out = np.empty((2, b - a, 2 * taps), dtype=self.stream.dtype)
+        for target in (0, 1):
+            out[target, :, :taps] = view[:, :, target]
+            out[target, :, taps:] = view[:, :, 1 - target]
+        rows, tap, arm = self.fix_rows[fix] - a, self.fix_taps[fix], self.fix_arms[fix]
+        out[0, rows, tap + taps * arm] = self.fix_values[fix]
+        out[1, rows, tap + taps * (1 - arm)] = self.fix_values[fix]
+        return out
 
 
 def _ranks(counts: np.ndarray) -> np.ndarray:
@@ -323,9 +409,10 @@ def masked_windows(raw: np.ndarray, past: int, future: int = GAP_LOOKAHEAD,
     ``dtype``: of the result (the kernel's float32 saves it a conversion).
     """
     offsets = masked_offsets(past, future)
+    if rows is None:
+        return StreamWindows(raw, offsets, future, dtype).masked(0, len(raw))
     x = np.asarray(raw, dtype=np.float64).reshape(len(raw), 2)
-    count = len(x) if rows is None else len(rows)
-    out = np.empty((count, len(offsets), 4), dtype=dtype)
+    out = np.empty((len(rows), len(offsets), 4), dtype=dtype)
     for k in range(2):
         values, known = _bounded(x[:, k], offsets, future, rows)
         out[:, :, k] = values
@@ -340,6 +427,8 @@ def paper_gap_inputs(raw: np.ndarray, rows: np.ndarray | None = None) -> np.ndar
     right elbow in the target slots, the left in the opposite slots), which is how one network
     trained on the left elbow cleans both.
     """
+    if rows is None:
+        return StreamWindows(raw, PAPER_OFFSETS, GAP_LOOKAHEAD).paper(0, len(raw))
     left = bounded_interpolation_windows(raw[:, 0], PAPER_OFFSETS, rows=rows)
     right = bounded_interpolation_windows(raw[:, 1], PAPER_OFFSETS, rows=rows)
     return np.stack([np.concatenate([left, right], 1), np.concatenate([right, left], 1)])

@@ -11,6 +11,7 @@ import pytest
 
 from mocapfilter.models.inference import ModelError, Stage, load_model
 from mocapfilter.models.kernel import KERNEL_TOLERANCE, Kernel, KernelError
+from mocapfilter.models.windows import masked_windows, paper_gap_inputs
 from tests.modelkit import shipped_models
 
 
@@ -121,3 +122,26 @@ def test_an_operator_the_kernel_does_not_know_names_the_file_and_the_operator(tm
     onnx.save(helper.make_model(graph), tmp_path / "sin.onnx")
     with pytest.raises(KernelError, match=r"sin\.onnx: the kernel cannot run this Sin node"):
         Kernel(tmp_path / "sin.onnx")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_batch_windows_made_from_one_stream_equal_the_per_row_windows(seed):
+    """Batch cleaning takes its gap-stage blocks from one StreamWindows per slice (strided views
+    of one copy of the stream plus the corrected entries); every block equals the windows the
+    per-row code (the streaming cleaner's) computes for its frames, in float32, bit for bit."""
+    raw = take(1500, seed)
+    rng = np.random.default_rng(seed)
+    for name, model in shipped_models().items():
+        windows = model.stream_windows(raw)
+        for a, b in [(0, 1500), (0, 37), *sorted(tuple(sorted(rng.integers(0, 1500, 2)))
+                                                for _ in range(4))]:
+            rows = np.arange(a, b)
+            if model.kind == "paper":
+                got = windows.paper(a, b)
+                want = paper_gap_inputs(raw, rows).astype(np.float32)
+            else:
+                got = windows.masked(a, b)
+                want = masked_windows(raw, model.past, model.lookahead, rows=rows,
+                                      dtype=np.float32)
+            assert got.dtype == np.float32
+            np.testing.assert_array_equal(got, want, err_msg=f"{name} {a}:{b}")
