@@ -10,10 +10,11 @@
   a fixed input (1 thread, as the cleaner ran them before models/kernel.py), interleaved frame by
   frame so both see the same load. Goal (issue 14): push median <= 1.0x the reference.
 - batch: ``CleaningModel.clean`` of the whole take, frames/s, best of ``--repeat``, alternated with
-  the bare reference: the paper-size networks (the shipped ``paper`` model's two ONNX files,
-  float64 as exported, and a float32 copy when the ``onnx`` package is there) run by onnxruntime
-  on their inputs made beforehand (both elbows: 2 rows per frame per net). Goal: >= 1.5x the
-  float64 reference.
+  bare onnxruntime references on inputs made beforehand: the paper-size networks (the shipped
+  ``paper`` model's two ONNX files; both elbows: 2 rows per frame per net), issue 14's reference,
+  and the model's own two networks (a same-size reference: for ``paper`` the same nets), each
+  float64 as exported and as a float32 copy (when the ``onnx`` package is there). Goal: >= 1.5x
+  the paper-size float64 reference.
 - memory: peak RSS of a fresh process that makes a take of N frames and cleans it, against the
   same process making the take only; the growth per frame between two lengths says whether memory
   is flat in the take's length (goal: <= 64 bytes per frame, input and output included).
@@ -32,7 +33,6 @@ import numpy as np
 
 from mocapfilter.models.inference import _session, available_models, load_model
 from mocapfilter.models.streaming import StreamingCleaner
-from mocapfilter.models.windows import paper_gap_inputs
 
 
 def take(n: int, seed: int = 0) -> np.ndarray:
@@ -90,22 +90,51 @@ def float32_copy(path: Path, folder: Path) -> Path | None:
     return out
 
 
-class PaperReference:
-    """The paper-size networks through onnxruntime on inputs made beforehand: what the nets alone
-    cost batch cleaning (rows of _BATCH, as the cleaner ran them)."""
+class NetsReference:
+    """Two ONNX networks (a gap and a noise stage) through bare onnxruntime on inputs made
+    beforehand, one _BATCH-row block of each fed again and again: what the networks alone cost
+    batch cleaning of a take of ``frames`` frames (one row per frame, two for paper-layout nets,
+    which clean one elbow per row), 1 thread, as the cleaner ran them before models/kernel.py."""
 
     BATCH = 16384
 
-    def __init__(self, raw: np.ndarray, gap: Path, noise: Path) -> None:
+    def __init__(self, model, raw: np.ndarray, gap: Path, noise: Path) -> None:
         self.gap, self.noise = _session(gap, 1), _session(noise, 1)
         dtype = np.float32 if "float)" in self.gap.get_inputs()[0].type else np.float64
-        self.gap_rows = paper_gap_inputs(raw).reshape(-1, 18).astype(dtype)
-        self.noise_rows = np.random.default_rng(0).uniform(0, 100, (2 * len(raw), 9)).astype(dtype)
+        stream, level = model.prepared(raw[:self.BATCH])
+        rows = np.asarray(model.gap_inputs(stream), dtype=dtype)
+        self.rows_per_frame = 2 if model.kind == "paper" else 1
+        self.frames = len(raw)
+        self.feeds = []
+        for session, x in ((self.gap, rows), (self.noise, np.random.default_rng(0).uniform(
+                0, 100, (len(rows), *self.noise.get_inputs()[0].shape[1:])).astype(dtype))):
+            feed = {"x": x[:self.BATCH]}
+            if any(i.name == "level" for i in session.get_inputs()):
+                feed["level"] = np.asarray(level, dtype=dtype)[:self.BATCH]
+            self.feeds.append((session, feed))
 
     def run(self) -> None:
-        for stage, rows in ((self.gap, self.gap_rows), (self.noise, self.noise_rows)):
-            for s in range(0, len(rows), self.BATCH):
-                stage.run(None, {"x": rows[s:s + self.BATCH]})
+        total = self.rows_per_frame * self.frames
+        for session, feed in self.feeds:
+            for s in range(0, total, self.BATCH):
+                m = min(self.BATCH, total - s)
+                session.run(None, {k: v[:m] for k, v in feed.items()})
+
+
+def references(model, raw: np.ndarray, paper, tmp: Path) -> dict[str, NetsReference]:
+    """The same-run references of one model's batch figure: the paper-size networks (issue 14's
+    reference) and the model's own networks, float64 as exported and a float32 copy of each (when
+    the onnx package is there)."""
+    refs = {}
+    for key, source in (("paper", paper), ("own", model)):
+        gap, noise = source.folder / "gap.onnx", source.folder / "noise.onnx"
+        refs[f"{key} f64"] = NetsReference(source, raw, gap, noise)
+        out = tmp / f"{key}-{source.name}"
+        out.mkdir(exist_ok=True)
+        gap32, noise32 = float32_copy(gap, out), float32_copy(noise, out)
+        if gap32 is not None and noise32 is not None:
+            refs[f"{key} f32"] = NetsReference(source, raw, gap32, noise32)
+    return refs
 
 
 def timed(fn) -> float:
@@ -151,22 +180,19 @@ def main() -> int:
               f"{np.median(bare):14.1f} | {np.percentile(bare, 99):11.1f} |")
 
     raw = take(args.frames)
-    paper = load_model("paper").folder
+    paper = load_model("paper")
+    print(f"\nbatch: clean() of {args.frames} frames x 2 elbows (20 % missing), best of "
+          f"{args.repeat}, alternated with bare onnxruntime (1 thread) on inputs made beforehand: "
+          "the paper-size nets (issue 14's reference) and the model's own two nets, float64 as "
+          "exported and float32. Goal: clean >= 1.5x the paper-size float64 reference")
+    print(f"| {'model':<{width}} | / paper f64 | / paper f32 | / own f64 | / own f32 | "
+          "clean frames/s | paper f64 | paper f32 | own f64 | own f32 | goal |")
+    print(f"|{'-' * (width + 2)}|" + "---:|" * 10 + ":---|")
+    keys = ("paper f64", "paper f32", "own f64", "own f32")
     with tempfile.TemporaryDirectory() as tmp:
-        refs = {"float64": PaperReference(raw, paper / "gap.onnx", paper / "noise.onnx")}
-        gap32, noise32 = float32_copy(paper / "gap.onnx", Path(tmp)), float32_copy(
-            paper / "noise.onnx", Path(tmp))
-        if gap32 is not None and noise32 is not None:
-            refs["float32"] = PaperReference(raw, gap32, noise32)
-        print(f"\nbatch: clean() of {args.frames} frames x 2 elbows (20 % missing), best of "
-              f"{args.repeat}, alternated with bare onnxruntime on the paper-size nets' inputs "
-              "(made beforehand)")
-        print(f"| {'model':<{width}} | clean / ort f64 | clean / ort f32 | clean frames/s | "
-              "ort f64 frames/s | ort f32 frames/s |")
-        print(f"|{'-' * (width + 2)}|----------------:|----------------:|---------------:|"
-              "-----------------:|-----------------:|")
         for name in names:
             model = load_model(name)
+            refs = references(model, raw, paper, Path(tmp))
             model.clean(raw[:1000])  # warm up
             best = {"clean": np.inf} | {k: np.inf for k in refs}
             for _ in range(args.repeat):
@@ -174,11 +200,11 @@ def main() -> int:
                 for key, ref in refs.items():
                     best[key] = min(best[key], timed(ref.run))
             rate = {k: len(raw) / t for k, t in best.items()}
-            f32 = rate.get("float32")
-            print(f"| {name:<{width}} | {rate['clean'] / rate['float64']:15.2f} | "
-                  + (f"{rate['clean'] / f32:15.2f} | " if f32 else f"{'n/a':>15} | ")
-                  + f"{rate['clean']:14,.0f} | {rate['float64']:16,.0f} | "
-                  + (f"{f32:16,.0f} |" if f32 else f"{'n/a':>16} |"))
+            ratios = [f"{rate['clean'] / rate[k]:.2f}" if k in rate else "n/a" for k in keys]
+            rates = [f"{rate[k]:,.0f}" if k in rate else "n/a" for k in keys]
+            met = "met" if rate["clean"] >= 1.5 * rate["paper f64"] else "not met"
+            print(f"| {name:<{width}} | " + " | ".join(ratios) + f" | {rate['clean']:,.0f} | "
+                  + " | ".join(rates) + f" | {met} |")
 
     if args.memory:
         print("\nmemory: peak RSS of a fresh process that loads a take of N frames (16 bytes per "

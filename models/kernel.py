@@ -328,6 +328,8 @@ class _Translation:
         out, a = outs[0], ins[0]
         if op in _BINARY:
             return f"{out} = {a} {_BINARY[op]} {ins[1]}"
+        if op == "Tanh":
+            return f"{out} = _tanh_array({a})"
         if op in _UNARY:
             return f"{out} = _np.{_UNARY[op]}({a})"
         if op in ("Identity", "Relu", "Not"):
@@ -347,7 +349,7 @@ class _Translation:
                 self.consts[w] = np.ascontiguousarray(self.consts[w].T)  # (in, out), once
                 attrs["transB"] = 0  # the row line reads the same, transposed weights
             bias = f" + {ins[2]}" if len(ins) > 2 and ins[2] else ""
-            return f"{out} = {a} @ {w}{bias}"
+            return f"{out} = {a} @ {w}" + (f"; {out} += {ins[2]}" if bias else "")  # in place
         if op in ("Flatten", "Reshape"):
             return f"{out} = {a}.reshape((-1,) + {self.shapes[out]})"
         if op == "Unsqueeze":
@@ -553,7 +555,25 @@ def _folded_affine(graph: Graph) -> Graph:
     return graph
 
 
-_ROW_SCOPE = {"_tanh": math.tanh, "_log": _log, "_abs": abs, "_div": _div, "_relu": _relu,
+_FEW = 1024  # values: below this many, np.tanh (one numpy call) is faster than _tanh_array's five
+
+
+def _tanh_array(x: np.ndarray) -> np.ndarray:
+    """``tanh`` of an array as 2 / (1 + exp(-2x)) - 1 in one buffer: numpy's float32 exp is
+    vectorised, its tanh less so (measured here: 1.9 vs 2.6 ns per value, most of the paper nets'
+    time). Within 2e-7 of tanh (float32 rounding of the 1 it is near), exact at +-inf; a small
+    array (a live row) takes np.tanh, whose single call costs less."""
+    if x.size < _FEW:
+        return np.tanh(x)
+    e = np.multiply(x, x.dtype.type(-2.0))
+    np.exp(e, out=e)
+    e += 1.0
+    np.divide(2.0, e, out=e)
+    e -= 1.0
+    return e
+
+
+_ROW_SCOPE = {"_tanh": math.tanh, "_tanh_array": _tanh_array, "_log": _log, "_abs": abs, "_div": _div, "_relu": _relu,
               "_clip": _clip, "_max": _max}
 
 
