@@ -235,7 +235,7 @@ class CleaningModel:
     def run_noise(self, gap_out: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
         """Cleaned ``(m, 2)`` for windows ``(m, 9, 2)`` of gap outputs, within FLEXION_RANGE."""
         if self.kind == "paper":
-            rows = np.concatenate([gap_out[:, :, 0], gap_out[:, :, 1]])  # (2m, 9)
+            rows = np.concatenate([gap_out[:, :, 0], gap_out[:, :, 1]], dtype=DTYPE)  # (2m, 9)
             out = self.noise.run(rows).reshape(2, -1).T
         else:
             out = self.noise.run(gap_out, level)

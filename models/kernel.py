@@ -573,8 +573,8 @@ def _tanh_array(x: np.ndarray) -> np.ndarray:
     return e
 
 
-_ROW_SCOPE = {"_tanh": math.tanh, "_tanh_array": _tanh_array, "_log": _log, "_abs": abs, "_div": _div, "_relu": _relu,
-              "_clip": _clip, "_max": _max}
+_ROW_SCOPE = {"_tanh": math.tanh, "_tanh_array": _tanh_array, "_log": _log, "_abs": abs,
+              "_div": _div, "_relu": _relu, "_clip": _clip, "_max": _max}
 
 
 class Kernel:

@@ -68,9 +68,20 @@ def _arm_levels(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lo = np.maximum(hi - LEVEL_COUNT, np.searchsorted(pos, h - LEVEL_REACH, side="left"))
     count = hi - lo
     out = np.full(n, np.nan)
-    rows = np.flatnonzero(count >= 1)
+    values = r[pos]
+    # a frame with a full count reads the LEVEL_COUNT residuals ending at its newest one: one
+    # median per valid residual (frames after a missing one repeat their window), not per frame
+    full = np.flatnonzero(count == LEVEL_COUNT)
+    if len(full):
+        starts = lo[full]  # nondecreasing
+        new = np.flatnonzero(np.diff(starts, prepend=-1))
+        win = sliding_window_view(values, LEVEL_COUNT)[starts[new]].copy()
+        win.sort(axis=1)
+        medians = MAD_TO_SD * win[:, (LEVEL_COUNT - 1) // 2]
+        out[full] = np.repeat(medians, np.diff(np.append(new, len(starts))))
+    rows = np.flatnonzero((count >= 1) & (count < LEVEL_COUNT))
     if len(rows):
-        padded = np.concatenate([r[pos], np.full(LEVEL_COUNT, np.inf)])
+        padded = np.concatenate([values, np.full(LEVEL_COUNT, np.inf)])
         win = sliding_window_view(padded, LEVEL_COUNT)[lo[rows]].copy()  # (rows, LEVEL_COUNT)
         m = count[rows]
         win[np.arange(LEVEL_COUNT)[None, :] >= m[:, None]] = np.inf  # beyond the row's count
@@ -139,19 +150,27 @@ def despike(raw: np.ndarray, level: np.ndarray) -> np.ndarray:
         return out
     padded = np.concatenate([np.full((2, 2), np.nan), x, np.full((2, 2), np.nan)])
     near = [padded[0:n], padded[1:n + 1], padded[3:n + 3], padded[4:n + 4]]
+    limit = np.maximum(SPIKE_K * level[np.minimum(np.arange(n) + SPIKE_DELAY, n - 1)],
+                       SPIKE_FLOOR)
+    # only the samples that _decide's bound cannot clear are fitted (the same decisions)
+    slope = (near[2] - near[1]) * 0.5
+    bound = np.maximum(np.maximum(np.abs(near[0] - x + 2.0 * slope), np.abs(near[1] - x + slope)),
+                       np.maximum(np.abs(near[2] - x - slope), np.abs(near[3] - x - 2.0 * slope)))
+    with np.errstate(invalid="ignore"):
+        cleared = _TRIPLE_GAIN * bound * (1.0 + 1e-9) + 1e-9 < limit  # False where NaN
+    todo = np.flatnonzero(~cleared & np.isfinite(x))  # flat indices into (n, 2)
+    near = [e.reshape(-1)[todo] for e in near]
     fits = [_triple(near, k) for k in range(len(TRIPLES))]
-    ssr = np.stack([np.where(np.isnan(e), np.inf, e) for _, e in fits])  # (4, n, 2)
+    ssr = np.stack([np.where(np.isnan(e), np.inf, e) for _, e in fits])  # (4, todo)
     best = np.argmin(ssr, axis=0)  # the first of equal fits, as the live path picks
     ref = np.choose(best, [v for v, _ in fits])
     ref = np.where(np.isinf(np.min(ssr, axis=0)), np.nan, ref)
     for k in range(len(PAIRS)):  # two valid neighbours: exactly one pair line is finite
         line = _pair(near, k)
         ref = np.where(np.isnan(ref) & np.isfinite(line), line, ref)
-    threshold = np.maximum(SPIKE_K * level[np.minimum(np.arange(n) + SPIKE_DELAY, n - 1)],
-                           SPIKE_FLOOR)
     with np.errstate(invalid="ignore"):
-        spike = np.abs(x - ref) > threshold  # False where x or ref is NaN
-    out[spike] = np.nan
+        spike = np.abs(x.reshape(-1)[todo] - ref) > limit.reshape(-1)[todo]  # False where NaN
+    out.reshape(-1)[todo[spike]] = np.nan
     return out
 
 
