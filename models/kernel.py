@@ -498,6 +498,58 @@ def _merged_gemms(graph: Graph) -> Graph:
     return graph
 
 
+def _folded_centring(graph: Graph) -> Graph:
+    """``Flatten((x - x[:, t]) / d)`` into a Gemm (a window's taps relative to its centre tap t,
+    scaled: the default noise net's input) folded into the Gemm's weights, which then reads
+    ``Flatten(x)`` itself (the Flatten of x already in the graph when there is one, so that
+    _merged_gemms merges the two products): four numpy calls fewer, the broadcast subtraction
+    the costliest of them. Only for a graph input x and intermediates with no other use."""
+    uses: dict[str, int] = {}
+    for _, ins, _, _ in graph.nodes:
+        for i in ins:
+            uses[i] = uses.get(i, 0) + 1
+    made = {o: k for k, (_, _, outs, _) in enumerate(graph.nodes) for o in outs}
+    w = graph.weights
+    flat_of = {ins[0]: outs[0] for op, ins, outs, attrs in graph.nodes
+               if op == "Flatten" and attrs.get("axis", 1) == 1}
+
+    def single(name: str, op: str) -> tuple[int, list[str], dict] | None:
+        k = made.get(name)
+        if k is None or graph.nodes[k][0] != op or uses.get(name, 0) != 1:
+            return None
+        return k, graph.nodes[k][1], graph.nodes[k][3]
+
+    for k, (op, ins, outs, attrs) in enumerate(graph.nodes):
+        if op != "Gemm" or len(ins) != 3 or set(attrs) - {"transB"} or ins[1] not in w:
+            continue
+        flat = single(ins[0], "Flatten")
+        div = flat and flat[2].get("axis", 1) == 1 and single(flat[1][0], "Div")
+        scale = div and w.get(div[1][1])
+        sub = scale is not None and getattr(scale, "size", 0) == 1 and single(div[1][0], "Sub")
+        gather = sub and single(sub[1][1], "Gather")
+        if not gather or gather[1][0] != sub[1][0] or gather[2].get("axis", 0) != 1 \
+                or sub[1][0] not in graph.inputs or gather[1][1] not in w \
+                or w[gather[1][1]].size != 1 or len(graph.inputs[sub[1][0]]) != 2:
+            continue
+        x, (taps, channels) = sub[1][0], graph.inputs[sub[1][0]]
+        centre = int(w[gather[1][1]].reshape(-1)[0])
+        weight = (w[ins[1]].T if attrs.get("transB", 0) else w[ins[1]]) / float(scale.reshape(-1)[0])
+        weight = weight.reshape(taps, channels, -1).copy()
+        weight[centre] -= weight.sum(axis=0)  # - x[t] times every tap's weight, per channel
+        w[f"centred_{k}_w"] = weight.reshape(taps * channels, -1)
+        if x in flat_of:  # read the Flatten of x there is; this one goes
+            drop = {flat[0]}
+            source = flat_of[x]
+        else:  # this Flatten reads x itself
+            graph.nodes[flat[0]] = ("Flatten", [x], [ins[0]], {"axis": 1})
+            drop, source = set(), ins[0]
+        graph.nodes[k] = ("Gemm", [source, f"centred_{k}_w", ins[2]], outs, {})
+        drop |= {div[0], sub[0], gather[0]}
+        graph.nodes = [n for j, n in enumerate(graph.nodes) if j not in drop]
+        return _folded_centring(graph)  # indices shifted: look again
+    return graph
+
+
 def _folded_affine(graph: Graph) -> Graph:
     """Constant shifts and scales next to a Gemm folded into its weights: ``(x - c) / d`` before
     it (the paper nets' normalisation) and ``* c + d`` after it (their output scale): two numpy
@@ -583,7 +635,7 @@ class Kernel:
     the same operations)."""
 
     def __init__(self, path: Path) -> None:
-        graph = _merged_gemms(_folded_affine(read_graph(path)))
+        graph = _merged_gemms(_folded_affine(_folded_centring(read_graph(path))))
         self.path, self.metadata = Path(path), graph.metadata
         self.inputs = dict(graph.inputs)
         if next(iter(self.inputs), None) != "x" or set(self.inputs) - {"x", "level"}:
