@@ -237,6 +237,11 @@ class _Translation:
             if (op in ("Gemm", "MatMul") and producer.get(a) in ("Tanh", "Gemm", "MatMul")) or (
                     op == "Tanh" and self.ident(outs[0]) in self.arrays):
                 self.arrays.add(a)
+        self.uses: dict[str, int] = {}
+        for _, ins, _, _ in graph.nodes:
+            for i in ins:
+                self.uses[self.ident(i)] = self.uses.get(self.ident(i), 0) + 1
+        self.products: dict[str, tuple[int, list[str]]] = {}  # Mul output: block line, inputs
         self.block: list[str] = []
         self.row: list[str] = []
         for op, ins, outs, attrs in graph.nodes:
@@ -321,6 +326,17 @@ class _Translation:
         self.check(op, ins, attrs)
         for o, shape in zip(outs, self.infer(op, ins, attrs), strict=True):
             self.shapes[o] = shape
+        if op == "Mul":
+            self.products[outs[0]] = (len(self.block), ins)
+        a = ins[0]
+        if op == "ReduceSum" and a in self.products and self.uses.get(a) == 1 \
+                and not attrs.get("keepdims", 1) \
+                and [int(x) for x in self.consts[ins[1]]] == [len(self.shape(a))]:
+            # a product summed over its last axis, one einsum: ~3x faster than the product and
+            # a sum over a short axis (the smoother banks' blend)
+            line, (m0, m1) = self.products[a]
+            self.block[line] = f"pass  # {a}: in the einsum below"
+            return f"{outs[0]} = _np.einsum('...k,...k->...', {m0}, {m1})"
         return self.emit(op, ins, outs, attrs)
 
     def emit(self, op: str, ins: list[str], outs: list[str], attrs: dict) -> str:
