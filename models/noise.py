@@ -62,10 +62,12 @@ def _arm_levels(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One arm: the level after every frame and how many residuals it rests on."""
     n = len(x)
     r = np.abs(residuals(x))
-    pos = np.flatnonzero(np.isfinite(r))
-    h = np.arange(n)
-    hi = np.searchsorted(pos, h, side="right")
-    lo = np.maximum(hi - LEVEL_COUNT, np.searchsorted(pos, h - LEVEL_REACH, side="left"))
+    finite = np.isfinite(r)
+    pos = np.flatnonzero(finite)
+    hi = np.cumsum(finite)  # residuals at or before each frame
+    reached = np.zeros(n, dtype=hi.dtype)  # ... and before the frame LEVEL_REACH earlier
+    reached[LEVEL_REACH + 1:] = hi[:max(0, n - LEVEL_REACH - 1)]
+    lo = np.maximum(hi - LEVEL_COUNT, reached)
     count = hi - lo
     out = np.full(n, np.nan)
     values = r[pos]
