@@ -327,7 +327,7 @@ class CleaningModel:
             return np.zeros((0, 2))
         stream, level = self.prepared(raw)
         gap, unseen = self.gap_outputs(stream, level)
-        cleaned = self.run_noise(noise_windows(gap), level)
+        cleaned = self.run_noise(noise_windows(gap, DTYPE), level)
         if self.noise_gate:
             cleaned = np.where(np.isnan(stream), cleaned, np.clip(gap, *FLEXION_RANGE))
         out = self.bridged(stream, cleaned, level)

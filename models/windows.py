@@ -24,13 +24,14 @@ PAPER_TAPS = 9
 NEUTRAL_ANGLE = 20.0  # deg: what an input with no valid sample at all reads as (relaxed arm)
 
 
-def noise_windows(gap_out: np.ndarray) -> np.ndarray:
+def noise_windows(gap_out: np.ndarray, dtype: type = np.float64) -> np.ndarray:
     """``(n, k)`` gap-stage outputs -> ``(n, 2*NOISE_HALF+1, k)`` windows, edges held.
 
     The gap stage has an output for every frame of the stream, so beyond the stream's ends the
-    nearest output is repeated (the streaming cleaner does the same when it flushes).
+    nearest output is repeated (the streaming cleaner does the same when it flushes). ``dtype``:
+    of the windows (batch cleaning's float32: the kernel's, read without a conversion).
     """
-    g = np.asarray(gap_out, dtype=np.float64)
+    g = np.asarray(gap_out, dtype=dtype)
     padded = np.concatenate([np.repeat(g[:1], NOISE_HALF, 0), g, np.repeat(g[-1:], NOISE_HALF, 0)])
     return np.moveaxis(sliding_window_view(padded, 2 * NOISE_HALF + 1, axis=0), -1, 1)
 
