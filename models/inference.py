@@ -327,9 +327,15 @@ class CleaningModel:
             return np.zeros((0, 2))
         stream, level = self.prepared(raw)
         gap, unseen = self.gap_outputs(stream, level)
-        cleaned = self.run_noise(noise_windows(gap, DTYPE), level)
-        if self.noise_gate:
-            cleaned = np.where(np.isnan(stream), cleaned, np.clip(gap, *FLEXION_RANGE))
+        windows = noise_windows(gap, DTYPE)
+        if self.noise_gate:  # as the live path: the network only for frames with a missing sample
+            missing = np.isnan(stream)
+            rows = np.flatnonzero(missing.any(axis=1))
+            cleaned = np.clip(gap, *FLEXION_RANGE)
+            net = self.run_noise(windows[rows], None if level is None else level[rows])
+            cleaned[rows] = np.where(missing[rows], net, cleaned[rows])
+        else:
+            cleaned = self.run_noise(windows, level)
         out = self.bridged(stream, cleaned, level)
         out[unseen] = np.nan
         return out
