@@ -8,6 +8,7 @@ the same functions feed the streaming cleaner, so batch and live output agree.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -135,6 +136,41 @@ def one_blas_thread(rows: int) -> contextlib.AbstractContextManager:
     if rows < _THREADED_ROWS:
         return contextlib.nullcontext()
     return _BLAS.limit(limits=1, user_api="blas")
+
+
+def _glibc() -> ctypes.CDLL | None:
+    """The C library when it is glibc (its mallopt and malloc_trim), else None."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return None
+    return libc if hasattr(libc, "mallopt") and hasattr(libc, "malloc_trim") else None
+
+
+_LIBC = _glibc()
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_HEAP_BLOCK = 32 * 1024 * 1024  # bytes: blocks up to this size come from the heap (glibc's most)
+_HEAP_KEPT = 2 * _HEAP_BLOCK  # bytes of freed heap kept before glibc trims it
+
+
+def kept_heap() -> None:
+    """Batch cleaning's numpy temporaries (blocks of windows, products, tanh buffers: 0.5-3 MB,
+    hundreds per chunk) reuse the heap's freed pages. glibc's own heuristic maps a block that
+    large afresh until a block of that size has been freed, and trims the heap above twice that,
+    so the kernel zeroed the same pages again and again on first touch: measured, a fifth of the
+    default model's batch time (docs/benchmarks.md). This sets glibc at once to the state its
+    heuristic reaches by itself after freeing a 32-MB block (blocks up to 32 MB from the heap, at
+    most 64 MB of freed heap kept), for the process, as its heuristic would; elsewhere than glibc
+    it does nothing. ``clean`` gives the heap's free pages back when it is done (malloc_trim)."""
+    if _LIBC is not None:
+        _LIBC.mallopt(_M_MMAP_THRESHOLD, _HEAP_BLOCK)
+        _LIBC.mallopt(_M_TRIM_THRESHOLD, _HEAP_KEPT)
+
+
+def _give_back_heap() -> None:
+    """The heap's free pages back to the system (glibc; elsewhere nothing)."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
 
 
 @dataclass
@@ -312,14 +348,18 @@ class CleaningModel:
         flat in the take's length: the output and one chunk's work."""
         raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
         n = len(raw)
-        if n <= _TAKE_CHUNK:
-            return self._clean(raw)
-        out = np.empty((n, 2))
-        for a in range(0, n, _TAKE_CHUNK):
-            b = min(a + _TAKE_CHUNK, n)
-            lo, hi = max(0, a - _TAKE_BACK), min(n, b + _TAKE_AHEAD)
-            out[a:b] = self._clean(raw[lo:hi])[a - lo:b - lo]
-        return out
+        kept_heap()
+        try:
+            if n <= _TAKE_CHUNK:
+                return self._clean(raw)
+            out = np.empty((n, 2))
+            for a in range(0, n, _TAKE_CHUNK):
+                b = min(a + _TAKE_CHUNK, n)
+                lo, hi = max(0, a - _TAKE_BACK), min(n, b + _TAKE_AHEAD)
+                out[a:b] = self._clean(raw[lo:hi])[a - lo:b - lo]
+            return out
+        finally:
+            _give_back_heap()
 
     def _clean(self, raw: np.ndarray) -> np.ndarray:
         """:meth:`clean` of one slice, in one pass."""
