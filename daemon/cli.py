@@ -165,8 +165,9 @@ def _batch_table(rows: list[tuple[Path, object]]) -> str:
 
 def cmd_clean(args: argparse.Namespace, config: dict) -> int:
     from mocapfilter.models.cleanfile import CLEAN_MODEL, clean_file
-    from mocapfilter.models.inference import load_model
+    from mocapfilter.models.inference import kept_heap, load_model
 
+    kept_heap()  # this process only cleans: numpy's temporaries keep their pages (glibc)
     jobs = _clean_jobs(args.input, args.output)
     model = load_model(config["filter"]["model"] if args.live else args.model or CLEAN_MODEL)
     options = dict(asf=args.asf, fps=args.fps, kind=args.kind, arms=args.arms)

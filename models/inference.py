@@ -8,6 +8,7 @@ the same functions feed the streaming cleaner, so batch and live output agree.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from mocapfilter.models.windows import (
     PAPER_STRIDE,
     PAPER_TAPS,
     LiveWindow,
+    StreamWindows,
     bridge_gaps,
     curve_sizes,
     masked_offsets,
@@ -98,9 +100,13 @@ class Stage:
             raise ValueError("this network needs the measured jitter levels")
         with np.errstate(all="ignore"), one_blas_thread(len(x)):  # as onnxruntime: log(0) =
             # -inf, inf - inf = NaN, quietly
-            return np.concatenate([self.kernel(x[s:s + _BATCH], None if level is None else
-                                               level[s:s + _BATCH]).astype(np.float64)
-                                   for s in range(0, max(len(x), 1), _BATCH)])
+            out = None
+            for s in range(0, max(len(x), 1), _BATCH):
+                y = self.kernel(x[s:s + _BATCH], None if level is None else level[s:s + _BATCH])
+                if out is None:
+                    out = np.empty((len(x), *y.shape[1:]))
+                out[s:s + len(y)] = y
+            return out
 
     def run_row(self, x: np.ndarray | list[float], level: tuple[float, float] | None) -> list[float]:
         """One row (the live path): ``x`` one row of the input as the kernel's row takes it."""
@@ -131,6 +137,37 @@ def one_blas_thread(rows: int) -> contextlib.AbstractContextManager:
     if rows < _THREADED_ROWS:
         return contextlib.nullcontext()
     return _BLAS.limit(limits=1, user_api="blas")
+
+
+def _glibc() -> ctypes.CDLL | None:
+    """The C library when it is glibc (its mallopt), else None."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return None
+    return libc if hasattr(libc, "mallopt") else None
+
+
+_LIBC = _glibc()
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_HEAP_BLOCK = 32 * 1024 * 1024  # bytes: blocks up to this size come from the heap (glibc's most)
+_HEAP_KEPT = 2 * _HEAP_BLOCK  # bytes of freed heap kept before glibc trims it
+
+
+def kept_heap() -> None:
+    """Batch cleaning's numpy temporaries (blocks of windows, products, tanh buffers: 0.5-3 MB,
+    hundreds per chunk) reuse the heap's freed pages. glibc's own heuristic maps a block that
+    large afresh until a block of that size has been freed, and trims the heap above twice that,
+    so the kernel zeroed the same pages again and again on first touch: measured, a fifth of the
+    default model's batch time (docs/benchmarks.md). This sets glibc at once to the state its
+    heuristic reaches by itself after freeing a 32-MB block (blocks up to 32 MB from the heap, at
+    most 64 MB of freed heap kept), for the process, as its heuristic would; elsewhere than glibc
+    it does nothing. A process-wide setting, so the library never makes it by itself: the
+    ``mocapfilter clean`` command (its own process) and the benchmarks call this once; a program
+    that cleans many long takes with the library may call it too."""
+    if _LIBC is not None:
+        _LIBC.mallopt(_M_MMAP_THRESHOLD, _HEAP_BLOCK)
+        _LIBC.mallopt(_M_TRIM_THRESHOLD, _HEAP_KEPT)
 
 
 @dataclass
@@ -257,7 +294,7 @@ class CleaningModel:
     def run_noise(self, gap_out: np.ndarray, level: np.ndarray | None = None) -> np.ndarray:
         """Cleaned ``(m, 2)`` for windows ``(m, 9, 2)`` of gap outputs, within FLEXION_RANGE."""
         if self.kind == "paper":
-            rows = np.concatenate([gap_out[:, :, 0], gap_out[:, :, 1]])  # (2m, 9)
+            rows = np.concatenate([gap_out[:, :, 0], gap_out[:, :, 1]], dtype=DTYPE)  # (2m, 9)
             out = self.noise.run(rows).reshape(2, -1).T
         else:
             out = self.noise.run(gap_out, level)
@@ -299,27 +336,29 @@ class CleaningModel:
         lo, hi = FLEXION_RANGE
         return (lo if a < lo else hi if a > hi else a), (lo if b < lo else hi if b > hi else b)
 
+    def stream_windows(self, raw: np.ndarray) -> StreamWindows:
+        """The gap stage's windows of every frame of the (despiked) ``raw``, to be made a block of
+        frames at a time (the same values as :meth:`gap_inputs`, in the kernel's float32)."""
+        if self.kind == "paper":
+            return StreamWindows(raw, PAPER_OFFSETS, GAP_LOOKAHEAD, DTYPE)
+        return StreamWindows(raw, masked_offsets(self.past, self.lookahead), self.lookahead, DTYPE)
+
     def gap_outputs(self, raw: np.ndarray, level: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
         """Gap-stage outputs ``(n, 2)`` of every frame of the (despiked) ``raw`` with its rows'
-        levels, and where nothing is seen (:meth:`unseen`), a chunk of frames at a time.
-
-        A frame's input depends only on the frames from ``reach`` before it to its lookahead
-        after it, so each chunk is computed from its own slice of ``raw`` with that much margin:
-        the same values as all at once (tested), with windows that stay in the cache instead of
-        a 300-MB array for a 200,000-frame take.
-        """
+        levels, and where nothing is seen (:meth:`unseen`), _CHUNK_FRAMES frames at a time: their
+        windows are made from :meth:`stream_windows` (one pass over the stream for all chunks),
+        so they stay in the cache instead of a 300-MB array for a 200,000-frame take."""
         n = len(raw)
-        back, ahead = self.reach, self.lookahead
-        outs, unseen = [], []
+        windows = self.stream_windows(raw)
+        gap, unseen = np.empty((n, 2)), np.empty(n, dtype=bool)
         for a in range(0, n, _CHUNK_FRAMES):
             b = min(a + _CHUNK_FRAMES, n)
-            lo, hi = max(0, a - back), min(n, b + ahead)
-            inputs = self.gap_inputs(raw[lo:hi], None if n <= _CHUNK_FRAMES else
-                                     np.arange(a - lo, b - lo))
-            outs.append(self.run_gap(inputs, None if level is None else level[a:b]))
-            unseen.append(self.unseen(inputs))
-        return np.concatenate(outs), np.concatenate(unseen)
+            inputs = windows.paper(a, b).reshape(-1, 18) if self.kind == "paper" else \
+                windows.masked(a, b)
+            gap[a:b] = self.run_gap(inputs, None if level is None else level[a:b])
+            unseen[a:b] = self.unseen(inputs)
+        return gap, unseen
 
     def clean(self, raw: np.ndarray) -> np.ndarray:
         """Cleaned ``(n, 2)`` elbows for a whole take ``(n, 2)`` of raw angles (NaN = missing;
@@ -352,16 +391,21 @@ class CleaningModel:
             return np.zeros((0, 2)), carry
         stream, level, after = self.prepared(raw)
         gap, unseen = self.gap_outputs(stream, level)
-        cleaned = self.run_noise(noise_windows(gap), level)
-        if self.noise_gate:
+        windows = noise_windows(gap, DTYPE)
+        if self.noise_gate:  # as the live path: the network only for frames with a missing sample
+            missing = np.isnan(stream)
+            rows = np.flatnonzero(missing.any(axis=1))
             seen_value = gap
-            if self.kalman_q and after is not None:
-                rows = slice(first, first + count)
+            if self.kalman_q and after is not None:  # a seen sample: the Kalman estimate
                 estimate, carry = self.smoothed(stream, self.smoother_variances(after), first,
                                                 count, carry)
                 seen_value = gap.copy()
-                seen_value[rows] = estimate
-            cleaned = np.where(np.isnan(stream), cleaned, np.clip(seen_value, *FLEXION_RANGE))
+                seen_value[first:first + count] = estimate
+            cleaned = np.clip(seen_value, *FLEXION_RANGE)
+            net = self.run_noise(windows[rows], None if level is None else level[rows])
+            cleaned[rows] = np.where(missing[rows], net, cleaned[rows])
+        else:
+            cleaned = self.run_noise(windows, level)
         out = self.bridged(stream, cleaned, level)
         out[unseen] = np.nan
         return out[first:first + count], carry

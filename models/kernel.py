@@ -237,6 +237,11 @@ class _Translation:
             if (op in ("Gemm", "MatMul") and producer.get(a) in ("Tanh", "Gemm", "MatMul")) or (
                     op == "Tanh" and self.ident(outs[0]) in self.arrays):
                 self.arrays.add(a)
+        self.uses: dict[str, int] = {}
+        for _, ins, _, _ in graph.nodes:
+            for i in ins:
+                self.uses[self.ident(i)] = self.uses.get(self.ident(i), 0) + 1
+        self.products: dict[str, tuple[int, list[str]]] = {}  # Mul output: block line, inputs
         self.block: list[str] = []
         self.row: list[str] = []
         for op, ins, outs, attrs in graph.nodes:
@@ -321,6 +326,17 @@ class _Translation:
         self.check(op, ins, attrs)
         for o, shape in zip(outs, self.infer(op, ins, attrs), strict=True):
             self.shapes[o] = shape
+        if op == "Mul":
+            self.products[outs[0]] = (len(self.block), ins)
+        a = ins[0]
+        if op == "ReduceSum" and a in self.products and self.uses.get(a) == 1 \
+                and not attrs.get("keepdims", 1) \
+                and [int(x) for x in self.consts[ins[1]]] == [len(self.shape(a))]:
+            # a product summed over its last axis, one einsum: ~3x faster than the product and
+            # a sum over a short axis (the smoother banks' blend)
+            line, (m0, m1) = self.products[a]
+            self.block[line] = f"pass  # {a}: in the einsum below"
+            return f"{outs[0]} = _np.einsum('...k,...k->...', {m0}, {m1})"
         return self.emit(op, ins, outs, attrs)
 
     def emit(self, op: str, ins: list[str], outs: list[str], attrs: dict) -> str:
@@ -328,6 +344,8 @@ class _Translation:
         out, a = outs[0], ins[0]
         if op in _BINARY:
             return f"{out} = {a} {_BINARY[op]} {ins[1]}"
+        if op == "Tanh":
+            return f"{out} = _tanh_array({a})"
         if op in _UNARY:
             return f"{out} = _np.{_UNARY[op]}({a})"
         if op in ("Identity", "Relu", "Not"):
@@ -347,7 +365,7 @@ class _Translation:
                 self.consts[w] = np.ascontiguousarray(self.consts[w].T)  # (in, out), once
                 attrs["transB"] = 0  # the row line reads the same, transposed weights
             bias = f" + {ins[2]}" if len(ins) > 2 and ins[2] else ""
-            return f"{out} = {a} @ {w}{bias}"
+            return f"{out} = {a} @ {w}" + (f"; {out} += {ins[2]}" if bias else "")  # in place
         if op in ("Flatten", "Reshape"):
             return f"{out} = {a}.reshape((-1,) + {self.shapes[out]})"
         if op == "Unsqueeze":
@@ -496,6 +514,58 @@ def _merged_gemms(graph: Graph) -> Graph:
     return graph
 
 
+def _folded_centring(graph: Graph) -> Graph:
+    """``Flatten((x - x[:, t]) / d)`` into a Gemm (a window's taps relative to its centre tap t,
+    scaled: the default noise net's input) folded into the Gemm's weights, which then reads
+    ``Flatten(x)`` itself (the Flatten of x already in the graph when there is one, so that
+    _merged_gemms merges the two products): four numpy calls fewer, the broadcast subtraction
+    the costliest of them. Only for a graph input x and intermediates with no other use."""
+    uses: dict[str, int] = {}
+    for _, ins, _, _ in graph.nodes:
+        for i in ins:
+            uses[i] = uses.get(i, 0) + 1
+    made = {o: k for k, (_, _, outs, _) in enumerate(graph.nodes) for o in outs}
+    w = graph.weights
+    flat_of = {ins[0]: outs[0] for op, ins, outs, attrs in graph.nodes
+               if op == "Flatten" and attrs.get("axis", 1) == 1}
+
+    def single(name: str, op: str) -> tuple[int, list[str], dict] | None:
+        k = made.get(name)
+        if k is None or graph.nodes[k][0] != op or uses.get(name, 0) != 1:
+            return None
+        return k, graph.nodes[k][1], graph.nodes[k][3]
+
+    for k, (op, ins, outs, attrs) in enumerate(graph.nodes):
+        if op != "Gemm" or len(ins) != 3 or set(attrs) - {"transB"} or ins[1] not in w:
+            continue
+        flat = single(ins[0], "Flatten")
+        div = flat and flat[2].get("axis", 1) == 1 and single(flat[1][0], "Div")
+        scale = div and w.get(div[1][1])
+        sub = scale is not None and getattr(scale, "size", 0) == 1 and single(div[1][0], "Sub")
+        gather = sub and single(sub[1][1], "Gather")
+        if not gather or gather[1][0] != sub[1][0] or gather[2].get("axis", 0) != 1 \
+                or sub[1][0] not in graph.inputs or gather[1][1] not in w \
+                or w[gather[1][1]].size != 1 or len(graph.inputs[sub[1][0]]) != 2:
+            continue
+        x, (taps, channels) = sub[1][0], graph.inputs[sub[1][0]]
+        centre = int(w[gather[1][1]].reshape(-1)[0])
+        weight = (w[ins[1]].T if attrs.get("transB", 0) else w[ins[1]]) / float(scale.reshape(-1)[0])
+        weight = weight.reshape(taps, channels, -1).copy()
+        weight[centre] -= weight.sum(axis=0)  # - x[t] times every tap's weight, per channel
+        w[f"centred_{k}_w"] = weight.reshape(taps * channels, -1)
+        if x in flat_of:  # read the Flatten of x there is; this one goes
+            drop = {flat[0]}
+            source = flat_of[x]
+        else:  # this Flatten reads x itself
+            graph.nodes[flat[0]] = ("Flatten", [x], [ins[0]], {"axis": 1})
+            drop, source = set(), ins[0]
+        graph.nodes[k] = ("Gemm", [source, f"centred_{k}_w", ins[2]], outs, {})
+        drop |= {div[0], sub[0], gather[0]}
+        graph.nodes = [n for j, n in enumerate(graph.nodes) if j not in drop]
+        return _folded_centring(graph)  # indices shifted: look again
+    return graph
+
+
 def _folded_affine(graph: Graph) -> Graph:
     """Constant shifts and scales next to a Gemm folded into its weights: ``(x - c) / d`` before
     it (the paper nets' normalisation) and ``* c + d`` after it (their output scale): two numpy
@@ -553,8 +623,26 @@ def _folded_affine(graph: Graph) -> Graph:
     return graph
 
 
-_ROW_SCOPE = {"_tanh": math.tanh, "_log": _log, "_abs": abs, "_div": _div, "_relu": _relu,
-              "_clip": _clip, "_max": _max}
+_FEW = 1024  # values: below this many, np.tanh (one numpy call) is faster than _tanh_array's five
+
+
+def _tanh_array(x: np.ndarray) -> np.ndarray:
+    """``tanh`` of an array as 2 / (1 + exp(-2x)) - 1 in one buffer: numpy's float32 exp is
+    vectorised, its tanh less so (measured here: 1.9 vs 2.6 ns per value, most of the paper nets'
+    time). Within 2e-7 of tanh (float32 rounding of the 1 it is near), exact at +-inf; a small
+    array (a live row) takes np.tanh, whose single call costs less."""
+    if x.size < _FEW:
+        return np.tanh(x)
+    e = np.multiply(x, x.dtype.type(-2.0))
+    np.exp(e, out=e)
+    e += 1.0
+    np.divide(2.0, e, out=e)
+    e -= 1.0
+    return e
+
+
+_ROW_SCOPE = {"_tanh": math.tanh, "_tanh_array": _tanh_array, "_log": _log, "_abs": abs,
+              "_div": _div, "_relu": _relu, "_clip": _clip, "_max": _max}
 
 
 class Kernel:
@@ -563,7 +651,7 @@ class Kernel:
     the same operations)."""
 
     def __init__(self, path: Path) -> None:
-        graph = _merged_gemms(_folded_affine(read_graph(path)))
+        graph = _merged_gemms(_folded_affine(_folded_centring(read_graph(path))))
         self.path, self.metadata = Path(path), graph.metadata
         self.inputs = dict(graph.inputs)
         if next(iter(self.inputs), None) != "x" or set(self.inputs) - {"x", "level"}:
