@@ -101,7 +101,7 @@ class NetsReference:
     def __init__(self, model, raw: np.ndarray, gap: Path, noise: Path) -> None:
         self.gap, self.noise = _session(gap, 1), _session(noise, 1)
         dtype = np.float32 if "float)" in self.gap.get_inputs()[0].type else np.float64
-        stream, level = model.prepared(raw[:self.BATCH])
+        stream, level, _ = model.prepared(raw[:self.BATCH])
         rows = np.asarray(model.gap_inputs(stream), dtype=dtype)
         self.rows_per_frame = 2 if model.kind == "paper" else 1
         self.frames = len(raw)
