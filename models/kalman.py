@@ -26,6 +26,10 @@ from mocapfilter.skeleton.resample import PIPELINE_FPS
 STEP_S = 1.0 / PIPELINE_FPS  # s between the samples of the networks' stream
 PRIOR_VAR = 1e6  # prior variance of angle (deg^2) and velocity ((deg/s)^2)
 MIN_LEVEL = 0.1  # deg: a measured level below this is taken as this (a frozen input reads 0)
+LANE = 256  # samples each lane of the batch forward pass outputs (forward_arrays) ...
+LANE_SEEN = 128  # ... after a warm-up from the prior over at least this many seen samples ...
+LANE_REACH = 768  # ... found within this many samples before it (else no lane starts there)
+MIN_LANES = 16  # fewer lanes than this in all: the plain loop (exact, and as fast)
 
 State = tuple[float, float, float, float, float]  # angle, velocity, P11, P12, P22
 PRIOR: State = (NEUTRAL_ANGLE, 0.0, PRIOR_VAR, 0.0, PRIOR_VAR)
@@ -68,8 +72,8 @@ def forward(z: list[float], r: list[float], q: float, dt: float, last: State | N
     return pred, filt
 
 
-def smoothed(pred: list[State], filt: list[State], lag: int, dt: float, count: int | None = None
-             ) -> np.ndarray:
+def smoothed(pred: list[State] | np.ndarray, filt: list[State] | np.ndarray, lag: int, dt: float,
+             count: int | None = None) -> np.ndarray:
     """The angle of each of the first ``count`` (default: all) states smoothed with the states up
     to ``min(t + lag, len - 1)``: a stream delayed by ``lag`` samples could output it.
 
@@ -83,7 +87,8 @@ def smoothed(pred: list[State], filt: list[State], lag: int, dt: float, count: i
     count = n if count is None else count
     if n == 0 or count == 0:
         return np.zeros(0)
-    p, f = _array(pred), _array(filt)
+    p = pred if isinstance(pred, np.ndarray) else _array(pred)
+    f = filt if isinstance(filt, np.ndarray) else _array(filt)
     fa, fv, f11, f12, f22 = (f[:-1, i] for i in range(5))
     pa, pv, p11, p12, p22 = (p[1:, i] for i in range(5))
     m11, m21 = f11 + dt * f12, f12 + dt * f22  # Pf F^T = [[m11, f12], [m21, f22]]
@@ -113,6 +118,76 @@ def _array(states: list[State]) -> np.ndarray:
                        count=5 * len(states)).reshape(-1, 5)
 
 
+def forward_arrays(columns: list[tuple[np.ndarray, np.ndarray, State | None]], q: float,
+                   dt: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`forward` of long columns ``(z, r, last)`` as ``(n, 5)`` arrays, all columns'
+    lanes at once: each column is cut into lanes of about LANE samples; the first continues
+    from ``last`` (the same arithmetic as :func:`forward`, so the same values), every other one
+    starts from the prior early enough to pass LANE_SEEN seen samples before its own (within
+    LANE_REACH; where there are not that many, no lane starts). The prior is forgotten by then:
+    measured, the states agree with one sequential pass within 1e-13 deg at levels of 1-10 deg,
+    3e-7 at 30 deg. With fewer than MIN_LANES lanes in all, the plain loop (exact)."""
+    lanes = []  # per lane: column, warm-up start, output start, end
+    for c, (z, _, _) in enumerate(columns):
+        n = len(z)
+        cum = np.concatenate([[0], np.cumsum(np.isfinite(z))])
+        starts = np.arange(LANE, n, LANE)
+        need = cum[starts] - LANE_SEEN
+        warm = np.searchsorted(cum, need, side="right") - 1  # the latest w with enough seen after
+        ok = (need >= 0) & (starts - warm <= LANE_REACH)
+        s_ok, w_ok = starts[ok], warm[ok]
+        lanes += [(c, 0, 0, int(s_ok[0]) if len(s_ok) else n)]
+        lanes += [(c, int(w), int(a), int(b)) for w, a, b in
+                  zip(w_ok, s_ok, [*s_ok[1:], n][:len(s_ok)], strict=True)]
+    if len(lanes) < MIN_LANES:
+        out = []
+        for z, r, last in columns:
+            pred, filt = forward(np.asarray(z, dtype=np.float64).tolist(),
+                                 np.asarray(r, dtype=np.float64).tolist(), q, dt, last)
+            out.append((_array(pred), _array(filt)))
+        return out
+    sizes = [len(z) for z, _, _ in columns]
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    z_all = np.concatenate([np.asarray(z, dtype=np.float64) for z, _, _ in columns])
+    r_all = np.concatenate([np.asarray(r, dtype=np.float64) for _, r, _ in columns])
+    col = np.array([lane[0] for lane in lanes])
+    w = offsets[col] + np.array([lane[1] for lane in lanes])
+    s = offsets[col] + np.array([lane[2] for lane in lanes])
+    e = offsets[col] + np.array([lane[3] for lane in lanes])
+    state = np.array([columns[c][2] if a == 0 and columns[c][2] is not None else PRIOR
+                      for c, _, a, _ in lanes], dtype=np.float64)
+    fresh = np.array([a > 0 or columns[c][2] is None for c, _, a, _ in lanes])
+    a, v, p11, p12, p22 = (state[:, i].copy() for i in range(5))
+    q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+    total = len(z_all)
+    pred, filt = np.empty((total, 5)), np.empty((total, 5))
+    for j in range(int((e - w).max(initial=0))):
+        i = w + j
+        act = i < e
+        at = np.minimum(i, total - 1)
+        zi, ri = z_all[at], r_all[at]
+        step = act if j else act & ~fresh
+        a = np.where(step, a + dt * v, a)  # as forward(): the same operations in the same order
+        p11 = np.where(step, p11 + (dt * (2.0 * p12 + dt * p22) + q11), p11)
+        p12 = np.where(step, p12 + (dt * p22 + q12), p12)
+        p22 = np.where(step, p22 + q22, p22)
+        keep = act & (i >= s)
+        rows = at[keep]
+        pred[rows] = np.stack([a, v, p11, p12, p22], axis=1)[keep]
+        seen = act & (zi == zi)
+        gain = p11 + ri
+        k1, k2 = p11 / gain, p12 / gain
+        innovation = zi - a
+        a = np.where(seen, a + k1 * innovation, a)
+        v = np.where(seen, v + k2 * innovation, v)
+        p22 = np.where(seen, p22 - k2 * p12, p22)
+        p12 = np.where(seen, p12 - k1 * p12, p12)
+        p11 = np.where(seen, p11 - k1 * p11, p11)
+        filt[rows] = np.stack([a, v, p11, p12, p22], axis=1)[keep]
+    return [(pred[offsets[c]:offsets[c + 1]], filt[offsets[c]:offsets[c + 1]])
+            for c in range(len(columns))]
+
+
 def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, lag: int,
               first: int = 0, count: int | None = None,
               carry: tuple[State, State] | None = None
@@ -122,20 +197,19 @@ def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, la
     filtered states ``carry`` of frame first - 1 (None: the stream's first frame), and the
     filtered states of their last frame, to continue the next block from. The frames up to
     ``lag`` after them must be in ``stream`` (or it ends there): a take cleaned a block at a time
-    gets the values of one pass."""
+    gets the values of one pass (to the lanes' rounding, :func:`forward_arrays`)."""
     count = len(stream) - first if count is None else count
+    if count == 0:
+        return np.zeros((0, 2)), carry
     end = min(first + count + lag, len(stream))
+    columns = [(stream[first:end, k], variances[first:end, k], None if carry is None else carry[k])
+               for k in range(2)]
     out = np.empty((count, 2))
-    states: list[State | None] = []
-    for k in range(2):
-        z, r = stream[first:end, k].tolist(), variances[first:end, k].tolist()
-        last = None if carry is None else carry[k]
-        pred, filt = forward(z[:count], r[:count], q, dt, last)
-        states.append(filt[-1] if filt else last)
-        more_p, more_f = forward(z[count:], r[count:], q, dt, filt[-1]) if filt else ([], [])
-        out[:, k] = smoothed(pred + more_p, filt + more_f, lag, dt, count)
-    left, right = states
-    return out, (None if left is None or right is None else (left, right))
+    states = []
+    for k, (pred, filt) in enumerate(forward_arrays(columns, q, dt)):
+        states.append(tuple(float(x) for x in filt[count - 1]))
+        out[:, k] = smoothed(pred, filt, lag, dt, count)
+    return out, (states[0], states[1])
 
 
 class LiveKalman:

@@ -112,3 +112,36 @@ def test_a_bad_q_in_a_model_file_names_the_file(tmp_path):
     onnx.save(proto, str(path))
     with pytest.raises(ModelError, match=r"bad.gap\.onnx: mocapfilter.kalman_q must be a positive number"):
         load_model(tmp_path / "bad")
+
+
+def test_the_batch_forward_pass_in_lanes_is_the_sequential_one_to_rounding(monkeypatch):
+    """A long column goes through forward_arrays in lanes that restart from the prior (all at
+    once): the same states as one sequential pass within 1e-6 (the first lane exactly), with
+    gaps short and long, a sparse stretch (where no lane may start) and levels of 0.3-30 deg."""
+    n = 40_000
+    rng = np.random.default_rng(11)
+    t = np.arange(n) / 30.0
+    level = np.exp(rng.uniform(np.log(0.3), np.log(30.0), n // 500)).repeat(500)
+    z = 70 + 40 * np.sin(2 * np.pi * 0.9 * t) + rng.normal(0, 1, n) * level
+    z[rng.random(n) < 0.1] = np.nan
+    z[5_000:9_000] = np.nan  # long gap
+    z[20_000:24_000][rng.random(4_000) < 0.9] = np.nan  # sparse
+    r = level**2
+    plain = kalman.forward
+    with monkeypatch.context() as m:
+        m.setattr(kalman, "forward", None)  # lanes, not the plain loop
+        lanes = kalman.forward_arrays([(z, r, None), (z[::-1].copy(), r, PRIOR_STATE)], 5.6e4,
+                                      kalman.STEP_S)
+    assert kalman.forward is plain
+    for (pred, filt), (zz, last) in zip(lanes, [(z, None), (z[::-1].copy(), PRIOR_STATE)], strict=True):
+        p, f = kalman.forward(zz.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, last)
+        p, f = np.array(p), np.array(f)
+        np.testing.assert_array_equal(filt[:kalman.LANE], f[:kalman.LANE])  # the first lane
+        assert np.abs(filt[:, :2] - f[:, :2]).max() < 1e-6
+        assert np.abs(pred[:, :2] - p[:, :2]).max() < 1e-6
+        a = kalman.smoothed(pred, filt, 18, kalman.STEP_S)
+        b = kalman.smoothed(p, f, 18, kalman.STEP_S)
+        assert np.abs(a - b).max() < 1e-6
+
+
+PRIOR_STATE = (30.0, 5.0, 4.0, 1.0, 9.0)  # a filtered state to continue from
