@@ -30,6 +30,7 @@ LANE = 256  # samples each lane of the batch forward pass outputs (forward_array
 LANE_SEEN = 128  # ... after a warm-up from the prior over at least this many seen samples ...
 LANE_REACH = 768  # ... found within this many samples before it (else no lane starts there)
 MIN_LANES = 16  # fewer lanes than this in all: the plain loop (exact, and as fast)
+_FEW = 16  # LiveKalman.angles of up to this many samples: one backward pass each
 
 State = tuple[float, float, float, float, float]  # angle, velocity, P11, P12, P22
 PRIOR: State = (NEUTRAL_ANGLE, 0.0, PRIOR_VAR, 0.0, PRIOR_VAR)
@@ -89,16 +90,30 @@ def smoothed(pred: list[State] | np.ndarray, filt: list[State] | np.ndarray, lag
         return np.zeros(0)
     p = pred if isinstance(pred, np.ndarray) else _array(pred)
     f = filt if isinstance(filt, np.ndarray) else _array(filt)
+    return _backward(_rts_steps(p, f, dt), f[:, 0], f[:, 1], lag, count)
+
+
+def _rts_steps(p: np.ndarray, f: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
+    """The RTS steps ``(b0, b1, C11, C12, C21, C22)`` of samples 0 .. n-2, each ``(n - 1,)``
+    (:meth:`LiveKalman.step`'s arithmetic, vectorised)."""
     fa, fv, f11, f12, f22 = (f[:-1, i] for i in range(5))
     pa, pv, p11, p12, p22 = (p[1:, i] for i in range(5))
     m11, m21 = f11 + dt * f12, f12 + dt * f22  # Pf F^T = [[m11, f12], [m21, f22]]
     det = p11 * p22 - p12 * p12
     c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
     c21, c22 = (m21 * p22 - f22 * p12) / det, (f22 * p11 - m21 * p12) / det
-    b0, b1 = fa - c11 * pa - c12 * pv, fv - c21 * pa - c22 * pv
+    return fa - c11 * pa - c12 * pv, fv - c21 * pa - c22 * pv, c11, c12, c21, c22
+
+
+def _backward(steps: tuple[np.ndarray, ...], angle_f: np.ndarray, velocity_f: np.ndarray,
+              lag: int, count: int) -> np.ndarray:
+    """The smoothed angles of samples 0 .. count-1 from the RTS steps and the filtered angle and
+    velocity of every sample (see :func:`smoothed`)."""
+    b0, b1, c11, c12, c21, c22 = steps
+    n = len(angle_f)
     r0, r1 = np.ones(n), np.zeros(n)  # the first row of C_t..C_{t+j-1}, per t
     angle = np.zeros(n)
-    last_a, last_v = f[n - 1, 0], f[n - 1, 1]
+    last_a, last_v = angle_f[n - 1], velocity_f[n - 1]
     for j in range(min(lag, n)):
         angle[n - 1 - j] += r0[n - 1 - j] * last_a + r1[n - 1 - j] * last_v
         m = n - 1 - j  # t with t + j < n - 1 go on
@@ -108,7 +123,7 @@ def smoothed(pred: list[State] | np.ndarray, filt: list[State] | np.ndarray, lag
                               r0[:m] * c12[j:j + m] + r1[:m] * c22[j:j + m])
     if lag < n:
         m = n - lag  # t with horizon t + lag
-        angle[:m] += r0[:m] * f[lag:, 0] + r1[:m] * f[lag:, 1]
+        angle[:m] += r0[:m] * angle_f[lag:] + r1[:m] * velocity_f[lag:]
     return angle[:count]
 
 
@@ -243,7 +258,7 @@ class LiveKalman:
         p11 += dt * (2.0 * p12 + dt * p22) + q * dt**3 / 3.0
         p12 += dt * p22 + q * dt**2 / 2.0
         p22 += q * dt
-        # the RTS step of the sample before: C = Pf F^T Pp^-1, b = f - C p (as _gains)
+        # the RTS step of the sample before: C = Pf F^T Pp^-1, b = f - C p (as _rts_steps)
         m11, m12, m21, m22 = last[2] + dt * last[3], last[3], last[3] + dt * last[4], last[4]
         det = p11 * p22 - p12 * p12
         c11, c12 = (m11 * p22 - m12 * p12) / det, (m12 * p11 - m11 * p12) / det
@@ -269,6 +284,16 @@ class LiveKalman:
         for b0, b1, c11, c12, c21, c22 in reversed(self.steps[t - self.start:top]):
             s0, s1 = b0 + c11 * s0 + c12 * s1, b1 + c21 * s0 + c22 * s1
         return s0
+
+    def angles(self, first: int, end: int) -> np.ndarray:
+        """``angle(t)`` of samples first .. end-1 (many at once: vectorised, equal to rounding)."""
+        if end - first <= _FEW:
+            return np.array([self.angle(t) for t in range(first, end)])
+        a = first - self.start
+        f = _array(self.filt[a:])
+        steps = tuple(np.array(c) for c in zip(*self.steps[a:], strict=True)) if len(f) > 1 \
+            else (np.zeros(0),) * 6
+        return _backward(steps, f[:, 0], f[:, 1], self.lag, end - first)
 
     def trim(self, first: int) -> None:
         """Forget the samples before ``first`` (no later ``angle`` call asks for them)."""

@@ -235,7 +235,7 @@ class StreamingCleaner:
             a, b = first - self.raw_start, end - self.raw_start
             seen = ~np.isnan(np.array((self.raw_left[a:b], self.raw_right[a:b])).T)
             if self._kalman:
-                estimate = np.array([[f.angle(u) for f in self._kalman] for u in frames])
+                estimate = np.column_stack([f.angles(first, end) for f in self._kalman])
             else:
                 estimate = self.gap[rows]
             cleaned = np.where(seen, np.clip(estimate, *FLEXION_RANGE), cleaned)

@@ -47,6 +47,18 @@ def test_one_sample_at_a_time_equals_one_pass(n, lag, seed, gap_chance, q):
 
 
 @settings(max_examples=25, deadline=None)
+@given(n=st.integers(1, 200), lag=st.integers(0, 25), seed=st.integers(0, 2**16))
+def test_many_live_outputs_at_once_are_the_one_at_a_time_ones(n, lag, seed):
+    raw = _take(n, seed, gap_chance=0.3)
+    live = kalman.LiveKalman(5.6e4, kalman.STEP_S, lag)
+    for z in raw[:, 0].tolist():
+        live.step(z, 2.0)
+    one = [live.angle(t) for t in range(n)]
+    np.testing.assert_allclose(live.angles(0, n), one, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(live.angles(n // 2, n), one[n // 2:], rtol=0, atol=1e-9)
+
+
+@settings(max_examples=25, deadline=None)
 @given(n=st.integers(2, 400), seed=st.integers(0, 2**16), cuts=st.lists(st.integers(1, 399), max_size=4))
 def test_a_block_at_a_time_with_the_carried_states_equals_one_pass_bit_for_bit(n, seed, cuts):
     raw = _take(n, seed, gap_chance=0.3)
