@@ -277,6 +277,39 @@ class LiveKalman:
         self.filt.append((a, v, p11, p12, p22))
         self.received += 1
 
+    def step_many(self, z: list[float], r: list[float]) -> None:
+        """:meth:`step` for each sample of ``z`` with its variance in ``r`` (one loop, the same
+        arithmetic: the same values)."""
+        if z and not self.filt:
+            self.step(z[0], r[0])
+            z, r = z[1:], r[1:]
+        dt = self.dt
+        q11, q12, q22 = self.q * dt**3 / 3.0, self.q * dt**2 / 2.0, self.q * dt
+        filt, steps = self.filt, self.steps
+        for zt, rt in zip(z, r, strict=True):
+            fa, fv, f11, f12, f22 = last = filt[-1]
+            a, v = fa + dt * fv, fv
+            p11 = f11 + (dt * (2.0 * f12 + dt * f22) + q11)
+            p12 = f12 + (dt * f22 + q12)
+            p22 = f22 + q22
+            m11, m21 = f11 + dt * f12, f12 + dt * f22
+            det = p11 * p22 - p12 * p12
+            c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
+            c21, c22 = (m21 * p22 - f22 * p12) / det, (f22 * p11 - m21 * p12) / det
+            steps.append((last[0] - c11 * a - c12 * v, last[1] - c21 * a - c22 * v,
+                          c11, c12, c21, c22))
+            if zt == zt:
+                s = p11 + rt
+                k1, k2 = p11 / s, p12 / s
+                innovation = zt - a
+                a += k1 * innovation
+                v += k2 * innovation
+                p22 -= k2 * p12
+                p12 -= k1 * p12
+                p11 -= k1 * p11
+            filt.append((a, v, p11, p12, p22))
+        self.received += len(z)
+
     def angle(self, t: int) -> float:
         """Sample t smoothed with the samples up to ``min(t + lag, received - 1)``."""
         top = min(t + self.lag, self.received - 1) - self.start

@@ -186,8 +186,13 @@ class StreamingCleaner:
         """Frames ``values`` (of the stages' stream) in; the cleaned frames up to ``end`` out."""
         self.raw_left.extend(values[:, 0].tolist())
         self.raw_right.extend(values[:, 1].tolist())
-        for k, (left, right) in enumerate(values.tolist(), self.received) if self._kalman else ():
-            self._smooth_step(k, left, right)
+        if self._kalman and len(values):
+            noise, delay = self.noise, self.model.delay
+            assert noise is not None  # a Kalman model despikes (checked when loaded)
+            levels = [noise.level_at(min(k + delay, noise.received - 1))
+                      for k in range(self.received, self.received + len(values))]
+            for arm, f in enumerate(self._kalman):
+                f.step_many(values[:, arm].tolist(), [kalman.variance(lv[arm]) for lv in levels])
         self.received += len(values)
         self._gap_until(self.received if final else self.received - self.lookahead)
         out = self._noise_block(end)

@@ -54,6 +54,10 @@ def test_many_live_outputs_at_once_are_the_one_at_a_time_ones(n, lag, seed):
     for z in raw[:, 0].tolist():
         live.step(z, 2.0)
     one = [live.angle(t) for t in range(n)]
+    many = kalman.LiveKalman(5.6e4, kalman.STEP_S, lag)
+    many.step_many(raw[:n // 3, 0].tolist(), [2.0] * (n // 3))
+    many.step_many(raw[n // 3:, 0].tolist(), [2.0] * (n - n // 3))
+    assert many.filt == live.filt and many.steps == live.steps  # step_many is step, bit for bit
     np.testing.assert_allclose(live.angles(0, n), one, rtol=0, atol=1e-9)
     np.testing.assert_allclose(live.angles(n // 2, n), one[n // 2:], rtol=0, atol=1e-9)
 
