@@ -370,6 +370,8 @@ class CleaningModel:
         within those margins, so the values are those of one pass (tested), and memory stays
         flat in the take's length: the output and one chunk's work."""
         raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+        if np.isinf(raw).any():  # an infinite value is no measurement: missing
+            raw = np.where(np.isfinite(raw), raw, np.nan)
         n = len(raw)
         if n <= _TAKE_CHUNK:
             return self._clean(raw, 0, n, None)[0]

@@ -81,6 +81,10 @@ class StreamingCleaner:
             left, right = float(left), float(right)
         except TypeError:  # e.g. None: whatever numpy makes of it, as push_many does
             return self.push_many(np.array([[left, right]], dtype=np.float64))
+        if left - left != 0.0:  # NaN or +-inf: a missing sample, as in batch
+            left = math.nan
+        if right - right != 0.0:
+            right = math.nan
         if self.noise is not None:
             despiked = self.noise.push(left, right)
             if despiked is None:  # the first frames: not final yet
@@ -165,7 +169,7 @@ class StreamingCleaner:
     def push_block(self, values: np.ndarray) -> tuple[int, np.ndarray]:
         """:meth:`push_many` for many frames, its result as one array: ``(first, cleaned)``, the
         cleaned values ``(m, 2)`` of frames first .. first + m - 1 (m may be 0)."""
-        values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
+        values = _finite(np.asarray(values, dtype=np.float64).reshape(-1, 2))
         if self.noise is not None:
             final = [self.noise.push(a, b) for a, b in values.tolist()]
             values = np.array([f for f in final if f is not None], dtype=np.float64).reshape(-1, 2)
@@ -272,6 +276,11 @@ class StreamingCleaner:
             self.noise.trim(min(self.gap_done + GAP_LOOKAHEAD, self.noise.received - 1))
         for f in self._kalman:
             f.trim(self.emitted)
+
+
+def _finite(values: np.ndarray) -> np.ndarray:
+    """``values`` with +-inf made missing (NaN), as CleaningModel.clean does."""
+    return np.where(np.isfinite(values), values, np.nan) if np.isinf(values).any() else values
 
 
 def _clip(value: float) -> float:

@@ -161,3 +161,29 @@ def test_the_batch_forward_pass_in_lanes_is_the_sequential_one_to_rounding(monke
 
 
 PRIOR_STATE = (30.0, 5.0, 4.0, 1.0, 9.0)  # a filtered state to continue from
+
+
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, 1e6, -1e6])
+def test_an_infinite_or_absurd_sample_costs_that_sample_only(bad):
+    """The smoother keeps a state from sample to sample, so one infinite value must not poison
+    it: +-inf is a missing sample (live and in batch), an absurd finite value a spike the
+    despiking removes; the rest of the take comes out as without them, live == batch. (Values
+    beyond float32's range are the edges' to refuse: the daemon and the readers make angles
+    outside -30..200 deg missing.)"""
+    from mocapfilter.models.streaming import StreamingCleaner
+
+    model = load_model("default")
+    t = np.arange(900) / 30.0
+    clean = np.column_stack([70 + 30 * np.sin(3 * t), 60 + 20 * np.sin(2 * t)])
+    raw = clean + np.random.default_rng(5).normal(0, 1, clean.shape)
+    hit = raw.copy()
+    hit[[100, 101], 0] = bad
+    hit[300, 1] = bad
+    batch = model.clean(hit)
+    cleaner = StreamingCleaner(model)
+    live = [v for left, right in hit for _, v in cleaner.push(left, right)]
+    live = np.array(live + [v for _, v in cleaner.flush()])
+    np.testing.assert_allclose(live, batch, rtol=0, atol=1e-3)
+    assert np.isfinite(batch).all()
+    far = np.r_[0:60, 160:240, 360:900]  # a latency and more away from the bad samples
+    np.testing.assert_allclose(batch[far], model.clean(raw)[far], rtol=0, atol=1e-3)
