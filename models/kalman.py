@@ -7,10 +7,11 @@ arm's *measured* jitter level (models/noise.py) and one white-acceleration densi
 level needs no tuning per condition and came within a few per cent of the tuned one
 (docs/model_experiments.md, seventh round). A missing sample skips the update.
 
-One forward step is plain scalar arithmetic (for a 2-state filter several times faster than numpy on
-2x2 arrays) and is shared by the batch and the live path, so their forward states are
-equal bit for bit; the smoother is vectorised over a whole block in batch and one backward pass of
-at most ``lag`` steps per output frame live (equal to rounding, ~1e-13 deg).
+Live, one forward step is plain scalar arithmetic (for a 2-state filter several times faster than
+numpy on 2x2 arrays) and one backward pass of at most ``lag`` steps gives each output. In batch
+the forward pass runs in lanes that restart from the prior, all lanes at once
+(:func:`forward_arrays`: within 1e-6 deg of one sequential pass), and the smoother is vectorised
+over the block; live and batch agree to that rounding.
 """
 
 from __future__ import annotations
@@ -37,8 +38,8 @@ PRIOR: State = (NEUTRAL_ANGLE, 0.0, PRIOR_VAR, 0.0, PRIOR_VAR)
 
 
 def variance(level: float) -> float:
-    """Measurement variance (deg^2) for a measured jitter level (deg)."""
-    level = level if level == level else 1.0  # NaN: no level known (not expected)
+    """Measurement variance (deg^2) for a measured jitter level (deg; as
+    CleaningModel.smoother_variances computes it for a whole block)."""
     return max(level, MIN_LEVEL) ** 2
 
 
