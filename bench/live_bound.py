@@ -26,7 +26,7 @@ import numpy as np
 from mocapfilter.models.training import baselines  # noqa: E402
 from mocapfilter.models.training.data import load_takes  # noqa: E402
 from mocapfilter.models.training.evaluate import PROTOCOL_ROWS, _selected, benchmark_input  # noqa: E402
-from mocapfilter.models.windows import GAP_LOOKAHEAD, LATENCY, _bounded, _prev_next_valid  # noqa: E402
+from mocapfilter.models.windows import GAP_LOOKAHEAD, LATENCY, _bounded, prev_next_valid  # noqa: E402
 
 KINDS = ("seen", "gap end in view", "gap end beyond")
 FOLD_KINDS = ("seen", "gap end <= 16 ahead", "gap end 17-20 ahead", "gap end beyond 20")
@@ -45,7 +45,7 @@ def sample_kinds(missing: np.ndarray, lookahead: int = LATENCY) -> np.ndarray:
     idx = np.arange(len(missing))
     kinds = np.zeros(missing.shape, dtype=int)
     for k in range(missing.shape[1]):
-        nxt = _prev_next_valid(~missing[:, k])[1]  # len(missing): no valid sample after
+        nxt = prev_next_valid(~missing[:, k])[1]  # len(missing): no valid sample after
         in_view = (nxt < len(missing)) & (nxt - idx <= lookahead)
         kinds[:, k] = np.where(~missing[:, k], 0, np.where(in_view, 1, 2))
     return kinds

@@ -38,6 +38,7 @@ from mocapfilter.models.windows import (
     masked_windows,
     noise_windows,
     paper_gap_inputs,
+    prev_next_valid,
     reach,
 )
 
@@ -60,6 +61,18 @@ _TAKE_CHUNK = 65536  # batch cleaning cleans a long take this many frames at a t
 # windows reach + lookahead, the noise stage NOISE_HALF, bridges LATENCY + BRIDGE_HISTORY)
 _TAKE_BACK = LEVEL_REACH + 3 + SPIKE_DELAY + 2 * LATENCY + 128 + NOISE_HALF + BRIDGE_HISTORY
 _TAKE_AHEAD = 2 * LATENCY + 2 * SPIKE_DELAY + BRIDGE_SLOPE + NOISE_HALF + GAP_LOOKAHEAD
+
+
+def kalman_gap(missing: np.ndarray) -> np.ndarray:
+    """``(n, 2)``: the missing samples in a gap of at most kalman.SHORT_GAP frames after a seen
+    sample (a gap at the end of the stream counts to there), which a model with the Kalman
+    smoother estimates with it too (the despiked spikes, mostly; seventh round: 3 % less error at
+    2 deg than the networks' fill)."""
+    out = np.zeros(missing.shape, dtype=bool)
+    for k in range(missing.shape[1]):
+        prev, nxt = prev_next_valid(~missing[:, k])
+        out[:, k] = missing[:, k] & (prev >= 0) & (nxt - prev - 1 <= kalman.SHORT_GAP)
+    return out
 
 
 class ModelError(ValueError):
@@ -405,7 +418,8 @@ class CleaningModel:
                 seen_value[first:first + count] = estimate
             cleaned = np.clip(seen_value, *FLEXION_RANGE)
             net = self.run_noise(windows[rows], None if level is None else level[rows])
-            cleaned[rows] = np.where(missing[rows], net, cleaned[rows])
+            networks = missing if not self.kalman_q else missing & ~kalman_gap(missing)
+            cleaned[rows] = np.where(networks[rows], net, cleaned[rows])
         else:
             cleaned = self.run_noise(windows, level)
         out = self.bridged(stream, cleaned, level)

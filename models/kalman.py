@@ -31,6 +31,7 @@ LANE = 256  # samples each lane of the batch forward pass outputs (forward_array
 LANE_SEEN = 128  # ... after a warm-up from the prior over at least this many seen samples ...
 LANE_REACH = 768  # ... found within this many samples before it (else no lane starts there)
 MIN_LANES = 16  # fewer lanes than this in all: the plain loop (exact, and as fast)
+SHORT_GAP = 2  # frames: a missing sample in a gap this short (after a seen one) is estimated too
 _FEW = 16  # LiveKalman.angles of up to this many samples: one backward pass each
 
 State = tuple[float, float, float, float, float]  # angle, velocity, P11, P12, P22

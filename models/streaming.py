@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from mocapfilter.models import kalman
-from mocapfilter.models.inference import FLEXION_RANGE, CleaningModel
+from mocapfilter.models.inference import FLEXION_RANGE, CleaningModel, kalman_gap
 from mocapfilter.models.noise import LiveNoise
 from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, NOISE_HALF, LiveBridge
 
@@ -131,8 +131,8 @@ class StreamingCleaner:
         model's noise gate, a seen sample keeps its gap output (clipped as run_noise clips)."""
         c = lo + NOISE_HALF
         if self.model.noise_gate:
-            seen_l = self.raw_left[u - self.raw_start] == self.raw_left[u - self.raw_start]
-            seen_r = self.raw_right[u - self.raw_start] == self.raw_right[u - self.raw_start]
+            seen_l = self._estimated(self.raw_left, u)
+            seen_r = self._estimated(self.raw_right, u)
             if seen_l and seen_r:  # no network call at all
                 return self._seen(0, u, c), self._seen(1, u, c)
         cl, cr = self.model.noise_row(self.gap_left[lo:lo + _NOISE_SPAN],
@@ -141,6 +141,24 @@ class StreamingCleaner:
             cl = self._seen(0, u, c) if seen_l else cl
             cr = self._seen(1, u, c) if seen_r else cr
         return cl, cr
+
+    def _estimated(self, col: list[float], u: int) -> bool:
+        """Whether frame ``u`` of a stage-stream arm is output without the noise network: seen,
+        or (with the Kalman smoother) missing in a gap of at most kalman.SHORT_GAP frames after
+        a seen sample (inference.kalman_gap; the frames around it are in ``col`` by now)."""
+        i = u - self.raw_start
+        if col[i] == col[i]:
+            return True
+        if not self._kalman:
+            return False
+        before = next((j for j in range(1, kalman.SHORT_GAP + 1)
+                       if i - j >= 0 and col[i - j] == col[i - j]), None)
+        if before is None:  # a longer gap (or none seen before it)
+            return False
+        end = len(col)
+        after = next((j for j in range(1, kalman.SHORT_GAP + 1)
+                      if i + j >= end or col[i + j] == col[i + j]), kalman.SHORT_GAP + 1)
+        return before + after - 1 <= kalman.SHORT_GAP
 
     def _seen(self, arm: int, u: int, c: int) -> float:
         """The output of seen sample ``u`` under the noise gate: the Kalman smoother's estimate
@@ -244,6 +262,7 @@ class StreamingCleaner:
             a, b = first - self.raw_start, end - self.raw_start
             seen = ~np.isnan(np.array((self.raw_left[a:b], self.raw_right[a:b])).T)
             if self._kalman:
+                seen |= kalman_gap(np.isnan(self.raw))[a:b]
                 estimate = np.column_stack([f.angles(first, end) for f in self._kalman])
             else:
                 estimate = self.gap[rows]

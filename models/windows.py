@@ -36,7 +36,7 @@ def noise_windows(gap_out: np.ndarray, dtype: type = np.float64) -> np.ndarray:
     return np.moveaxis(sliding_window_view(padded, 2 * NOISE_HALF + 1, axis=0), -1, 1)
 
 
-def _prev_next_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def prev_next_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index of the last valid sample at or before i (-1: none) and the first at or after (len: none)."""
     n = len(valid)
     idx = np.arange(n)
@@ -97,7 +97,7 @@ def _extended(raw: np.ndarray, offsets: np.ndarray, lookahead: int) -> tuple:
     pad = int(max(back, lookahead, np.abs(offsets).max())) + 1
     ext = np.concatenate([np.full(pad, np.nan), x, np.full(pad, np.nan)])
     valid = np.isfinite(ext)
-    prev, nxt = _prev_next_valid(valid)
+    prev, nxt = prev_next_valid(valid)
     return ext, valid, prev, nxt, pad, offsets, back
 
 
@@ -480,7 +480,7 @@ def _runs(valid: np.ndarray, lookahead: int) -> tuple[np.ndarray, ...]:
     is one, at most BRIDGE_BACK frames before a)."""
     n = len(valid)
     idx = np.arange(n)
-    prev, nxt = _prev_next_valid(valid)
+    prev, nxt = prev_next_valid(valid)
     run = ~valid & (nxt < n) & (nxt - idx <= lookahead)  # contiguous = the same gap
     starts = run & ~np.concatenate([[False], run[:-1]])
     a = np.maximum.accumulate(np.where(starts, idx, -1)) - 1  # just before the run

@@ -59,7 +59,8 @@ ADAPTIVE = {
                       "Kalman filter with a "
                       "fixed-lag (18-frame) RTS smoother, each sample's measurement variance its "
                       "arm's measured level squared, its white-acceleration density q fitted on "
-                      "the training takes' jitter draws ({kalman_q} deg^2/s^3).",
+                      "the training takes' jitter draws ({kalman_q} deg^2/s^3); so is a "
+                      "missing sample in a gap of at most 2 frames (mostly a despiked spike).",
     "default_noise_bank": "The noise stage's base is a bank of {default_noise_bank} linear filters "
                           "of the gap outputs blended by the level, its MLP a correction of it.",
     "default_bridge_levels": "The bridges' damping factors are fitted per gap length and jitter "
