@@ -125,13 +125,8 @@ def run(session: Path, setting: str, threads: int, repeat: int, bare: BareModel)
     sub.setsockopt(zmq.SUBSCRIBE, b"")
     ms: dict[str, list[float]] = {k: [] for k in (*STAGES, "model")}
     info = SessionReader(session).info
-    with dai.Pipeline(createImplicitDevice=False) as p:
-        sync = p.create(dai.node.Sync)
-        sync.setRunOnHost(True)
-        q_rgb = sync.inputs[RGB].createInputQueue(blocking=True)
-        q_depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
-        out = sync.out.createOutputQueue(maxSize=4, blocking=True)
-        p.start()
+    p, q_rgb, q_depth, out = host_sync()
+    try:
         seq = 0
         for _ in range(repeat):
             frames = SessionReader(session).frames()
@@ -165,6 +160,7 @@ def run(session: Path, setting: str, threads: int, repeat: int, bare: BareModel)
                 ms["pose"].append(timed.ms)
                 ms["lift"].append((t3 - t2) * 1000 - timed.ms)
                 seq += 1
+    finally:
         p.stop()
     ctx.destroy(linger=0)
     ms["detector_runs"] = [float(tracker.detector_runs)]

@@ -46,15 +46,16 @@ def img_frame(image: Any, kind: Any, seq: int, capture_time: float) -> dai.ImgFr
     return frame
 
 
-def host_sync() -> tuple[dai.Pipeline, Any, Any, Any]:
+def host_sync(max_size: int = 4) -> tuple[dai.Pipeline, Any, Any, Any]:
     """A started host-side depthai ``Sync`` and its queues (colour in, depth in, paired groups
-    out): frames sent in come out as the ``MessageGroup``s an OAK's synced queue hands out."""
+    out, holding up to ``max_size``): frames sent in come out as the ``MessageGroup``s an OAK's
+    synced queue hands out. The caller stops the pipeline."""
     pipeline = dai.Pipeline(createImplicitDevice=False)
     sync = pipeline.create(dai.node.Sync)
     sync.setRunOnHost(True)
     rgb = sync.inputs[RGB].createInputQueue(blocking=True)
     depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
-    out = sync.out.createOutputQueue(maxSize=4, blocking=True)
+    out = sync.out.createOutputQueue(maxSize=max_size, blocking=True)
     pipeline.start()
     return pipeline, rgb, depth, out
 

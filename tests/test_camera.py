@@ -22,7 +22,7 @@ from mocapfilter.daemon.camera import CameraError, CameraSource
 from mocapfilter.replay.frames import SourceEvent
 from mocapfilter.replay.graph import DEPTH, RGB, GraphSource, NewestFrames, PairConsumer, angles_from_pair
 from mocapfilter.replay.rgbd_import import import_rgbd
-from mocapfilter.replay.session_source import SessionGraph
+from mocapfilter.replay.session_source import SessionGraph, host_sync, img_frame
 from mocapfilter.skeleton import pose
 from mocapfilter.skeleton.lift import ArmLifter, Intrinsics
 
@@ -63,30 +63,18 @@ def bonn_pairs() -> list[tuple[float, np.ndarray, np.ndarray]]:
     return pairs
 
 
-def img_frame(image: np.ndarray, kind, seq: int, stamp: timedelta):
-    frame = dai.ImgFrame()
-    frame.setCvFrame(image, kind)
-    frame.setSequenceNum(seq)
-    frame.setTimestamp(stamp)
-    return frame
-
-
 def sync_groups(pairs: list[tuple[int, timedelta, np.ndarray, np.ndarray]]) -> list:
     """Send each (seq, time, rgb, depth) through a real host-run Sync node; the MessageGroups out."""
     groups = []
-    with dai.Pipeline(createImplicitDevice=False) as p:
-        sync = p.create(dai.node.Sync)
-        sync.setRunOnHost(True)
-        q_rgb = sync.inputs[RGB].createInputQueue(blocking=True)
-        q_depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
-        out = sync.out.createOutputQueue(maxSize=16, blocking=True)
-        p.start()
+    p, q_rgb, q_depth, out = host_sync(max_size=16)
+    try:
         for seq, stamp, rgb, depth in pairs:
-            q_rgb.send(img_frame(rgb, dai.ImgFrame.Type.BGR888i, seq, stamp))
-            q_depth.send(img_frame(depth, dai.ImgFrame.Type.RAW16, seq, stamp))
+            q_rgb.send(img_frame(rgb, dai.ImgFrame.Type.BGR888i, seq, stamp.total_seconds()))
+            q_depth.send(img_frame(depth, dai.ImgFrame.Type.RAW16, seq, stamp.total_seconds()))
             group = out.get(timedelta(seconds=5))
             assert group is not None, f"Sync produced no group for frame {seq}"
             groups.append(group)
+    finally:
         p.stop()
         p.wait()
     return groups
@@ -219,19 +207,14 @@ def test_newest_frames_takes_the_newest_group_and_counts_what_it_passed_over(bon
     """A real host Sync's output queue, filled faster than it is read, as a slow host finds the
     device's: each read gives the newest group; every sequence number not handed out is counted."""
     _, rgb, depth = bonn_pairs[0]
-    with dai.Pipeline(createImplicitDevice=False) as p:
-        sync = p.create(dai.node.Sync)
-        sync.setRunOnHost(True)
-        q_rgb = sync.inputs[RGB].createInputQueue(blocking=True)
-        q_depth = sync.inputs[DEPTH].createInputQueue(blocking=True)
-        frames = NewestFrames(sync.out.createOutputQueue(maxSize=16, blocking=True))
-        p.start()
+    p, q_rgb, q_depth, out = host_sync(max_size=16)
+    try:
+        frames = NewestFrames(out)
 
         def send(seqs: list[int]) -> None:
             for seq in seqs:
-                stamp = timedelta(seconds=1 + seq / 30)
-                q_rgb.send(img_frame(rgb, dai.ImgFrame.Type.BGR888i, seq, stamp))
-                q_depth.send(img_frame(depth, dai.ImgFrame.Type.RAW16, seq, stamp))
+                q_rgb.send(img_frame(rgb, dai.ImgFrame.Type.BGR888i, seq, 1 + seq / 30))
+                q_depth.send(img_frame(depth, dai.ImgFrame.Type.RAW16, seq, 1 + seq / 30))
             deadline = time.monotonic() + 5
             while frames.queue.getSize() < len(seqs) and time.monotonic() < deadline:
                 time.sleep(0.01)
@@ -242,6 +225,7 @@ def test_newest_frames_takes_the_newest_group_and_counts_what_it_passed_over(bon
             group = frames.get(timedelta(seconds=5))
             read.append((group[RGB].getSequenceNum(), frames.skipped))
         assert frames.get(timedelta(milliseconds=50)) is None
+    finally:
         p.stop()
         p.wait()
     assert read == [(4, 4), (6, 5), (9, 7), (10, 7)]
