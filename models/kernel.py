@@ -514,17 +514,23 @@ def _merged_gemms(graph: Graph) -> Graph:
     return graph
 
 
+def _graph_index(graph: Graph) -> tuple[dict[str, int], dict[str, int]]:
+    """How many nodes read each value, and which node makes it (the folds' "no other use")."""
+    uses: dict[str, int] = {}
+    for _, ins, _, _ in graph.nodes:
+        for i in ins:
+            uses[i] = uses.get(i, 0) + 1
+    made = {o: k for k, (_, _, outs, _) in enumerate(graph.nodes) for o in outs}
+    return uses, made
+
+
 def _folded_centring(graph: Graph) -> Graph:
     """``Flatten((x - x[:, t]) / d)`` into a Gemm (a window's taps relative to its centre tap t,
     scaled: the default noise net's input) folded into the Gemm's weights, which then reads
     ``Flatten(x)`` itself (the Flatten of x already in the graph when there is one, so that
     _merged_gemms merges the two products): four numpy calls fewer, the broadcast subtraction
     the costliest of them. Only for a graph input x and intermediates with no other use."""
-    uses: dict[str, int] = {}
-    for _, ins, _, _ in graph.nodes:
-        for i in ins:
-            uses[i] = uses.get(i, 0) + 1
-    made = {o: k for k, (_, _, outs, _) in enumerate(graph.nodes) for o in outs}
+    uses, made = _graph_index(graph)
     w = graph.weights
     flat_of = {ins[0]: outs[0] for op, ins, outs, attrs in graph.nodes
                if op == "Flatten" and attrs.get("axis", 1) == 1}
@@ -571,11 +577,7 @@ def _folded_affine(graph: Graph) -> Graph:
     it (the paper nets' normalisation) and ``* c + d`` after it (their output scale): two numpy
     calls fewer on each side, which a live row pays per call. Only where the intermediate values
     have no other use."""
-    uses: dict[str, int] = {}
-    for _, ins, _, _ in graph.nodes:
-        for i in ins:
-            uses[i] = uses.get(i, 0) + 1
-    made = {o: k for k, (_, _, outs, _) in enumerate(graph.nodes) for o in outs}
+    uses, made = _graph_index(graph)
     w = graph.weights
 
     def scalar(name: str) -> float | None:
