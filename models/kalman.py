@@ -229,6 +229,33 @@ def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, la
     return out, (states[0], states[1])
 
 
+def _advance(last: State, z: float, r: float, q: float, dt: float
+             ) -> tuple[tuple[float, ...], State]:
+    """One sample after the filtered state ``last`` of the one before: the RTS step of that one
+    (``(b0, b1, C11, C12, C21, C22)``, as :func:`_rts_steps` makes it) and the new filtered state
+    (:func:`forward`'s arithmetic, in the same order: the same values)."""
+    fa, fv, f11, f12, f22 = last
+    a, v = fa + dt * fv, fv
+    p11 = f11 + (dt * (2.0 * f12 + dt * f22) + q * dt**3 / 3.0)
+    p12 = f12 + (dt * f22 + q * dt**2 / 2.0)
+    p22 = f22 + q * dt
+    m11, m21 = f11 + dt * f12, f12 + dt * f22  # Pf F^T = [[m11, f12], [m21, f22]]
+    det = p11 * p22 - p12 * p12
+    c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
+    c21, c22 = (m21 * p22 - f22 * p12) / det, (f22 * p11 - m21 * p12) / det
+    rts = (fa - c11 * a - c12 * v, fv - c21 * a - c22 * v, c11, c12, c21, c22)
+    if z == z:  # a missing sample skips the update
+        s = p11 + r
+        k1, k2 = p11 / s, p12 / s
+        innovation = z - a
+        a += k1 * innovation
+        v += k2 * innovation
+        p22 -= k2 * p12
+        p12 -= k1 * p12
+        p11 -= k1 * p11
+    return rts, (a, v, p11, p12, p22)
+
+
 class LiveKalman:
     """One arm's filter and smoother, one sample at a time: ``step`` per sample, ``angle(t)``
     once samples up to ``t + lag`` (or the stream's end) are in, ``trim`` to keep memory flat.
@@ -246,70 +273,25 @@ class LiveKalman:
         self.received = 0
 
     def step(self, z: float, r: float) -> None:
-        """Add the next sample (NaN = missing) with its measurement variance (:func:`forward`'s
-        arithmetic, in the same order, for one sample)."""
-        if not self.filt:
-            (f,) = forward([z], [r], self.q, self.dt, None)[1]
-            self.filt.append(f)
-            self.received += 1
-            return
-        dt, q = self.dt, self.q
-        last = self.filt[-1]
-        a, v, p11, p12, p22 = last
-        a += dt * v
-        p11 += dt * (2.0 * p12 + dt * p22) + q * dt**3 / 3.0
-        p12 += dt * p22 + q * dt**2 / 2.0
-        p22 += q * dt
-        # the RTS step of the sample before: C = Pf F^T Pp^-1, b = f - C p (as _rts_steps)
-        m11, m12, m21, m22 = last[2] + dt * last[3], last[3], last[3] + dt * last[4], last[4]
-        det = p11 * p22 - p12 * p12
-        c11, c12 = (m11 * p22 - m12 * p12) / det, (m12 * p11 - m11 * p12) / det
-        c21, c22 = (m21 * p22 - m22 * p12) / det, (m22 * p11 - m21 * p12) / det
-        self.steps.append((last[0] - c11 * a - c12 * v, last[1] - c21 * a - c22 * v,
-                           c11, c12, c21, c22))
-        if z == z:
-            s = p11 + r
-            k1, k2 = p11 / s, p12 / s
-            innovation = z - a
-            a += k1 * innovation
-            v += k2 * innovation
-            p22 -= k2 * p12
-            p12 -= k1 * p12
-            p11 -= k1 * p11
-        self.filt.append((a, v, p11, p12, p22))
+        """Add the next sample (NaN = missing) with its measurement variance."""
+        if self.filt:
+            rts, state = _advance(self.filt[-1], z, r, self.q, self.dt)
+            self.steps.append(rts)
+            self.filt.append(state)
+        else:  # the stream's first sample starts from the prior
+            self.filt.append(forward([z], [r], self.q, self.dt, None)[1][0])
         self.received += 1
 
     def step_many(self, z: list[float], r: list[float]) -> None:
-        """:meth:`step` for each sample of ``z`` with its variance in ``r`` (one loop, the same
-        arithmetic: the same values)."""
+        """:meth:`step` for each of the samples ``z`` with their variances ``r``."""
         if z and not self.filt:
             self.step(z[0], r[0])
             z, r = z[1:], r[1:]
-        dt = self.dt
-        q11, q12, q22 = self.q * dt**3 / 3.0, self.q * dt**2 / 2.0, self.q * dt
-        filt, steps = self.filt, self.steps
+        q, dt, filt, steps = self.q, self.dt, self.filt, self.steps
         for zt, rt in zip(z, r, strict=True):
-            fa, fv, f11, f12, f22 = last = filt[-1]
-            a, v = fa + dt * fv, fv
-            p11 = f11 + (dt * (2.0 * f12 + dt * f22) + q11)
-            p12 = f12 + (dt * f22 + q12)
-            p22 = f22 + q22
-            m11, m21 = f11 + dt * f12, f12 + dt * f22
-            det = p11 * p22 - p12 * p12
-            c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
-            c21, c22 = (m21 * p22 - f22 * p12) / det, (f22 * p11 - m21 * p12) / det
-            steps.append((last[0] - c11 * a - c12 * v, last[1] - c21 * a - c22 * v,
-                          c11, c12, c21, c22))
-            if zt == zt:
-                s = p11 + rt
-                k1, k2 = p11 / s, p12 / s
-                innovation = zt - a
-                a += k1 * innovation
-                v += k2 * innovation
-                p22 -= k2 * p12
-                p12 -= k1 * p12
-                p11 -= k1 * p11
-            filt.append((a, v, p11, p12, p22))
+            rts, state = _advance(filt[-1], zt, rt, q, dt)
+            steps.append(rts)
+            filt.append(state)
         self.received += len(z)
 
     def angle(self, t: int) -> float:
