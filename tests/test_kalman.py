@@ -112,8 +112,8 @@ def test_the_shipped_default_smooths_its_seen_samples_with_its_fitted_q():
     assert model.smoother_lag == 18  # the latency after despiking: still 20 frames in all
 
 
+@pytest.mark.train  # onnx rewrites the file's metadata: the training step runs it
 def test_a_bad_q_in_a_model_file_names_the_file(tmp_path):
-    pytest.importorskip("onnx")
     import shutil
 
     import onnx

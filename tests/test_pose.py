@@ -174,9 +174,11 @@ def test_shipped_landmark_model_is_the_full_one_with_a_half_resolution_mask() ->
     assert len(ious) >= 8 and min(ious) >= 0.85
 
 
+@pytest.mark.train  # the tool needs onnx: the training step runs it
 def test_the_tool_derives_the_shipped_file_byte_for_byte(tmp_path: Path) -> None:
-    onnx = pytest.importorskip("onnx")
     import importlib.util
+
+    import onnx
 
     tool = Path(__file__).resolve().parents[1] / "tools" / "convert_blazepose.py"
     spec = importlib.util.spec_from_file_location("convert_blazepose", tool)
