@@ -31,6 +31,7 @@ LANE = 256  # samples each lane of the batch forward pass outputs (forward_array
 LANE_SEEN = 128  # ... after a warm-up from the prior over at least this many seen samples ...
 LANE_REACH = 768  # ... found within this many samples before it (else no lane starts there)
 MIN_LANES = 16  # fewer lanes than this in all: the plain loop (exact, and as fast)
+LONG_LANE = 2 * LANE  # samples: a longer lane (warm-up included) runs the plain loop
 SHORT_GAP = 2  # frames: a missing sample in a gap this short (after a seen one) is estimated too
 _FEW = 16  # LiveKalman.angles of up to this many samples: one backward pass each
 
@@ -167,6 +168,28 @@ def forward_arrays(columns: list[tuple[np.ndarray, np.ndarray, State | None]], q
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     z_all = np.concatenate([np.asarray(z, dtype=np.float64) for z, _, _ in columns])
     r_all = np.concatenate([np.asarray(r, dtype=np.float64) for _, r, _ in columns])
+    pred, filt = np.empty((len(z_all), 5)), np.empty((len(z_all), 5))
+    # a lane longer than LONG_LANE (few seen samples: no lane could start for a long way) runs
+    # the plain loop: the lanes' loop takes as many steps as its longest lane
+    long = [lane for lane in lanes if lane[3] - lane[1] > LONG_LANE]
+    lanes = [lane for lane in lanes if lane[3] - lane[1] <= LONG_LANE]
+    for c, w, a, b in long:
+        o = int(offsets[c])
+        last = columns[c][2] if a == 0 else None
+        p, f = forward(z_all[o + w:o + b].tolist(), r_all[o + w:o + b].tolist(), q, dt, last)
+        pred[o + a:o + b], filt[o + a:o + b] = _array(p[a - w:]), _array(f[a - w:])
+    if lanes:
+        _lanes(lanes, columns, offsets, z_all, r_all, q, dt, pred, filt)
+    return [(pred[offsets[c]:offsets[c + 1]], filt[offsets[c]:offsets[c + 1]])
+            for c in range(len(columns))]
+
+
+def _lanes(lanes: list[tuple[int, int, int, int]],
+           columns: list[tuple[np.ndarray, np.ndarray, State | None]], offsets: np.ndarray,
+           z_all: np.ndarray, r_all: np.ndarray, q: float, dt: float, pred: np.ndarray,
+           filt: np.ndarray) -> None:
+    """The lanes ``(column, warm-up start, output start, end)`` of :func:`forward_arrays`, all at
+    once, into ``pred`` and ``filt`` (rows of the concatenated columns)."""
     col = np.array([lane[0] for lane in lanes])
     w = offsets[col] + np.array([lane[1] for lane in lanes])
     s = offsets[col] + np.array([lane[2] for lane in lanes])
@@ -176,33 +199,57 @@ def forward_arrays(columns: list[tuple[np.ndarray, np.ndarray, State | None]], q
     fresh = np.array([a > 0 or columns[c][2] is None for c, _, a, _ in lanes])
     a, v, p11, p12, p22 = (state[:, i].copy() for i in range(5))
     q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
-    total = len(z_all)
-    pred, filt = np.empty((total, 5)), np.empty((total, 5))
-    for j in range(int((e - w).max(initial=0))):
-        i = w + j
-        act = i < e
-        at = np.minimum(i, total - 1)
-        zi, ri = z_all[at], r_all[at]
-        step = act if j else act & ~fresh
-        a = np.where(step, a + dt * v, a)  # as forward(): the same operations in the same order
-        p11 = np.where(step, p11 + (dt * (2.0 * p12 + dt * p22) + q11), p11)
-        p12 = np.where(step, p12 + (dt * p22 + q12), p12)
-        p22 = np.where(step, p22 + q22, p22)
-        keep = act & (i >= s)
-        rows = at[keep]
-        pred[rows] = np.stack([a, v, p11, p12, p22], axis=1)[keep]
-        seen = act & (zi == zi)
-        gain = p11 + ri
-        k1, k2 = p11 / gain, p12 / gain
-        innovation = zi - a
-        a = np.where(seen, a + k1 * innovation, a)
-        v = np.where(seen, v + k2 * innovation, v)
-        p22 = np.where(seen, p22 - k2 * p12, p22)
-        p12 = np.where(seen, p12 - k1 * p12, p12)
-        p11 = np.where(seen, p11 - k1 * p11, p11)
-        filt[rows] = np.stack([a, v, p11, p12, p22], axis=1)[keep]
-    return [(pred[offsets[c]:offsets[c + 1]], filt[offsets[c]:offsets[c + 1]])
-            for c in range(len(columns))]
+    steps = int((e - w).max())
+    # every lane's samples, step by step (steps, lanes); past a lane's end it runs on, unused.
+    # A missing sample reads z = 0 with r = inf: gains of exactly 0, the state unchanged, as
+    # forward() skips the update (no masks in the loop)
+    at = np.minimum(w[None, :] + np.arange(steps)[:, None], len(z_all) - 1)
+    z, r = z_all[at], r_all[at]
+    missing = z != z
+    z[missing], r[missing] = 0.0, np.inf
+    out_p, out_f = np.empty((5, steps, len(lanes))), np.empty((5, steps, len(lanes)))
+    t1, t2 = np.empty(len(lanes)), np.empty(len(lanes))  # temporaries: no allocation per step
+    k1, k2 = np.empty(len(lanes)), np.empty(len(lanes))
+    mul, add, sub, div = np.multiply, np.add, np.subtract, np.divide
+    for j in range(steps):
+        if j == 0:  # a lane from the prior starts without a prediction step
+            go = ~fresh
+            a = np.where(go, a + dt * v, a)
+            p11 = np.where(go, p11 + (dt * (2.0 * p12 + dt * p22) + q11), p11)
+            p12 = np.where(go, p12 + (dt * p22 + q12), p12)
+            p22 = np.where(go, p22 + q22, p22)
+        else:  # as forward(): the same operations in the same order, in place
+            add(a, mul(v, dt, out=t1), out=a)  # a + dt * v
+            mul(p22, dt, out=t1)
+            add(mul(p12, 2.0, out=t2), t1, out=t2)
+            add(mul(t2, dt, out=t2), q11, out=t2)
+            add(p11, t2, out=p11)  # p11 + (dt * (2 p12 + dt p22) + q11)
+            add(p12, add(t1, q12, out=t1), out=p12)  # p12 + (dt p22 + q12)
+            add(p22, q22, out=p22)
+        out = out_p[:, j]
+        out[0], out[1], out[2], out[3], out[4] = a, v, p11, p12, p22
+        add(p11, r[j], out=t1)  # the innovation variance
+        div(p11, t1, out=k1)
+        div(p12, t1, out=k2)
+        sub(z[j], a, out=t1)  # the innovation
+        add(a, mul(k1, t1, out=t2), out=a)
+        add(v, mul(k2, t1, out=t2), out=v)
+        sub(p22, mul(k2, p12, out=t2), out=p22)
+        sub(p12, mul(k1, p12, out=t2), out=p12)
+        sub(p11, mul(k1, p11, out=t2), out=p11)
+        out = out_f[:, j]
+        out[0], out[1], out[2], out[3], out[4] = a, v, p11, p12, p22
+    counts = e - s
+    lane = np.repeat(np.arange(len(lanes)), counts)
+    rows = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts) \
+        + np.repeat(s, counts)
+    flat = (rows - np.repeat(w, counts)) * len(lanes) + lane  # (step, lane) of each row
+    if len(rows) == len(pred) and (len(rows) == 0 or rows[-1] == len(rows) - 1):
+        rows = slice(None)  # every row, in order (no lane ran the plain loop): no scatter
+    for out, to in ((out_p, pred), (out_f, filt)):
+        flat_out = out.reshape(5, -1)
+        for i in range(5):
+            to[rows, i] = flat_out[i][flat]
 
 
 def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, lag: int,
@@ -262,8 +309,13 @@ class LiveKalman:
     The same values as :func:`estimates` on the whole stream (to rounding).
 
     Each sample k keeps its RTS step as an affine map of the next one's smoothed state,
-    ``s_k = b_k + C_k s_{k+1}`` (``b_k = f_k - C_k p_{k+1}``): one backward pass of at most
-    ``lag`` such steps per output, about 0.3 us each."""
+    ``s_k = b_k + C_k s_{k+1}`` (``b_k = f_k - C_k p_{k+1}``). Sample t's estimate is the
+    composition of the steps t .. top - 1 applied to sample top's filtered state. As t and top
+    move on one sample per output, the compositions come from two stacks (the sliding-window
+    aggregation without inverses): the steps before a split point k as their compositions up
+    to k, made at once every ``lag`` outputs, and those from k on as one composition extended
+    by each new step; an output is one composition of the two. About 3 compositions per output
+    instead of ``lag`` backward steps (equal to rounding, ~1e-13 deg)."""
 
     def __init__(self, q: float, dt: float, lag: int) -> None:
         self.q, self.dt, self.lag = q, dt, lag
@@ -271,6 +323,11 @@ class LiveKalman:
         self.steps: list[tuple[float, ...]] = []  # (b0, b1, C11, C12, C21, C22), start .. - 2
         self.start = 0  # the sample of filt[0]
         self.received = 0
+        # angle()'s two stacks: front[i] = steps front_start + i .. split - 1 composed, and
+        # back = steps split .. back_end - 1 composed (_IDENTITY when back_end == split)
+        self.front: list[tuple[float, ...]] = []
+        self.front_start = self.split = self.back_end = 0
+        self.back = _IDENTITY
 
     def step(self, z: float, r: float) -> None:
         """Add the next sample (NaN = missing) with its measurement variance."""
@@ -296,7 +353,37 @@ class LiveKalman:
 
     def angle(self, t: int) -> float:
         """Sample t smoothed with the samples up to ``min(t + lag, received - 1)``."""
-        top = min(t + self.lag, self.received - 1) - self.start
+        top = min(t + self.lag, self.received - 1)
+        if t < self.front_start or top < self.back_end or t < self.start:
+            return self._angle_plain(t, top)  # not after the last call's window
+        steps, start = self.steps, self.start
+        if self.back_end < t:  # a jump (the first call, or samples skipped): both stacks anew
+            self.front, self.front_start = [], t
+            self.split = self.back_end = t
+            self.back = _IDENTITY
+        back = self.back
+        for k in range(self.back_end, top):  # the back stack grows to top
+            back = _compose(back, steps[k - start])
+        self.back, self.back_end = back, top
+        if t >= self.split:  # the front stack is used up: it takes over the back's steps
+            front = [_IDENTITY] * (top - t)
+            acc = _IDENTITY
+            for k in range(top - 1, t - 1, -1):
+                acc = _compose(steps[k - start], acc)
+                front[k - t] = acc
+            self.front, self.front_start, self.split = front, t, top
+            self.back = back = _IDENTITY
+        x0, x1 = self.filt[top - start][0], self.filt[top - start][1]
+        b0, b1, c11, c12, c21, c22 = back
+        y0, y1 = b0 + c11 * x0 + c12 * x1, b1 + c21 * x0 + c22 * x1
+        if t == self.split:
+            return y0
+        f0, _, f11, f12, _, _ = self.front[t - self.front_start]
+        return f0 + f11 * y0 + f12 * y1
+
+    def _angle_plain(self, t: int, top: int) -> float:
+        """:meth:`angle` by one backward pass from ``top``."""
+        top -= self.start
         s0, s1 = self.filt[top][0], self.filt[top][1]
         for b0, b1, c11, c12, c21, c22 in reversed(self.steps[t - self.start:top]):
             s0, s1 = b0 + c11 * s0 + c12 * s1, b1 + c21 * s0 + c22 * s1
@@ -319,6 +406,22 @@ class LiveKalman:
             del self.filt[:drop]
             del self.steps[:drop]
             self.start += drop
+            front_drop = min(self.start - self.front_start, len(self.front))
+            if front_drop > 0:
+                del self.front[:front_drop]
+                self.front_start += front_drop
+
+
+_IDENTITY = (0.0, 0.0, 1.0, 0.0, 0.0, 1.0)  # the affine map s -> s as (b0, b1, C11, C12, C21, C22)
+
+
+def _compose(f: tuple[float, ...], g: tuple[float, ...]) -> tuple[float, ...]:
+    """The affine map ``x -> f(g(x))`` of two maps ``s = b + C x``."""
+    fb0, fb1, f11, f12, f21, f22 = f
+    gb0, gb1, g11, g12, g21, g22 = g
+    return (fb0 + f11 * gb0 + f12 * gb1, fb1 + f21 * gb0 + f22 * gb1,
+            f11 * g11 + f12 * g21, f11 * g12 + f12 * g22,
+            f21 * g11 + f22 * g21, f21 * g12 + f22 * g22)
 
 
 def check_q(q: float) -> float:

@@ -144,11 +144,18 @@ def test_the_batch_forward_pass_in_lanes_is_the_sequential_one_to_rounding(monke
     z[20_000:24_000][rng.random(4_000) < 0.9] = np.nan  # sparse
     r = level**2
     plain = kalman.forward
+    through_plain = []
+
+    def counted(zs, *args):
+        through_plain.append(len(zs))
+        return plain(zs, *args)
+
     with monkeypatch.context() as m:
-        m.setattr(kalman, "forward", None)  # lanes, not the plain loop
+        m.setattr(kalman, "forward", counted)  # lanes, the plain loop only for long ones
         lanes = kalman.forward_arrays([(z, r, None), (z[::-1].copy(), r, PRIOR_STATE)], 5.6e4,
                                       kalman.STEP_S)
     assert kalman.forward is plain
+    assert sum(through_plain) < 0.3 * 2 * n  # the long gap and the sparse stretch, mostly
     for (pred, filt), (zz, last) in zip(lanes, [(z, None), (z[::-1].copy(), PRIOR_STATE)], strict=True):
         p, f = kalman.forward(zz.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, last)
         p, f = np.array(p), np.array(f)
@@ -158,6 +165,23 @@ def test_the_batch_forward_pass_in_lanes_is_the_sequential_one_to_rounding(monke
         a = kalman.smoothed(pred, filt, 18, kalman.STEP_S)
         b = kalman.smoothed(p, f, 18, kalman.STEP_S)
         assert np.abs(a - b).max() < 1e-6
+
+
+def test_a_column_never_seen_takes_the_plain_loop_not_one_lane_as_long_as_itself():
+    """An arm missing for the whole take gives one lane as long as the take; the lanes' loop
+    would take that many numpy steps (1 s for 20,000 frames): it runs the plain loop instead,
+    with the sequential pass's values exactly, and the other column still in lanes."""
+    n = 20_000
+    rng = np.random.default_rng(5)
+    seen = 40 + 30 * np.sin(np.arange(n) / 9.0) + rng.normal(0, 1, n)
+    never = np.full(n, np.nan)
+    r = np.ones(n)
+    out = kalman.forward_arrays([(seen, r, None), (never, r, PRIOR_STATE)], 5.6e4, kalman.STEP_S)
+    p, f = kalman.forward(never.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, PRIOR_STATE)
+    np.testing.assert_array_equal(out[1][0], np.array(p))
+    np.testing.assert_array_equal(out[1][1], np.array(f))
+    p, f = kalman.forward(seen.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, None)
+    assert np.abs(out[0][1][:, :2] - np.array(f)[:, :2]).max() < 1e-6
 
 
 PRIOR_STATE = (30.0, 5.0, 4.0, 1.0, 9.0)  # a filtered state to continue from
@@ -187,3 +211,31 @@ def test_an_infinite_or_absurd_sample_costs_that_sample_only(bad):
     assert np.isfinite(batch).all()
     far = np.r_[0:60, 160:240, 360:900]  # a latency and more away from the bad samples
     np.testing.assert_allclose(batch[far], model.clean(raw)[far], rtol=0, atol=1e-3)
+
+
+def test_live_angle_from_its_two_stacks_is_one_backward_pass_whatever_the_calls():
+    """angle(t) from the sliding compositions equals the plain backward pass from the same
+    top (to 1e-9 deg) when called every sample, with samples skipped, after a block of steps,
+    after trims and near the stream's end (where top stops moving)."""
+    rng = np.random.default_rng(8)
+    z = 50 + 30 * np.sin(np.arange(3000) / 7.0) + rng.normal(0, 2, 3000)
+    z[rng.random(3000) < 0.15] = np.nan
+    f = kalman.LiveKalman(5.6e4, kalman.STEP_S, 18)
+    t, checked = 0, 0
+    for k, zk in enumerate(z.tolist()):
+        if 1000 <= k < 1300:
+            continue  # pushed as one block below
+        if k == 1300:
+            f.step_many(z[1000:1300].tolist(), [4.0] * 300)
+        f.step(zk, 4.0)
+        while t + 18 <= f.received - 1:
+            if rng.random() < 0.8:  # some samples are never asked for
+                top = min(t + 18, f.received - 1)
+                assert abs(f.angle(t) - f._angle_plain(t, top)) < 1e-9
+                checked += 1
+            t += int(rng.integers(1, 3)) if rng.random() < 0.1 else 1
+            if rng.random() < 0.05:
+                f.trim(t)
+    for u in range(t, f.received):  # the end: top stays at the last sample
+        assert abs(f.angle(u) - f._angle_plain(u, f.received - 1)) < 1e-9
+    assert checked > 2000
