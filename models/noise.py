@@ -275,13 +275,20 @@ def _decide(col: list[float], level: float) -> float:
                 abs(d - value - 2.0 * slope))
     if bound == bound and _TRIPLE_GAIN * bound * (1.0 + 1e-9) + 1e-9 < limit:
         return value  # all four neighbours valid (else bound is NaN) and no fit can be that far
+    if value != value:
+        return value
     near = (a, b, c, d)
-    ref, best = math.nan, math.inf
-    for k in range(len(TRIPLES)):
-        line, ssr = _triple(near, k)
-        if ssr < best:  # NaN never is
-            ref, best = line, ssr
-    if best == math.inf:
+    missing = [k for k in range(4) if near[k] != near[k]]
+    if not missing:  # the best of the four triples
+        ref, best = math.nan, math.inf
+        for k in range(len(TRIPLES)):
+            line, ssr = _triple(near, k)
+            if ssr < best:  # NaN never is
+                ref, best = line, ssr
+    elif len(missing) == 1:  # the one triple without it (TRIPLES[k] leaves neighbour k out)
+        ref = _triple(near, missing[0])[0]
+    else:  # two valid neighbours: exactly one pair line is finite (fewer: none, no reference)
+        ref = math.nan
         for k in range(len(PAIRS)):
             line = _pair(near, k)
             if line == line:
