@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from mocapfilter.models.windows import (
     masked_offsets,
     masked_windows,
     noise_windows,
+    noise_windows_at,
     paper_gap_inputs,
     prev_next_valid,
     reach,
@@ -73,6 +75,22 @@ def kalman_gap(missing: np.ndarray) -> np.ndarray:
         prev, nxt = prev_next_valid(~missing[:, k])
         out[:, k] = missing[:, k] & (prev >= 0) & (nxt - prev - 1 <= kalman.SHORT_GAP)
     return out
+
+
+def network_frames(stream: np.ndarray) -> np.ndarray:
+    """``(n,)``: the frames of the stages' stream ``(n, 2)`` at which a model whose networks
+    only fill (:attr:`CleaningModel.fills_only`) needs the noise network's output: an arm missing
+    there and not estimated by the Kalman smoother (:func:`kalman_gap`)."""
+    missing = np.isnan(stream)
+    return (missing & ~kalman_gap(missing)).any(axis=1)
+
+
+def near(frames: np.ndarray, half: int) -> np.ndarray:
+    """``(n,)``: the frames within ``half`` frames of one of ``frames`` (bool ``(n,)``): the
+    gap-stage rows whose outputs the noise windows of those frames read."""
+    count = np.concatenate([[0], np.cumsum(frames, dtype=np.int64)])
+    i = np.arange(len(frames))
+    return count[np.minimum(i + half + 1, len(frames))] > count[np.maximum(i - half, 0)]
 
 
 class ModelError(ValueError):
@@ -235,6 +253,15 @@ class CleaningModel:
         return self.despike or self.gap.takes_level or self.noise.takes_level
 
     @property
+    def fills_only(self) -> bool:
+        """Whether the networks only fill what is missing (the Kalman smoother estimates every
+        seen sample, and the short gaps after one): then a gap-stage row is needed only within
+        NOISE_HALF frames of a frame that needs the noise network (:func:`network_frames`), and
+        the others are not computed at all (issue 14: on a take with few long gaps the networks
+        are most of the cost, and their outputs there would be thrown away)."""
+        return bool(self.kalman_q) and self.noise_gate and self.kind != "paper"
+
+    @property
     def smoother_lag(self) -> int:
         """Frames of the stages' stream after a seen sample that its Kalman estimate sees: all
         of the latency after despiking (:attr:`lookahead` + the noise stage's NOISE_HALF)."""
@@ -320,15 +347,19 @@ class CleaningModel:
         return LiveWindow(tuple(int(o) for o in offsets), self.lookahead)
 
     def gap_row(self, window: LiveWindow, cols: tuple[list[float], list[float]], col_start: int,
-                v: int, level: tuple[float, float] | None = None) -> tuple[float, float, bool]:
+                v: int, level: tuple[float, float] | None = None, run: bool = True
+                ) -> tuple[float, float, bool]:
         """The gap stage for the one frame ``v`` of the (despiked) history ``cols`` (both arms as
         plain lists, NaN = missing, item 0 is frame col_start, the last item the newest frame)
         and its level: the values of ``run_gap(gap_inputs(raw, rows=[v]), level)`` (the same
         window, kept up to date by ``window`` (:meth:`live_window`); the same network, through the
         kernel's row function: equal to float32 rounding, within KERNEL_TOLERANCE) and of
         ``unseen``, without numpy's per-call overhead on one row. The live path: one call per
-        frame."""
+        frame. ``run`` False (a row no noise window needs, :attr:`fills_only`): the window is
+        kept up to date, the network not run: NaN, NaN, not unseen."""
         rows = window.rows(cols, col_start, v)
+        if not run:
+            return math.nan, math.nan, False
         if self.kind == "paper":  # both elbows: two rows of one block
             out = self.gap.kernel.block(rows.reshape(-1)[_PAPER_ROWS])  # (2, 1), float32 in
             return float(out[0, 0]), float(out[1, 0]), False
@@ -356,17 +387,29 @@ class CleaningModel:
             return StreamWindows(raw, PAPER_OFFSETS, GAP_LOOKAHEAD, DTYPE)
         return StreamWindows(raw, masked_offsets(self.past, self.lookahead), self.lookahead, DTYPE)
 
-    def gap_outputs(self, raw: np.ndarray, level: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
+    def gap_outputs(self, raw: np.ndarray, level: np.ndarray | None = None,
+                    needed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Gap-stage outputs ``(n, 2)`` of every frame of the (despiked) ``raw`` with its rows'
         levels, and where nothing is seen (:meth:`unseen`), _CHUNK_FRAMES frames at a time: their
         windows are made from :meth:`stream_windows` (one pass over the stream for all chunks),
-        so they stay in the cache instead of a 300-MB array for a 200,000-frame take."""
+        so they stay in the cache instead of a 300-MB array for a 200,000-frame take.
+        ``needed`` ``(n,)`` (masked models): only those rows are computed; the others read NaN
+        and not unseen (a row no noise window needs has both arms estimated by the smoother)."""
         n = len(raw)
         windows = self.stream_windows(raw)
-        gap, unseen = np.empty((n, 2)), np.empty(n, dtype=bool)
+        if needed is not None:
+            gap, unseen = np.full((n, 2), np.nan), np.zeros(n, dtype=bool)
+        else:
+            gap, unseen = np.empty((n, 2)), np.empty(n, dtype=bool)
         for a in range(0, n, _CHUNK_FRAMES):
             b = min(a + _CHUNK_FRAMES, n)
+            if needed is not None:
+                rows = a + np.flatnonzero(needed[a:b])
+                if len(rows):
+                    inputs = windows.masked_rows(rows)
+                    gap[rows] = self.run_gap(inputs, None if level is None else level[rows])
+                    unseen[rows] = self.unseen(inputs)
+                continue
             inputs = windows.paper(a, b).reshape(-1, 18) if self.kind == "paper" else \
                 windows.masked(a, b)
             gap[a:b] = self.run_gap(inputs, None if level is None else level[a:b])
@@ -405,11 +448,13 @@ class CleaningModel:
         if len(raw) == 0:
             return np.zeros((0, 2)), carry
         stream, level, after = self.prepared(raw)
-        gap, unseen = self.gap_outputs(stream, level)
-        windows = noise_windows(gap, DTYPE)
         if self.noise_gate:  # as the live path: the network only for frames with a missing sample
             missing = np.isnan(stream)
-            rows = np.flatnonzero(missing.any(axis=1))
+            networks = missing if not self.kalman_q else missing & ~kalman_gap(missing)
+            wanted = networks.any(axis=1)
+            gap, unseen = self.gap_outputs(stream, level, near(wanted, NOISE_HALF)
+                                           if self.fills_only else None)
+            rows = np.flatnonzero(wanted)
             seen_value = gap
             if self.kalman_q and after is not None:  # a seen sample: the Kalman estimate
                 estimate, carry = self.smoothed(stream, self.smoother_variances(after), first,
@@ -417,11 +462,12 @@ class CleaningModel:
                 seen_value = gap.copy()
                 seen_value[first:first + count] = estimate
             cleaned = np.clip(seen_value, *FLEXION_RANGE)
-            net = self.run_noise(windows[rows], None if level is None else level[rows])
-            networks = missing if not self.kalman_q else missing & ~kalman_gap(missing)
+            net = self.run_noise(noise_windows_at(gap, rows, DTYPE),
+                                 None if level is None else level[rows])
             cleaned[rows] = np.where(networks[rows], net, cleaned[rows])
         else:
-            cleaned = self.run_noise(windows, level)
+            gap, unseen = self.gap_outputs(stream, level)
+            cleaned = self.run_noise(noise_windows(gap, DTYPE), level)
         out = self.bridged(stream, cleaned, level)
         out[unseen] = np.nan
         return out[first:first + count], carry

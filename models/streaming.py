@@ -29,10 +29,17 @@ import math
 import numpy as np
 
 from mocapfilter.models import kalman
-from mocapfilter.models.inference import FLEXION_RANGE, CleaningModel, kalman_gap
+from mocapfilter.models.inference import (
+    FLEXION_RANGE,
+    CleaningModel,
+    kalman_gap,
+    near,
+    network_frames,
+)
 from mocapfilter.models.noise import LiveNoise
 from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, NOISE_HALF, LiveBridge
 
+TRIM_EVERY = 64  # frames between two trims of the history
 _NOISE_OFFSETS = np.arange(-NOISE_HALF, NOISE_HALF + 1)
 _NOISE_SPAN = 2 * NOISE_HALF + 1
 
@@ -64,6 +71,13 @@ class StreamingCleaner:
         self._bridge = LiveBridge(FLEXION_RANGE, model.bridge, model.curve) if model.bridge else None
         self._kalman = tuple(kalman.LiveKalman(model.kalman_q, kalman.STEP_S, model.smoother_lag)
                              for _ in range(2)) if model.kalman_q else ()
+        # the networks only fill (CleaningModel.fills_only): a gap row runs its network only
+        # within NOISE_HALF frames of a frame that needs the noise network, known by the time
+        # the row is due (that frame's SHORT_GAP frames ahead are in)
+        self._fills_only = model.fills_only and self.lookahead >= NOISE_HALF + kalman.SHORT_GAP
+        self._trimmed = 0  # received when the history was last trimmed
+        self._scanned = 0  # frames before this one were scanned for needing the networks ...
+        self._last_need = -(1 << 62)  # ... and this is the newest of them that does
 
     @property
     def raw(self) -> np.ndarray:
@@ -101,8 +115,18 @@ class StreamingCleaner:
             out = self._noise_until(self.received - self.latency)
         else:
             level = self._level(v)
+            if self._fills_only:
+                for u in range(self._scanned, v + NOISE_HALF + 1):  # the frames whose noise
+                    # windows read row v (one, the last, but for the stream's first row)
+                    if not (self._estimated(self.raw_left, u)
+                            and self._estimated(self.raw_right, u)):
+                        self._last_need = u
+                self._scanned = v + NOISE_HALF + 1
+                run = self._last_need >= v - NOISE_HALF
+            else:
+                run = True
             gl, gr, unseen = self.model.gap_row(self._window, (self.raw_left, self.raw_right),
-                                                self.raw_start, v, level)
+                                                self.raw_start, v, level, run)
             self.gap_left.append(gl)
             self.gap_right.append(gr)
             self.gap_level.append(level)
@@ -234,14 +258,34 @@ class StreamingCleaner:
             return
         frames = range(self.gap_done, end)
         rows = np.arange(self.gap_done, end) - self.raw_start
-        inputs = self.model.gap_inputs(self.raw, rows)
         level = [self._level(v) for v in frames]
-        g = self.model.run_gap(inputs, None if self.noise is None else np.array(level))
+        run = self._needed(end) if self._fills_only else slice(None)
+        inputs = self.model.gap_inputs(self.raw, rows[run])
+        g = np.full((len(rows), 2), np.nan)
+        g[run] = self.model.run_gap(inputs, None if self.noise is None else
+                                    np.array(level)[run])
+        unseen = np.zeros(len(rows), dtype=bool)
+        unseen[run] = self.model.unseen(inputs)
         self.gap_left.extend(g[:, 0].tolist())
         self.gap_right.extend(g[:, 1].tolist())
         self.gap_level.extend(level)
-        self.gap_unseen.extend(self.model.unseen(inputs).tolist())
+        self.gap_unseen.extend(unseen.tolist())
         self.gap_done = end
+
+    def _needed(self, end: int) -> np.ndarray:
+        """Which of gap rows gap_done .. end-1 a frame that needs the noise network reads (one
+        within NOISE_HALF: :func:`~mocapfilter.models.inference.near` of
+        :func:`~mocapfilter.models.inference.network_frames`); those frames' SHORT_GAP frames
+        ahead are in by now (or the stream ended). Where the history was trimmed a frame reads
+        as needing them: more rows, never fewer."""
+        lo = max(self.gap_done - NOISE_HALF, 0)
+        hi = min(end + NOISE_HALF, self.received)
+        need = network_frames(self.raw)[lo - self.raw_start:hi - self.raw_start]
+        hit = np.flatnonzero(need)
+        if len(hit):  # for the rows pushed one at a time after these
+            self._last_need = max(self._last_need, lo + int(hit[-1]))
+        self._scanned = max(self._scanned, hi)
+        return near(need, NOISE_HALF)[self.gap_done - lo:end - lo]
 
     def _noise_until(self, end: int) -> list[tuple[int, np.ndarray]]:
         """Cleaned values for frames emitted .. end-1; gap outputs past the ends repeat the nearest."""
@@ -278,7 +322,11 @@ class StreamingCleaner:
         return first, cleaned
 
     def _trim(self) -> None:
-        """Keep only the history the next frames can touch (memory stays flat all day)."""
+        """Keep only the history the next frames can touch (memory stays flat all day), every
+        TRIM_EVERY frames: one frame's worth of list deletions each frame cost more."""
+        if self.received - self._trimmed < TRIM_EVERY:
+            return
+        self._trimmed = self.received
         keep_raw = max(0, self.gap_done - self._reach) - self.raw_start
         if keep_raw > 0:
             del self.raw_left[:keep_raw]

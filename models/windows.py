@@ -36,6 +36,14 @@ def noise_windows(gap_out: np.ndarray, dtype: type = np.float64) -> np.ndarray:
     return np.moveaxis(sliding_window_view(padded, 2 * NOISE_HALF + 1, axis=0), -1, 1)
 
 
+def noise_windows_at(gap_out: np.ndarray, rows: np.ndarray, dtype: type = np.float64
+                     ) -> np.ndarray:
+    """``noise_windows(gap_out, dtype)[rows]``, made for those rows only."""
+    index = np.clip(np.asarray(rows)[:, None] + np.arange(-NOISE_HALF, NOISE_HALF + 1), 0,
+                    len(gap_out) - 1)
+    return np.asarray(gap_out, dtype=dtype)[index]
+
+
 def prev_next_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index of the last valid sample at or before i (-1: none) and the first at or after (len: none)."""
     n = len(valid)
@@ -179,6 +187,19 @@ class StreamWindows:
         view, fix = self._view(a, b)
         out = view.copy()
         out[self.fix_rows[fix] - a, self.fix_taps[fix], self.fix_arms[fix]] = self.fix_values[fix]
+        return out
+
+    def masked_rows(self, rows: np.ndarray) -> np.ndarray:
+        """:func:`masked_windows` of the output frames ``rows`` (ascending) ``(len, taps, 4)``."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if len(rows) == 0:
+            return np.zeros((0, self.taps, 4), dtype=self.stream.dtype)
+        view, fix = self._view(int(rows[0]), int(rows[-1]) + 1)
+        out = view[rows - rows[0]]
+        fix_rows = self.fix_rows[fix]
+        at = np.searchsorted(rows, fix_rows)
+        hit = rows[np.minimum(at, len(rows) - 1)] == fix_rows
+        out[at[hit], self.fix_taps[fix][hit], self.fix_arms[fix][hit]] = self.fix_values[fix][hit]
         return out
 
     def paper(self, a: int, b: int) -> np.ndarray:

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from mocapfilter.models.inference import FLEXION_RANGE, ModelError, load_model
 from mocapfilter.models.kernel import KERNEL_TOLERANCE
-from mocapfilter.models.streaming import StreamingCleaner
+from mocapfilter.models.streaming import TRIM_EVERY, StreamingCleaner
 from mocapfilter.models.windows import LATENCY, bridge_gaps
 from tests.conftest import TRAIN_SKIP
 from tests.modelkit import adaptive_model, bridged_model, random_models, shipped_models
@@ -127,15 +127,18 @@ def test_pushing_many_frames_at_once_gives_the_same_output(models, n, chunk, see
         np.testing.assert_allclose(np.array([v for _, v in out]), model.clean(raw), atol=KERNEL_TOLERANCE)
 
 
-@pytest.mark.parametrize("name", ["default", "adaptive"])
+@pytest.mark.parametrize("name", ["default", "adaptive", "shipped-default"])
 def test_history_stays_bounded_on_a_long_stream(models, name):
     cleaner = StreamingCleaner(models[name])
     for t in range(2000):
         cleaner.push(float(t % 90), np.nan if t % 7 == 0 else 30.0)
-    assert len(cleaner.raw) <= cleaner.model.reach + 1 + 16 + 1
-    assert len(cleaner.gap) <= 2 * 4 + 1 + 16
+    slack = TRIM_EVERY  # the history is trimmed every TRIM_EVERY frames
+    assert len(cleaner.raw) <= cleaner.model.reach + 1 + 16 + 1 + slack
+    assert len(cleaner.gap) <= 2 * 4 + 1 + 16 + slack
     if cleaner.noise is not None:
-        assert len(cleaner.noise.level) <= 2
+        assert len(cleaner.noise.level) <= 2 + slack
+    for f in cleaner._kalman:
+        assert len(f.filt) <= 20 + slack and len(f.front) <= 20 + slack
 
 
 @pytest.mark.parametrize("name", ["default", "bridged", "adaptive", "shipped-default"])
@@ -260,3 +263,65 @@ def test_a_long_take_cleaned_in_chunks_equals_one_pass(models):
         whole = model.clean(raw)
         np.testing.assert_array_equal(np.isnan(chunked), np.isnan(whole), err_msg=name)
         np.testing.assert_allclose(chunked, whole, atol=KERNEL_TOLERANCE, rtol=0, err_msg=name)
+
+
+def _takes_with_gaps() -> dict[str, np.ndarray]:
+    """Takes whose gaps make the networks run at some frames and not at others."""
+    rng = np.random.default_rng(21)
+    t = np.arange(3000) / 30.0
+    base = np.column_stack([60 + 30 * np.sin(2 * t), 50 + 20 * np.cos(3 * t)])
+    base = base + rng.normal(0, 1.5, base.shape)
+    takes = {}
+    x = base.copy()
+    x[rng.random(x.shape) < 0.2] = np.nan
+    takes["20 % missing"] = x
+    x = base.copy()
+    x[:, 1] = np.nan
+    takes["an arm never seen"] = x
+    x = base.copy()
+    for s in rng.integers(0, 3000, 40):
+        x[s:s + rng.integers(1, 50), rng.integers(0, 2)] = np.nan
+    x[:7, 0] = x[-9:, 1] = np.nan  # gaps at both ends
+    x[1200:1500] = np.nan  # both arms gone
+    takes["long gaps"] = x
+    return takes
+
+
+@pytest.mark.parametrize("name", ["shipped-default"])
+def test_the_networks_run_only_near_frames_that_need_them_with_the_same_output(models, name,
+                                                                               monkeypatch):
+    """A fills-only model (the Kalman smoother estimates seen samples) computes a gap row only
+    within NOISE_HALF of a frame whose noise output is used: batch, live and blocks give what
+    computing every row gives (to float32 rounding), NaN where it does, with far fewer rows."""
+    model = models[name]
+    assert model.fills_only
+    rows = []
+    block, row = model.gap.kernel.block, model.gap.kernel.row
+    monkeypatch.setattr(model.gap.kernel, "block", lambda x, *a: rows.append(len(x)) or block(x, *a))
+    monkeypatch.setattr(model.gap.kernel, "row", lambda x, *a: rows.append(1) or row(x, *a))
+    for label, raw in _takes_with_gaps().items():
+        rows.clear()
+        batch = model.clean(raw)
+        batch_rows = sum(rows)
+        rows.clear()
+        live = np.array([v for _, v in stream(model, raw)])
+        live_rows = sum(rows)
+        cleaner, parts, i = StreamingCleaner(model), [], 0
+        for size in np.random.default_rng(3).integers(1, 200, len(raw)):
+            if i >= len(raw):
+                break
+            parts.append(cleaner.push_block(raw[i:i + size])[1])
+            i += int(size)
+        blocks = np.concatenate([*parts, cleaner.flush_block()[1]])
+        with monkeypatch.context() as m:
+            m.setattr(type(model), "fills_only", property(lambda self: False))
+            want = model.clean(raw)
+            want_live = np.array([v for _, v in stream(model, raw)])
+        for got in (batch, live, blocks):
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=label)
+            np.testing.assert_allclose(got, want, atol=KERNEL_TOLERANCE, err_msg=label)
+        np.testing.assert_allclose(live, want_live, atol=KERNEL_TOLERANCE, err_msg=label)
+        if label == "20 % missing":
+            assert batch_rows < 0.3 * len(raw) and live_rows < 0.3 * len(raw), label
+        if label == "an arm never seen":  # every frame needs the networks
+            assert batch_rows == len(raw), label
