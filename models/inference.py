@@ -355,11 +355,12 @@ class CleaningModel:
         window, kept up to date by ``window`` (:meth:`live_window`); the same network, through the
         kernel's row function: equal to float32 rounding, within KERNEL_TOLERANCE) and of
         ``unseen``, without numpy's per-call overhead on one row. The live path: one call per
-        frame. ``run`` False (a row no noise window needs, :attr:`fills_only`): the window is
-        kept up to date, the network not run: NaN, NaN, not unseen."""
-        rows = window.rows(cols, col_start, v)
+        frame. ``run`` False (a row no noise window needs, :attr:`fills_only`): NaN, NaN, not
+        unseen, with neither the window nor the network (the next row that runs makes its
+        window anew: cheaper than keeping it up to date through the rows between)."""
         if not run:
             return math.nan, math.nan, False
+        rows = window.rows(cols, col_start, v)
         if self.kind == "paper":  # both elbows: two rows of one block
             out = self.gap.kernel.block(rows.reshape(-1)[_PAPER_ROWS])  # (2, 1), float32 in
             return float(out[0, 0]), float(out[1, 0]), False

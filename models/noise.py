@@ -47,6 +47,7 @@ RESIDUAL_NORM = math.sqrt(20.0)  # the third difference's gain on white noise
 SPIKE_K = 4.0  # a sample this many levels from its neighbours' median is a spike ...
 SPIKE_FLOOR = 8.0  # deg: ... and at least this far (a fast real motion bends up to this much)
 SPIKE_DELAY = 2  # frames after a sample its spike decision needs
+HISTORY = LEVEL_REACH + 3 + SPIKE_DELAY  # raw frames a block's levels and decisions read back
 
 
 def residuals(x: np.ndarray) -> np.ndarray:
@@ -206,22 +207,27 @@ class LiveNoise:
 
     def __init__(self) -> None:
         self.arms = (_ArmLevel(), _ArmLevel())
-        # the last 2 * SPIKE_DELAY + 1 frames of each arm, padded with missing samples before
-        # frame 0: what the next decision and the next residual read
+        # the last HISTORY to 2 HISTORY frames of each arm, padded with missing samples before
+        # frame 0: what the next decision and the next residual read (the last 5 and 4), and
+        # what a block's levels need (push_block)
         self.raw: tuple[list[float], list[float]] = ([math.nan] * 5, [math.nan] * 5)
         self.level: list[tuple[float, float]] = []
         self.level_start = 0
         self.received = 0
         self.decided = 0
+        self._stale = False  # the arms' residuals are behind (after push_block)
 
     def push(self, left: float, right: float) -> tuple[float, float] | None:
+        if self._stale:
+            self._rebuild()
         h = self.received
         cl, cr = self.raw
         cl.append(left)
         cr.append(right)
-        del cl[0], cr[0]
-        ml, nl = self.arms[0].push(h, cl[1:])
-        mr, nr = self.arms[1].push(h, cr[1:])
+        if len(cl) > 2 * HISTORY:
+            del cl[:-HISTORY], cr[:-HISTORY]
+        ml, nl = self.arms[0].push(h, cl[-4:])
+        mr, nr = self.arms[1].push(h, cr[-4:])
         lv = (ml if nl >= LEVEL_MIN else mr if nr >= LEVEL_MIN else LEVEL_PRIOR,
               mr if nr >= LEVEL_MIN else ml if nl >= LEVEL_MIN else LEVEL_PRIOR)
         self.level.append(lv)
@@ -229,13 +235,57 @@ class LiveNoise:
         if h < SPIKE_DELAY:
             return None
         self.decided += 1
-        return _decide(cl, lv[0]), _decide(cr, lv[1])
+        return _decide(cl[-5:], lv[0]), _decide(cr[-5:], lv[1])
+
+    def push_block(self, values: np.ndarray) -> np.ndarray:
+        """:meth:`push` of many frames ``(k, 2)`` at once: the despiked frames that became final
+        ``(m, 2)``, from the batch functions on the block and the HISTORY frames before it (the
+        values of push, bit for bit: a level reads at most LEVEL_REACH frames back)."""
+        values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
+        k = len(values)
+        if k == 0:
+            return np.zeros((0, 2))
+        start = self.received
+        cl, cr = self.raw
+        back = min(start, HISTORY)  # frames before the block (never the padding)
+        x = np.empty((back + k, 2))
+        if back:
+            x[:back, 0], x[:back, 1] = cl[-back:], cr[-back:]
+        x[back:] = values
+        level = levels(x)
+        despiked = despike(x, level)
+        self.level.extend(map(tuple, level[back:].tolist()))
+        cl.extend(values[:, 0].tolist())
+        cr.extend(values[:, 1].tolist())
+        if len(cl) > 2 * HISTORY:
+            del cl[:-HISTORY], cr[:-HISTORY]
+        self.received += k
+        first = max(start - SPIKE_DELAY, 0)  # the frames decided now: first .. received - 3
+        last = self.received - SPIKE_DELAY
+        self.decided += max(last - first, 0)
+        self._stale = True
+        return despiked[first - start + back:last - start + back]
+
+    def _rebuild(self) -> None:
+        """The arms' residuals in reach after the last frame, as push would have kept them."""
+        end = self.received
+        for arm, col in zip(self.arms, self.raw, strict=True):
+            first = end - len(col)  # the frame of col[0] (negative: the padding)
+            recent: deque[tuple[int, float]] = deque(maxlen=LEVEL_COUNT)
+            for h in range(max(end - 1 - LEVEL_REACH, 0), end):
+                a, b, c, d = col[h - 3 - first:h + 1 - first]
+                r = abs((((d - 3.0 * c) + 3.0 * b) - a) / RESIDUAL_NORM)
+                if r == r:
+                    recent.append((h, r))
+            arm.recent = deque(recent)
+            arm.ordered = sorted(r for _, r in recent)
+        self._stale = False
 
     def flush(self) -> list[tuple[float, float]]:
         """The despiked frames not yet returned (samples beyond the stream are missing)."""
         out = []
         lv = self.level[-1] if self.level else (LEVEL_PRIOR, LEVEL_PRIOR)
-        cl, cr = list(self.raw[0]), list(self.raw[1])
+        cl, cr = self.raw[0][-5:], self.raw[1][-5:]
         first = self.received - len(cl)  # the frame of cl[0]
         for s in range(self.decided, self.received):
             while first < s - SPIKE_DELAY:
@@ -249,6 +299,14 @@ class LiveNoise:
 
     def level_at(self, h: int) -> tuple[float, float]:
         return self.level[h - self.level_start]
+
+    def levels_at(self, a: int, b: int) -> list[tuple[float, float]]:
+        """``[level_at(min(h, received - 1)) for h in range(a, b)]``, as slices."""
+        top = self.received - 1
+        out = self.level[a - self.level_start:min(b, top + 1) - self.level_start]
+        if b > top + 1:
+            out += [self.level[top - self.level_start]] * (b - max(a, top + 1))
+        return out
 
     def trim(self, keep_from: int) -> None:
         """Forget the levels of frames before ``keep_from``."""

@@ -40,6 +40,7 @@ from mocapfilter.models.noise import LiveNoise
 from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, NOISE_HALF, LiveBridge
 
 TRIM_EVERY = 64  # frames between two trims of the history
+_FLAGS = 4 * NOISE_HALF  # frames of _estimated flags kept (a frame's are read 2 NOISE_HALF later)
 _NOISE_OFFSETS = np.arange(-NOISE_HALF, NOISE_HALF + 1)
 _NOISE_SPAN = 2 * NOISE_HALF + 1
 
@@ -76,6 +77,7 @@ class StreamingCleaner:
         # the row is due (that frame's SHORT_GAP frames ahead are in)
         self._fills_only = model.fills_only and self.lookahead >= NOISE_HALF + kalman.SHORT_GAP
         self._trimmed = 0  # received when the history was last trimmed
+        self._flags = [(-1, False, False)] * _FLAGS  # frame u % _FLAGS: (u, _estimated per arm)
         self._scanned = 0  # frames before this one were scanned for needing the networks ...
         self._last_need = -(1 << 62)  # ... and this is the newest of them that does
 
@@ -118,8 +120,10 @@ class StreamingCleaner:
             if self._fills_only:
                 for u in range(self._scanned, v + NOISE_HALF + 1):  # the frames whose noise
                     # windows read row v (one, the last, but for the stream's first row)
-                    if not (self._estimated(self.raw_left, u)
-                            and self._estimated(self.raw_right, u)):
+                    flags = (u, self._estimated(self.raw_left, u),
+                             self._estimated(self.raw_right, u))
+                    self._flags[u % _FLAGS] = flags  # for _noise_row, 2 NOISE_HALF frames on
+                    if not (flags[1] and flags[2]):
                         self._last_need = u
                 self._scanned = v + NOISE_HALF + 1
                 run = self._last_need >= v - NOISE_HALF
@@ -155,8 +159,12 @@ class StreamingCleaner:
         model's noise gate, a seen sample keeps its gap output (clipped as run_noise clips)."""
         c = lo + NOISE_HALF
         if self.model.noise_gate:
-            seen_l = self._estimated(self.raw_left, u)
-            seen_r = self._estimated(self.raw_right, u)
+            flags = self._flags[u % _FLAGS]
+            if flags[0] == u:  # scanned when its gap row was due
+                seen_l, seen_r = flags[1], flags[2]
+            else:
+                seen_l = self._estimated(self.raw_left, u)
+                seen_r = self._estimated(self.raw_right, u)
             if seen_l and seen_r:  # no network call at all
                 return self._seen(0, u, c), self._seen(1, u, c)
         cl, cr = self.model.noise_row(self.gap_left[lo:lo + _NOISE_SPAN],
@@ -196,9 +204,11 @@ class StreamingCleaner:
         its level after raw frame k + delay (the newest one near the end: as
         CleaningModel.smoother_variances)."""
         assert self.noise is not None  # a Kalman model despikes (checked when loaded)
-        lv = self.noise.level_at(min(k + self.model.delay, self.noise.received - 1))
-        self._kalman[0].step(left, kalman.variance(lv[0]))
-        self._kalman[1].step(right, kalman.variance(lv[1]))
+        a, b = self.noise.level_at(min(k + self.model.delay, self.noise.received - 1))
+        a = kalman.MIN_LEVEL if a < kalman.MIN_LEVEL else a  # kalman.variance, inline
+        b = kalman.MIN_LEVEL if b < kalman.MIN_LEVEL else b
+        self._kalman[0].step(left, a * a)
+        self._kalman[1].step(right, b * b)
 
     def push_many(self, values: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add ``(k, 2)`` frames at once."""
@@ -213,8 +223,7 @@ class StreamingCleaner:
         cleaned values ``(m, 2)`` of frames first .. first + m - 1 (m may be 0)."""
         values = _finite(np.asarray(values, dtype=np.float64).reshape(-1, 2))
         if self.noise is not None:
-            final = [self.noise.push(a, b) for a, b in values.tolist()]
-            values = np.array([f for f in final if f is not None], dtype=np.float64).reshape(-1, 2)
+            values = self.noise.push_block(values)
         return self._block(values, self.received + len(values) - self.latency)
 
     def flush(self) -> list[tuple[int, np.ndarray]]:
@@ -235,10 +244,11 @@ class StreamingCleaner:
         if self._kalman and len(values):
             noise, delay = self.noise, self.model.delay
             assert noise is not None  # a Kalman model despikes (checked when loaded)
-            levels = [noise.level_at(min(k + delay, noise.received - 1))
-                      for k in range(self.received, self.received + len(values))]
+            first = self.received + delay
+            levels = np.array(noise.levels_at(first, first + len(values))).reshape(-1, 2)
+            variances = np.square(np.maximum(levels, kalman.MIN_LEVEL))  # kalman.variance
             for arm, f in enumerate(self._kalman):
-                f.step_many(values[:, arm].tolist(), [kalman.variance(lv[arm]) for lv in levels])
+                f.step_many(values[:, arm].tolist(), variances[:, arm].tolist())
         self.received += len(values)
         self._gap_until(self.received if final else self.received - self.lookahead)
         out = self._noise_block(end)
@@ -256,9 +266,9 @@ class StreamingCleaner:
         """Gap outputs for frames gap_done .. end-1 (their raw windows are complete, or final)."""
         if end <= self.gap_done:
             return
-        frames = range(self.gap_done, end)
         rows = np.arange(self.gap_done, end) - self.raw_start
-        level = [self._level(v) for v in frames]
+        level = [None] * len(rows) if self.noise is None else \
+            self.noise.levels_at(self.gap_done + GAP_LOOKAHEAD, end + GAP_LOOKAHEAD)
         run = self._needed(end) if self._fills_only else slice(None)
         inputs = self.model.gap_inputs(self.raw, rows[run])
         g = np.full((len(rows), 2), np.nan)

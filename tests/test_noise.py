@@ -48,6 +48,40 @@ def test_live_levels_and_despiking_are_the_batch_values_bit_for_bit(n, gap_chanc
     np.testing.assert_array_equal(live_out, despike(raw, level))
 
 
+def _live_in_blocks(raw: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """As _live, but the frames pushed in blocks of random sizes, some one at a time."""
+    noise, out, i = LiveNoise(), [], 0
+    while i < len(raw):
+        size = int(rng.choice([1, 1, 2, 5, 40, 400]))
+        if size == 1:
+            y = noise.push(*raw[i])
+            out += [] if y is None else [y]
+        else:
+            out += noise.push_block(raw[i:i + size]).tolist()
+        i += size
+    assert len(out) == max(0, len(raw) - SPIKE_DELAY)
+    out += noise.flush()
+    return np.array(noise.level).reshape(-1, 2), np.array(out).reshape(-1, 2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 1500), st.floats(0.0, 0.9), st.floats(0.0, 0.1), st.integers(0, 2**32 - 1))
+def test_blocks_of_frames_give_the_batch_values_bit_for_bit(n, gap_chance, spikes, seed):
+    """push_block (the batch functions on the block and the history before it), mixed with
+    single pushes (whose residuals are rebuilt after a block): the batch values exactly, with
+    takes longer than the levels' reach."""
+    rng = np.random.default_rng(seed)
+    raw = _motion(n, rng) + rng.standard_t(3, (n, 2)) * rng.uniform(0.1, 5)
+    raw[rng.uniform(size=raw.shape) < spikes] += 30.0
+    raw[rng.uniform(size=raw.shape) < gap_chance] = np.nan
+    if n > 700 and rng.uniform() < 0.3:  # an arm gone for longer than the reach
+        raw[200:650, int(rng.integers(2))] = np.nan
+    level = levels(raw)
+    live_level, live_out = _live_in_blocks(raw, rng)
+    np.testing.assert_array_equal(live_level, level)
+    np.testing.assert_array_equal(live_out, despike(raw, level))
+
+
 @pytest.mark.parametrize("sigma", [0.3, 1.0, 3.0, 6.0])
 @pytest.mark.parametrize("tail_df", [0.0, 3.0])
 def test_the_level_is_the_jitters_robust_sd(sigma, tail_df):
