@@ -219,6 +219,40 @@ print(clean, (clean - 1) / (last - first) if clean > 1 else 0.0, flush=True)
 """
 
 
+# The transport's reference: a plain pyzmq publisher process sending the messages of a real
+# replay (captured, every topic, in order) as fast as it can, once its subscriber is there (XPUB
+# sees the subscription), with the same two-part sends; then the source.ended event.
+BARE_PUBLISHER = """
+import sys, zmq
+pub = zmq.Context().socket(zmq.XPUB)
+pub.setsockopt(zmq.SNDHWM, 0)
+pub.bind(sys.argv[1])
+messages = [line.split(b" ", 1) for line in open(sys.argv[2], "rb").read().splitlines()]
+topics = set()
+while len(topics) < 2:  # angles.clean and event
+    topics.add(pub.recv())
+send = pub.send
+for topic, payload in messages:
+    send(topic, zmq.SNDMORE)
+    send(payload)
+pub.send_multipart([b"event", b'{"event": "source.ended"}'])
+pub.close(linger=-1)
+"""
+
+
+def bare_transport(messages: Path, folder: Path) -> float:
+    """Frames/s at the plain subscriber process of :data:`BARE_PUBLISHER` sending ``messages``."""
+    pub = f"tcp://127.0.0.1:{_free_port()}"
+    sub = subprocess.Popen([sys.executable, "-c", PLAIN_SUBSCRIBER, pub], stdout=subprocess.PIPE,
+                           text=True)
+    assert sub.stdout.readline().strip() == "ready"
+    publisher = subprocess.Popen([sys.executable, "-c", BARE_PUBLISHER, pub, str(messages)])
+    _, rate = sub.stdout.readline().split()
+    sub.wait(60)
+    publisher.wait(60)
+    return float(rate)
+
+
 def _free_port() -> int:
     import socket
 
@@ -296,7 +330,13 @@ def alternate(baseline: Path, n: int, runs: int, folder: Path) -> list[tuple[str
     gated = {"here": True, "base": "--wait-for-subscribers" in (baseline / "daemon" / "cli.py").read_text()}
     runs_of: dict[str, list[dict[str, Any]]] = {name: [] for name in sides}
     start_cpu: dict[str, list[float]] = {name: [] for name in sides}
+    # the transport's reference, in turn with the two trees: this tree's messages of a replay of
+    # the same take, sent by bare pyzmq to the same subscriber
+    captured = folder / "captured.txt"
+    replay_process(recording, folder, None, same, keep=True)["got"].rename(captured)
+    bare = []
     for k in range(runs):
+        bare.append(bare_transport(captured, folder))
         for name in (("here", "base") if k % 2 == 0 else ("base", "here")):
             out = replay_process(recording, folder, sides[name], same, gate=gated[name])
             assert out["clean"] == n, f"{name} run {k}: {out['clean']} of {n} cleaned frames"
@@ -306,6 +346,7 @@ def alternate(baseline: Path, n: int, runs: int, folder: Path) -> list[tuple[str
                                                       gate=gated[name])["cpu_s"])
     rate = {name: [r["rate"] for r in runs_of[name]] for name in sides}
     here, base = (float(np.median(rate[x])) for x in sides)
+    bare_rate = float(np.median(bare))
     cpu = {name: (float(np.median([r["cpu_s"] for r in runs_of[name]]))
                   - float(np.median(start_cpu[name]))) / n * 1e6 for name in sides}
     long = long_take(folder / "long4x.csv", 4 * n)
@@ -319,6 +360,10 @@ def alternate(baseline: Path, n: int, runs: int, folder: Path) -> list[tuple[str
          f"{min(rate['here']):,.0f}-{max(rate['here']):,.0f} vs "
          f"{min(rate['base']):,.0f}-{max(rate['base']):,.0f})",
          f">= 1.5x (median of {runs} alternating runs, {n:,} frames, load {load:.1f})"),
+        ("  this tree / bare pyzmq sending the same messages to the same subscriber",
+         f"{here / bare_rate:.2f}x ({here:,.0f} vs {bare_rate:,.0f} frames/s; runs "
+         f"{min(bare):,.0f}-{max(bare):,.0f})",
+         f"1.5x {baseline}'s rate is {1.5 * base / bare_rate:.2f}x bare pyzmq's"),
         (f"  daemon CPU per frame: {baseline} / this tree",
          f"{cpu['base'] / cpu['here']:.2f}x ({cpu['here']:.1f} vs {cpu['base']:.1f} us)",
          "start-up taken out, file parse in"),

@@ -6,9 +6,13 @@
 ``--model`` takes shipped names or model folders (default: every shipped model). Three tables:
 
 - live: ``StreamingCleaner.push`` per frame (both elbows, both stages, bridges), each push followed
-  by the bare reference: one single-row onnxruntime call of each of the model's two ONNX files on
-  a fixed input (1 thread, as the cleaner ran them before models/kernel.py), interleaved frame by
-  frame so both see the same load. Goal (issue 14): push median <= 1.0x the reference.
+  by the bare references: one single-row onnxruntime call of each of two ONNX files on a fixed
+  input (1 thread, as the cleaner ran them before models/kernel.py), the paper-size nets (issue
+  14's reference) and the model's own, interleaved frame by frame so all see the same load. Goal
+  (issue 14): push median <= 1.0x the paper-size reference. Two takes: the bench take (20 % of
+  the samples missing at random) and one with an arm never seen, where every frame needs the
+  networks (a fills-only model, whose networks run only near frames that need them, at its
+  slowest).
 - batch: ``CleaningModel.clean`` of the whole take, frames/s, best of ``--repeat``, alternated with
   bare onnxruntime references on inputs made beforehand: the paper-size networks (the shipped
   ``paper`` model's two ONNX files; both elbows: 2 rows per frame per net), issue 14's reference,
@@ -35,13 +39,16 @@ from mocapfilter.models.inference import _session, available_models, kept_heap, 
 from mocapfilter.models.streaming import StreamingCleaner
 
 
-def take(n: int, seed: int = 0) -> np.ndarray:
-    """A 1.1-s swing of both arms with 1 deg of jitter and 20 % of the samples missing."""
+def take(n: int, seed: int = 0, arm_missing: bool = False) -> np.ndarray:
+    """A 1.1-s swing of both arms with 1 deg of jitter and 20 % of the samples missing (and
+    with ``arm_missing`` the right arm never seen)."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) / 30.0
     raw = np.column_stack([30 + 20 * np.sin(2 * np.pi * t / 1.1), 35 - 20 * np.sin(2 * np.pi * t / 1.1)])
     raw += rng.normal(0, 1, raw.shape)
     raw[rng.uniform(size=raw.shape) < 0.2] = np.nan
+    if arm_missing:
+        raw[:, 1] = np.nan
     return raw
 
 
@@ -51,24 +58,33 @@ def one_row(s, rows: int) -> dict[str, np.ndarray]:
     return {i.name: np.full([rows, *i.shape[1:]], 20.0, dtype=dtype) for i in s.get_inputs()}
 
 
-def live(model, frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame (us): a push, and the bare two-net onnxruntime reference right after it."""
+def _two_nets(model) -> tuple:
+    """The bare one-row call of a model's two ONNX files: (gap session, feed, noise, feed)."""
     gap, noise = _session(model.folder / "gap.onnx", 1), _session(model.folder / "noise.onnx", 1)
     rows = 2 if model.kind == "paper" else 1  # the paper's nets clean one elbow per row
-    gap_feed, noise_feed = one_row(gap, rows), one_row(noise, rows)
+    return gap, one_row(gap, rows), noise, one_row(noise, rows)
+
+
+def live(model, paper, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame (us): a push, then the bare two-net onnxruntime calls of the paper-size nets
+    and of the model's own, right after it (in turns, first one, then the other)."""
+    refs = [_two_nets(paper), _two_nets(model)]
     cleaner = StreamingCleaner(model)
-    push, bare = [], []
+    times: list[list[float]] = [[], [], []]
     clock = time.perf_counter
-    for left, right in take(frames, 1).tolist():
+    for i, (left, right) in enumerate(raw.tolist()):
         start = clock()
         cleaner.push(left, right)
-        middle = clock()
-        gap.run(None, gap_feed)
-        noise.run(None, noise_feed)
-        end = clock()
-        push.append(middle - start)
-        bare.append(end - middle)
-    return np.array(push[100:]) * 1e6, np.array(bare[100:]) * 1e6
+        times[0].append(clock() - start)
+        order = (1, 2) if i % 2 else (2, 1)  # the first call after a push finds a colder cache
+        for k in order:
+            gap, gap_feed, noise, noise_feed = refs[k - 1]
+            start = clock()
+            gap.run(None, gap_feed)
+            noise.run(None, noise_feed)
+            times[k].append(clock() - start)
+    push, paper_ref, own = (np.array(t[100:]) * 1e6 for t in times)
+    return push, paper_ref, own
 
 
 def float32_copy(path: Path, folder: Path) -> Path | None:
@@ -168,20 +184,23 @@ def main() -> int:
     width = max(8, *(len(str(m)) for m in names))
     kept_heap()  # as `mocapfilter clean` does (glibc's heap kept for numpy's temporaries)
 
-    print(f"\nlive: {args.stream_frames} frames pushed one at a time (20 % missing), each push "
-          "followed by the bare two-net onnxruntime one-row reference")
-    print(f"| {'model':<{width}} | push / bare | push median us | push p99 us | bare median us "
-          "| bare p99 us |")
-    print(f"|{'-' * (width + 2)}|------------:|---------------:|------------:|---------------:"
-          "|------------:|")
+    paper = load_model("paper")
+    print(f"\nlive: {args.stream_frames} frames pushed one at a time, each push followed by the "
+          "bare two-net onnxruntime one-row calls of the paper-size nets (issue 14's reference) "
+          "and of the model's own. Goal: push median <= 1.0x the paper-size reference")
+    print(f"| {'model':<{width}} | take | push / paper | push / own | push median us "
+          "| push p99 us | paper median us | paper p99 us | own median us |")
+    print(f"|{'-' * (width + 2)}|---|---:|---:|---:|---:|---:|---:|---:|")
     for name in names:
-        push, bare = live(load_model(name), args.stream_frames)
-        print(f"| {name:<{width}} | {np.median(push) / np.median(bare):11.2f} | "
-              f"{np.median(push):14.1f} | {np.percentile(push, 99):11.1f} | "
-              f"{np.median(bare):14.1f} | {np.percentile(bare, 99):11.1f} |")
+        model = load_model(name)
+        for label, arm_missing in (("20 % missing", False), ("an arm never seen", True)):
+            push, ref, own = live(model, paper, take(args.stream_frames, 1, arm_missing))
+            print(f"| {name:<{width}} | {label} | {np.median(push) / np.median(ref):.2f} | "
+                  f"{np.median(push) / np.median(own):.2f} | {np.median(push):.1f} | "
+                  f"{np.percentile(push, 99):.1f} | {np.median(ref):.1f} | "
+                  f"{np.percentile(ref, 99):.1f} | {np.median(own):.1f} |")
 
     raw = take(args.frames)
-    paper = load_model("paper")
     print(f"\nbatch: clean() of {args.frames} frames x 2 elbows (20 % missing), best of "
           f"{args.repeat}, alternated with bare onnxruntime (1 thread) on inputs made beforehand: "
           "the paper-size nets (issue 14's reference) and the model's own two nets, float64 as "
