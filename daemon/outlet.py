@@ -15,6 +15,12 @@ What the daemon does then depends on the source:
   so every subscriber with room gets it and the full ones lose it; :attr:`Outlet.dropped` counts
   it.
 
+The outlet also keeps the topic prefixes subscribed to (an XPUB passes each prefix's first
+subscription and its last cancel), so the daemon builds a topic's messages only while some
+subscriber takes them (:meth:`Outlet.wanted`): ZeroMQ would drop the others at this socket anyway.
+Their ``topic_seq`` numbers still count (a subscriber that joins sees contiguous numbers from its
+first message).
+
 ``dropped`` never resets, and it is a lower bound: once ZeroMQ has dropped a message for a full
 subscriber it skips that subscriber, without telling anyone, until the subscriber has read half
 its queue. libzmq exposes no per-subscriber count; each subscriber sees its own loss exactly, as
@@ -56,6 +62,11 @@ class Outlet:
         self.dropped = 0  # messages ZeroMQ refused for a full subscriber (a lower bound of loss)
         self.backlog: deque[tuple[bytes, bytes]] = deque()
         self._progress = 0.0  # monotonic time of the backlog's last progress
+        self.subscribed: dict[bytes, int] = {}  # topic prefix -> subscriptions less cancels
+
+    def wanted(self, head: bytes) -> bool:
+        """Whether some subscriber takes messages of the topic ``head``."""
+        return any(head.startswith(prefix) for prefix in self.subscribed)
 
     def post(self, head: bytes, body: bytes) -> None:
         """Send one message now, or queue it behind the backlog (see the module's rules)."""
@@ -131,13 +142,20 @@ class Outlet:
 
     def drain_subscriptions(self) -> None:
         """Read the subscription messages ZeroMQ queues for an XPUB (it has applied them
-        already), so that they do not pile up."""
-        recv = self.sock.recv
+        already), so that they do not pile up, and keep the prefixes subscribed to."""
+        recv, subscribed = self.sock.recv, self.subscribed
         while True:
             try:
-                recv(_NOBLOCK)
+                message = recv(_NOBLOCK)
             except zmq.Again:
                 return
+            kind, prefix = message[:1], message[1:]
+            if kind == b"\x01":  # a subscription
+                subscribed[prefix] = subscribed.get(prefix, 0) + 1
+            elif kind == b"\x00" and prefix in subscribed:  # a cancel
+                subscribed[prefix] -= 1
+                if subscribed[prefix] <= 0:
+                    del subscribed[prefix]
 
 
 class StartGate:

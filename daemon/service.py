@@ -227,8 +227,11 @@ class Daemon:
                 return
 
     def _read_blocks(self, source: Source) -> None:
-        """A fast replay: blocks of frames as arrays, as large as the queue takes."""
-        size = min(self.frames.limit, BLOCK_FRAMES)
+        """A fast replay: blocks of BLOCK_FRAMES frames as arrays (one larger than the queue's
+        bound goes in when no frames wait): the cleaner's work per block (the levels' history,
+        the smoother's backward passes) costs a 600-frame block 2 us per frame more than a
+        4096-frame one (bench/bench_daemon.py)."""
+        size = BLOCK_FRAMES
         for block in source.blocks(self.source_stop, size):  # type: ignore[attr-defined]
             if not self._hand_over(("block", (block, time.time())), len(block)):
                 return
@@ -347,8 +350,9 @@ class Daemon:
             self.event("source.connected", self.source_name)
         message, now, session = protocol.raw_message, time.time(), self.session
         k = self.topic_seq[protocol.TOPIC_RAW]
-        self.outlet.post_all(_RAW_HEAD, [message(frame, now, session, topic_seq) for topic_seq,
-                                         (frame, _) in enumerate(batch, start=k)])
+        if self.outlet.wanted(_RAW_HEAD):  # built only while a subscriber takes them
+            self.outlet.post_all(_RAW_HEAD, [message(frame, now, session, topic_seq) for
+                                             topic_seq, (frame, _) in enumerate(batch, start=k)])
         self.topic_seq[protocol.TOPIC_RAW] = k + len(batch)
         if self.recorder is not None:
             self._record([frame for frame, _ in batch])
@@ -369,7 +373,9 @@ class Daemon:
             self.state = "running"
             self.event("source.connected", self.source_name)
         k = self.topic_seq[protocol.TOPIC_RAW]
-        self.outlet.post_all(_RAW_HEAD, protocol.raw_messages(block, time.time(), self.session, k))
+        if self.outlet.wanted(_RAW_HEAD):  # built only while a subscriber takes them
+            self.outlet.post_all(_RAW_HEAD, protocol.raw_messages(block, time.time(),
+                                                                  self.session, k))
         self.topic_seq[protocol.TOPIC_RAW] = k + len(block)
         if self.recorder is not None:
             self._record(block.frames())
@@ -388,13 +394,14 @@ class Daemon:
         if not cleaned:
             return
         now, k = time.time(), self.topic_seq[protocol.TOPIC_CLEAN]
-        bodies = protocol.clean_messages(first, cleaned, grid, now, self.session, k)
-        self.outlet.post_all(_CLEAN_HEAD, bodies)
-        self.topic_seq[protocol.TOPIC_CLEAN] = k + len(bodies)
+        if self.outlet.wanted(_CLEAN_HEAD):  # built only while a subscriber takes them
+            self.outlet.post_all(_CLEAN_HEAD, protocol.clean_messages(first, cleaned, grid, now,
+                                                                      self.session, k))
+        self.topic_seq[protocol.TOPIC_CLEAN] = k + len(cleaned)
         stats = self.stats
-        stats.departures.extend(itertools.repeat(time.monotonic(), len(bodies)))
+        stats.departures.extend(itertools.repeat(time.monotonic(), len(cleaned)))
         stats.latencies.extend(now - g[3] for g in grid[-stats.latencies.maxlen:])
-        stats.frames_out += len(bodies)
+        stats.frames_out += len(cleaned)
 
     def _finish_pipeline(self) -> None:
         if self.pipeline is not None:

@@ -239,3 +239,67 @@ def test_the_readme_example_session_loses_no_frame(tmp_path):
     np.testing.assert_array_equal(clean.frame, np.arange(len(source)))
     cleaned = elbows_from_bvh(read_bvh(tmp_path / "take_clean.bvh"))
     np.testing.assert_allclose(cleaned["left"], clean.left, atol=1e-3)
+
+
+def test_the_outlet_knows_which_topics_some_subscriber_takes(context):
+    """An XPUB passes each prefix's first subscription and its last cancel: the outlet's view
+    follows two subscribers joining and leaving, and a prefix covers the topics under it."""
+    from mocapfilter.daemon.outlet import Outlet
+
+    pub = context.socket(zmq.XPUB)
+    port = pub.bind_to_random_port("tcp://127.0.0.1")
+    outlet = Outlet(pub, stall_s=1.0)
+
+    def settle(predicate) -> bool:
+        end = time.monotonic() + 5
+        while time.monotonic() < end:
+            outlet.drain_subscriptions()
+            if predicate():
+                return True
+            time.sleep(0.01)
+        return False
+
+    assert not outlet.wanted(b"angles.raw")
+    a, b = context.socket(zmq.SUB), context.socket(zmq.SUB)
+    a.setsockopt(zmq.SUBSCRIBE, b"angles.clean")
+    a.connect(f"tcp://127.0.0.1:{port}")
+    assert settle(lambda: outlet.wanted(b"angles.clean"))
+    assert not outlet.wanted(b"angles.raw")
+    b.setsockopt(zmq.SUBSCRIBE, b"angles.")
+    b.setsockopt(zmq.SUBSCRIBE, b"angles.clean")
+    b.connect(f"tcp://127.0.0.1:{port}")
+    assert settle(lambda: outlet.wanted(b"angles.raw"))
+    b.close(0)  # its cancels: angles.clean stays (a has it), angles. goes
+    assert settle(lambda: not outlet.wanted(b"angles.raw"))
+    assert outlet.wanted(b"angles.clean")
+    a.setsockopt(zmq.UNSUBSCRIBE, b"angles.clean")
+    assert settle(lambda: not outlet.wanted(b"angles.clean"))
+    a.setsockopt(zmq.SUBSCRIBE, b"")  # everything
+    assert settle(lambda: outlet.wanted(b"angles.raw") and outlet.wanted(b"event"))
+    a.close(0)
+    pub.close(0)
+
+
+def test_a_topic_no_subscriber_takes_is_not_built_and_its_numbers_still_count(model, context,
+                                                                                tmp_path,
+                                                                                monkeypatch):
+    """A replay to a subscriber of angles.clean only: every cleaned frame arrives, in order,
+    no raw message is made (ZeroMQ would drop them at the socket), and the raw topic's
+    topic_seq still counts every frame (a subscriber joining later sees contiguous numbers)."""
+    from mocapfilter.daemon import protocol
+
+    made = []
+    for name in ("raw_messages", "raw_message"):  # a fast replay's blocks, frames one by one
+        real = getattr(protocol, name)
+        monkeypatch.setattr(protocol, name, lambda *a, real=real: made.append(1) or real(*a))
+    n = 3000
+    config = config_for(take(tmp_path / "t.csv", n), daemon={"wait_for_subscribers": 1})
+    with Running(config, model) as daemon:
+        sub = Collector(context, daemon.pub_endpoint, topics=("angles.clean", "event"))
+        assert sub.wait_for(ended, timeout=60)
+        raw_seq = daemon.topic_seq[TOPIC_RAW]
+        sub.close()
+    assert [p["seq"] for p in sub.of(TOPIC_CLEAN)] == list(range(n))
+    assert [p["topic_seq"] for p in sub.of(TOPIC_CLEAN)] == list(range(n))
+    assert not sub.of(TOPIC_RAW) and not made
+    assert raw_seq == n
