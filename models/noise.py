@@ -59,8 +59,9 @@ def residuals(x: np.ndarray) -> np.ndarray:
     return r
 
 
-def _arm_levels(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One arm: the level after every frame and how many residuals it rests on."""
+def _arm_levels(x: np.ndarray, first: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """One arm: the level after every frame from ``first`` on and how many residuals it rests
+    on (``(n - first,)`` each; the frames before ``first`` only as history)."""
     n = len(x)
     r = np.abs(residuals(x))
     finite = np.isfinite(r)
@@ -74,7 +75,7 @@ def _arm_levels(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     values = r[pos]
     # a frame with a full count reads the LEVEL_COUNT residuals ending at its newest one: one
     # median per valid residual (frames after a missing one repeat their window), not per frame
-    full = np.flatnonzero(count == LEVEL_COUNT)
+    full = first + np.flatnonzero(count[first:] == LEVEL_COUNT)
     if len(full):
         starts = lo[full]  # nondecreasing
         new = np.flatnonzero(np.diff(starts, prepend=-1))
@@ -82,7 +83,7 @@ def _arm_levels(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         win.sort(axis=1)
         medians = MAD_TO_SD * win[:, (LEVEL_COUNT - 1) // 2]
         out[full] = np.repeat(medians, np.diff(np.append(new, len(starts))))
-    rows = np.flatnonzero((count >= 1) & (count < LEVEL_COUNT))
+    rows = first + np.flatnonzero((count[first:] >= 1) & (count[first:] < LEVEL_COUNT))
     if len(rows):
         padded = np.concatenate([values, np.full(LEVEL_COUNT, np.inf)])
         win = sliding_window_view(padded, LEVEL_COUNT)[lo[rows]].copy()  # (rows, LEVEL_COUNT)
@@ -90,14 +91,16 @@ def _arm_levels(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         win[np.arange(LEVEL_COUNT)[None, :] >= m[:, None]] = np.inf  # beyond the row's count
         win.sort(axis=1)
         out[rows] = MAD_TO_SD * np.take_along_axis(win, ((m - 1) // 2)[:, None], axis=1)[:, 0]
-    return out, count
+    return out[first:], count[first:]
 
 
-def levels(raw: np.ndarray) -> np.ndarray:
-    """``(n, 2)`` raw (NaN = missing) -> ``(n, 2)``: each arm's level (deg) after every frame."""
+def levels(raw: np.ndarray, first: int = 0) -> np.ndarray:
+    """``(n, 2)`` raw (NaN = missing) -> ``(n - first, 2)``: each arm's level (deg) after every
+    frame from ``first`` on (the frames before it only as history: the same values as the
+    whole take's where they hold the LEVEL_REACH + 3 frames before it)."""
     x = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
-    own = [_arm_levels(x[:, k]) for k in (0, 1)]
-    out = np.empty(x.shape)
+    own = [_arm_levels(x[:, k], first) for k in (0, 1)]
+    out = np.empty((len(x) - first, 2))
     for k in (0, 1):
         (mine, count), (theirs, other) = own[k], own[1 - k]
         out[:, k] = np.where(count >= LEVEL_MIN, mine,
@@ -252,19 +255,25 @@ class LiveNoise:
         if back:
             x[:back, 0], x[:back, 1] = cl[-back:], cr[-back:]
         x[back:] = values
-        level = levels(x)
-        despiked = despike(x, level)
-        self.level.extend(map(tuple, level[back:].tolist()))
+        level = levels(x, back)  # the block's frames'
+        self.level.extend(map(tuple, level.tolist()))
         cl.extend(values[:, 0].tolist())
         cr.extend(values[:, 1].tolist())
         if len(cl) > 2 * HISTORY:
             del cl[:-HISTORY], cr[:-HISTORY]
         self.received += k
-        first = max(start - SPIKE_DELAY, 0)  # the frames decided now: first .. received - 3
-        last = self.received - SPIKE_DELAY
-        self.decided += max(last - first, 0)
         self._stale = True
-        return despiked[first - start + back:last - start + back]
+        # the frames decided now, first .. last - 1, rows a .. b - 1 of x: despiked with their
+        # SPIKE_DELAY neighbours each side and the levels SPIKE_DELAY after them (the block's)
+        first, last = max(start - SPIKE_DELAY, 0), self.received - SPIKE_DELAY
+        if last <= first:
+            return np.zeros((0, 2))
+        self.decided += last - first
+        a, b = first - start + back, last - start + back
+        lo = max(a - SPIKE_DELAY, 0)
+        near = np.full((b + SPIKE_DELAY - lo, 2), np.nan)  # levels of rows lo .. (from back)
+        near[back - lo:] = level[:b + SPIKE_DELAY - back]
+        return despike(x[lo:b + SPIKE_DELAY], near)[a - lo:b - lo]
 
     def _rebuild(self) -> None:
         """The arms' residuals in reach after the last frame, as push would have kept them."""

@@ -309,25 +309,32 @@ class StreamingCleaner:
             return first, np.zeros((0, 2))
         frames = np.arange(first, end)
         index = np.clip(frames[:, None] + _NOISE_OFFSETS, 0, self.gap_done - 1) - self.gap_start
-        rows = frames - self.gap_start
-        level = None if self.noise is None else np.array([self.gap_level[r] for r in rows])
-        cleaned = self.model.run_noise(self.gap[index], level)
-        if self.model.noise_gate:
+        r0, r1 = first - self.gap_start, end - self.gap_start
+        level = None if self.noise is None else \
+            np.array(self.gap_level[r0:r1], dtype=np.float64).reshape(-1, 2)
+        gap = self.gap
+        if self.model.noise_gate:  # the network only for rows with an arm not estimated
             a, b = first - self.raw_start, end - self.raw_start
             seen = ~np.isnan(np.array((self.raw_left[a:b], self.raw_right[a:b])).T)
             if self._kalman:
                 seen |= kalman_gap(np.isnan(self.raw))[a:b]
                 estimate = np.column_stack([f.angles(first, end) for f in self._kalman])
             else:
-                estimate = self.gap[rows]
-            cleaned = np.where(seen, np.clip(estimate, *FLEXION_RANGE), cleaned)
+                estimate = gap[r0:r1]
+            cleaned = np.clip(estimate, *FLEXION_RANGE)
+            todo = np.flatnonzero(~seen.all(axis=1))
+            if len(todo):
+                net = self.model.run_noise(gap[index[todo]], None if level is None else level[todo])
+                cleaned[todo] = np.where(seen[todo], cleaned[todo], net)
+        else:
+            cleaned = self.model.run_noise(gap[index], level)
         if self._bridge is not None:
             v = first - self.raw_start
             self._bridge.apply_block(self.raw_left, v, first, cleaned[:, 0], 0,
                                      None if level is None else level[:, 0])
             self._bridge.apply_block(self.raw_right, v, first, cleaned[:, 1], 1,
                                      None if level is None else level[:, 1])
-        cleaned[np.array([self.gap_unseen[r] for r in rows], dtype=bool)] = np.nan
+        cleaned[np.array(self.gap_unseen[r0:r1], dtype=bool)] = np.nan
         self.emitted = end
         return first, cleaned
 
