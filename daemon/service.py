@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 VERSION = "0.1.0"
 LINGER_MS = 2000  # how long closing sockets may take to get queued messages out
 _BATCH = 64  # queue items taken per turn of the loop
+FAST_BLOCK = 2048  # frames per block of a fast replay, at least (see Daemon._read_blocks)
 _CONTROL_BUDGET = 8  # control requests served per turn of the loop: frames keep flowing
 _CONTROL_RCVHWM = 64  # requests queued from all clients (the rest wait in their TCP buffers)
 _RAW_HEAD = protocol.TOPIC_RAW.encode("ascii")
@@ -227,11 +228,12 @@ class Daemon:
                 return
 
     def _read_blocks(self, source: Source) -> None:
-        """A fast replay: blocks of BLOCK_FRAMES frames as arrays (one larger than the queue's
-        bound goes in when no frames wait): the cleaner's work per block (the levels' history,
-        the smoother's backward passes) costs a 600-frame block 2 us per frame more than a
-        4096-frame one (bench/bench_daemon.py)."""
-        size = BLOCK_FRAMES
+        """A fast replay: blocks of frames as arrays, of FAST_BLOCK frames or as many as the
+        queue takes (one larger than its bound goes in when no frames wait). Measured to a
+        subscriber process (bench/bench_daemon.py, alternately): blocks of 1,200 or 2,048
+        frames 1.05-1.08x the rate of 600-frame ones (the cleaner's work per block), 300 0.8x,
+        4,096 0.9x (the subscriber idles while a long block is cleaned, then gets a burst)."""
+        size = min(max(self.frames.limit, FAST_BLOCK), BLOCK_FRAMES)
         for block in source.blocks(self.source_stop, size):  # type: ignore[attr-defined]
             if not self._hand_over(("block", (block, time.time())), len(block)):
                 return
