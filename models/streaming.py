@@ -118,10 +118,13 @@ class StreamingCleaner:
         else:
             level = self._level(v)
             if self._fills_only:
+                cols, start = (self.raw_left, self.raw_right), self.raw_start
                 for u in range(self._scanned, v + NOISE_HALF + 1):  # the frames whose noise
-                    # windows read row v (one, the last, but for the stream's first row)
-                    flags = (u, self._estimated(self.raw_left, u),
-                             self._estimated(self.raw_right, u))
+                    # windows read row v (one, the last, but for the stream's first row); a
+                    # seen sample is estimated (the common case, without the call)
+                    x, y = cols[0][u - start], cols[1][u - start]
+                    flags = (u, x == x or self._estimated(cols[0], u),
+                             y == y or self._estimated(cols[1], u))
                     self._flags[u % _FLAGS] = flags  # for _noise_row, 2 NOISE_HALF frames on
                     if not (flags[1] and flags[2]):
                         self._last_need = u
@@ -129,8 +132,11 @@ class StreamingCleaner:
                 run = self._last_need >= v - NOISE_HALF
             else:
                 run = True
-            gl, gr, unseen = self.model.gap_row(self._window, (self.raw_left, self.raw_right),
-                                                self.raw_start, v, level, run)
+            if run:
+                gl, gr, unseen = self.model.gap_row(self._window, (self.raw_left, self.raw_right),
+                                                    self.raw_start, v, level)
+            else:  # no noise window reads this row (gap_row with run=False, without the call)
+                gl, gr, unseen = math.nan, math.nan, False
             self.gap_left.append(gl)
             self.gap_right.append(gr)
             self.gap_level.append(level)
