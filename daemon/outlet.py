@@ -44,6 +44,8 @@ _MORE_NOBLOCK = int(zmq.SNDMORE | zmq.NOBLOCK)
 # 256 here broke Curve). libzmq walks a subscription recursively: 10 MB ones crash it.
 MAX_SUBSCRIPTION_BYTES = 512
 SUBSCRIBE_SETTLE_S = 0.1  # after a subscriber's handshake, time for its subscriptions to arrive
+MAX_PREFIXES = 256  # distinct subscribed prefixes the outlet keeps; beyond (a hostile client),
+# every topic counts as wanted, so a flood of subscriptions cannot slow each message's check
 
 
 class Outlet:
@@ -65,7 +67,10 @@ class Outlet:
         self.subscribed: dict[bytes, int] = {}  # topic prefix -> subscriptions less cancels
 
     def wanted(self, head: bytes) -> bool:
-        """Whether some subscriber takes messages of the topic ``head``."""
+        """Whether some subscriber takes messages of the topic ``head`` (True, to be safe, while
+        more than MAX_PREFIXES prefixes are subscribed)."""
+        if len(self.subscribed) > MAX_PREFIXES:
+            return True
         return any(head.startswith(prefix) for prefix in self.subscribed)
 
     def post(self, head: bytes, body: bytes) -> None:

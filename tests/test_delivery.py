@@ -244,7 +244,7 @@ def test_the_readme_example_session_loses_no_frame(tmp_path):
 def test_the_outlet_knows_which_topics_some_subscriber_takes(context):
     """An XPUB passes each prefix's first subscription and its last cancel: the outlet's view
     follows two subscribers joining and leaving, and a prefix covers the topics under it."""
-    from mocapfilter.daemon.outlet import Outlet
+    from mocapfilter.daemon.outlet import MAX_PREFIXES, Outlet
 
     pub = context.socket(zmq.XPUB)
     port = pub.bind_to_random_port("tcp://127.0.0.1")
@@ -276,6 +276,12 @@ def test_the_outlet_knows_which_topics_some_subscriber_takes(context):
     assert settle(lambda: not outlet.wanted(b"angles.clean"))
     a.setsockopt(zmq.SUBSCRIBE, b"")  # everything
     assert settle(lambda: outlet.wanted(b"angles.raw") and outlet.wanted(b"event"))
+    a.setsockopt(zmq.UNSUBSCRIBE, b"")
+    assert settle(lambda: not outlet.wanted(b"angles.raw"))
+    for k in range(MAX_PREFIXES + 1):  # a flood of distinct prefixes: everything counts as wanted
+        a.setsockopt(zmq.SUBSCRIBE, b"junk%d" % k)
+    assert settle(lambda: len(outlet.subscribed) > MAX_PREFIXES)
+    assert outlet.wanted(b"angles.raw")
     a.close(0)
     pub.close(0)
 
