@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -347,19 +346,16 @@ class CleaningModel:
         return LiveWindow(tuple(int(o) for o in offsets), self.lookahead)
 
     def gap_row(self, window: LiveWindow, cols: tuple[list[float], list[float]], col_start: int,
-                v: int, level: tuple[float, float] | None = None, run: bool = True
-                ) -> tuple[float, float, bool]:
+                v: int, level: tuple[float, float] | None = None) -> tuple[float, float, bool]:
         """The gap stage for the one frame ``v`` of the (despiked) history ``cols`` (both arms as
         plain lists, NaN = missing, item 0 is frame col_start, the last item the newest frame)
         and its level: the values of ``run_gap(gap_inputs(raw, rows=[v]), level)`` (the same
         window, kept up to date by ``window`` (:meth:`live_window`); the same network, through the
         kernel's row function: equal to float32 rounding, within KERNEL_TOLERANCE) and of
         ``unseen``, without numpy's per-call overhead on one row. The live path: one call per
-        frame. ``run`` False (a row no noise window needs, :attr:`fills_only`): NaN, NaN, not
-        unseen, with neither the window nor the network (the next row that runs makes its
-        window anew: cheaper than keeping it up to date through the rows between)."""
-        if not run:
-            return math.nan, math.nan, False
+        frame (the streaming cleaner skips the rows no noise window reads, for a
+        :attr:`fills_only` model: the next row that runs makes its window anew, cheaper than
+        keeping it up to date through the rows between)."""
         rows = window.rows(cols, col_start, v)
         if self.kind == "paper":  # both elbows: two rows of one block
             out = self.gap.kernel.block(rows.reshape(-1)[_PAPER_ROWS])  # (2, 1), float32 in

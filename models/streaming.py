@@ -135,7 +135,7 @@ class StreamingCleaner:
             if run:
                 gl, gr, unseen = self.model.gap_row(self._window, (self.raw_left, self.raw_right),
                                                     self.raw_start, v, level)
-            else:  # no noise window reads this row (gap_row with run=False, without the call)
+            else:  # no noise window reads this row: neither its window nor its network
                 gl, gr, unseen = math.nan, math.nan, False
             self.gap_left.append(gl)
             self.gap_right.append(gr)
