@@ -280,8 +280,9 @@ def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, la
 def _advance(last: State, z: float, r: float, q: float, dt: float
              ) -> tuple[tuple[float, ...], State]:
     """One sample after the filtered state ``last`` of the one before: the RTS step of that one
-    and the new filtered state (:meth:`LiveKalman.step_many`'s arithmetic for one sample, in the
-    same order: the same values, tested)."""
+    and the new filtered state (:func:`forward`'s and :func:`_rts_steps`' arithmetic for one
+    sample, in the same order: the same values, tested), without their lists and arrays: the
+    live path's step."""
     fa, fv, f11, f12, f22 = last
     a, v = fa + dt * fv, fv
     p11 = f11 + (dt * (2.0 * f12 + dt * f22) + q * dt**3 / 3.0)
@@ -341,40 +342,21 @@ class LiveKalman:
         self.received += 1
 
     def step_many(self, z: Sequence[float], r: Sequence[float]) -> None:
-        """:meth:`step` for each of the samples ``z`` with their variances ``r``: per sample,
-        the RTS step of the one before (``(b0, b1, C11, C12, C21, C22)``, as :func:`_rts_steps`
-        makes it) and the new filtered state (:func:`forward`'s arithmetic, in the same order:
-        the same values), :func:`_advance`'s arithmetic inline: a function call per sample
-        would double the cost of a fast replay's blocks (1.9 against 1.0 us per sample; step
-        keeps the call, which costs the live path less than this loop's set-up)."""
+        """:meth:`step` for each of the samples ``z`` with their variances ``r``, the same values
+        bit for bit (tested): the states from :func:`forward`'s loop, their RTS steps from
+        :func:`_rts_steps` as arrays (a fast replay's blocks: 1.2 us per sample, against 1.9
+        for a call of :func:`_advance` each; step keeps the call, cheaper for one sample)."""
         if z and not self.filt:  # the stream's first sample starts from the prior
             self.filt.append(forward([z[0]], [r[0]], self.q, self.dt, None)[1][0])
             self.received += 1
             z, r = z[1:], r[1:]
-        q, dt, filt, steps = self.q, self.dt, self.filt, self.steps
-        q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
-        fa, fv, f11, f12, f22 = filt[-1] if filt else PRIOR
-        for zt, rt in zip(z, r, strict=True):
-            a, v = fa + dt * fv, fv
-            p11 = f11 + (dt * (2.0 * f12 + dt * f22) + q11)
-            p12 = f12 + (dt * f22 + q12)
-            p22 = f22 + q22
-            m11, m21 = f11 + dt * f12, f12 + dt * f22  # Pf F^T = [[m11, f12], [m21, f22]]
-            det = p11 * p22 - p12 * p12
-            c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
-            c21, c22 = (m21 * p22 - f22 * p12) / det, (f22 * p11 - m21 * p12) / det
-            steps.append((fa - c11 * a - c12 * v, fv - c21 * a - c22 * v, c11, c12, c21, c22))
-            if zt == zt:  # a missing sample skips the update
-                s = p11 + rt
-                k1, k2 = p11 / s, p12 / s
-                innovation = zt - a
-                a += k1 * innovation
-                v += k2 * innovation
-                p22 -= k2 * p12
-                p12 -= k1 * p12
-                p11 -= k1 * p11
-            fa, fv, f11, f12, f22 = a, v, p11, p12, p22
-            filt.append((a, v, p11, p12, p22))
+        if not z:
+            return
+        last = self.filt[-1]
+        pred, filt = forward(list(z), list(r), self.q, self.dt, last)
+        steps = _rts_steps(_array([last, *pred]), _array([last, *filt]), self.dt)
+        self.steps.extend(zip(*(c.tolist() for c in steps), strict=True))
+        self.filt.extend(filt)
         self.received += len(z)
 
     def angle(self, t: int) -> float:
