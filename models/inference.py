@@ -76,12 +76,17 @@ def kalman_gap(missing: np.ndarray) -> np.ndarray:
     return out
 
 
+def network_samples(missing: np.ndarray, smoothed: bool) -> np.ndarray:
+    """``(n, 2)``: the samples whose noise-network output a model with the noise gate uses:
+    the missing ones (``missing``, of the stages' stream), less, with the Kalman smoother
+    (``smoothed``), those it estimates (:func:`kalman_gap`)."""
+    return missing & ~kalman_gap(missing) if smoothed else missing
+
+
 def network_frames(stream: np.ndarray) -> np.ndarray:
     """``(n,)``: the frames of the stages' stream ``(n, 2)`` at which a model whose networks
-    only fill (:attr:`CleaningModel.fills_only`) needs the noise network's output: an arm missing
-    there and not estimated by the Kalman smoother (:func:`kalman_gap`)."""
-    missing = np.isnan(stream)
-    return (missing & ~kalman_gap(missing)).any(axis=1)
+    only fill (:attr:`CleaningModel.fills_only`) needs the noise network's output."""
+    return network_samples(np.isnan(stream), True).any(axis=1)
 
 
 def near(frames: np.ndarray, half: int) -> np.ndarray:
@@ -447,7 +452,7 @@ class CleaningModel:
         stream, level, after = self.prepared(raw)
         if self.noise_gate:  # as the live path: the network only for frames with a missing sample
             missing = np.isnan(stream)
-            networks = missing if not self.kalman_q else missing & ~kalman_gap(missing)
+            networks = network_samples(missing, bool(self.kalman_q))
             wanted = networks.any(axis=1)
             gap, unseen = self.gap_outputs(stream, level, near(wanted, NOISE_HALF)
                                            if self.fills_only else None)

@@ -32,9 +32,9 @@ from mocapfilter.models import kalman
 from mocapfilter.models.inference import (
     FLEXION_RANGE,
     CleaningModel,
-    kalman_gap,
     near,
     network_frames,
+    network_samples,
 )
 from mocapfilter.models.noise import LiveNoise
 from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, NOISE_HALF, LiveBridge
@@ -321,9 +321,8 @@ class StreamingCleaner:
         gap = self.gap
         if self.model.noise_gate:  # the network only for rows with an arm not estimated
             a, b = first - self.raw_start, end - self.raw_start
-            seen = ~np.isnan(np.array((self.raw_left[a:b], self.raw_right[a:b])).T)
+            seen = ~network_samples(np.isnan(self.raw), bool(self._kalman))[a:b]  # estimated
             if self._kalman:
-                seen |= kalman_gap(np.isnan(self.raw))[a:b]
                 estimate = np.column_stack([f.angles(first, end) for f in self._kalman])
             else:
                 estimate = gap[r0:r1]
