@@ -371,7 +371,7 @@ class LiveWindow:
             values, missing = bounded_row(col, v - col_start, self.dense, self.lookahead)
             self.buf[:self.span, k] = values
             self.buf[:self.span, 2 + k] = missing
-            j = len(col) - 1
+            j = min(len(col) - 1, v - col_start + self.lookahead)  # the window's newest frame
             while j >= 0 and col[j] != col[j]:
                 j -= 1
             self.last_valid[k] = col_start + j if j >= 0 else self._NONE

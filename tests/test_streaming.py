@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from mocapfilter.models.inference import FLEXION_RANGE, ModelError, load_model
@@ -177,6 +177,7 @@ def test_the_live_row_is_the_batch_row_bit_for_bit(n, gap_chance, seed, layout, 
 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(1, 120), st.floats(0.0, 1.0), st.integers(0, 2**32 - 1))
+@example(42, 0.96875, 37)  # a seen sample after the window's newest frame only: still unseen
 def test_the_live_stages_give_the_batch_stages_values(models, n, gap_chance, seed):
     """gap_row / noise_row (one frame, plain lists) equal run_gap / run_noise on the same row to
     float32 rounding (the kernel's row and block functions), and the gap row's 'nothing seen'
