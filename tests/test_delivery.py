@@ -283,6 +283,14 @@ def test_the_outlet_knows_which_topics_some_subscriber_takes(context):
     assert settle(lambda: len(outlet.subscribed) > MAX_PREFIXES)
     assert outlet.wanted(b"angles.raw")
     a.close(0)
+    hostile = context.socket(zmq.XSUB)  # raw upstream messages: neither subscribe nor cancel
+    hostile.connect(f"tcp://127.0.0.1:{port}")
+    for junk in (b"\x07garbage", b"\x00never-subscribed", b"\x02"):
+        hostile.send(junk)
+    hostile.send(b"\x01angles.clean")
+    assert settle(lambda: b"angles.clean" in outlet.subscribed)
+    assert b"garbage" not in outlet.subscribed and b"never-subscribed" not in outlet.subscribed
+    hostile.close(0)
     pub.close(0)
 
 
