@@ -281,11 +281,14 @@ class Pipeline:
             if not done:
                 return self.emitted, [], [], taken
             first, cleaned = done[0][0], [value.tolist() for _, value in done]
+            filled = [self.cleaner.stage_missing_one(first)] if len(done) == 1 else \
+                self.cleaner.stage_missing(first, len(done)).tolist()
         else:
             values = np.array([(g[1], g[2]) for g in grid], dtype=np.float64)
             first, block = self.cleaner.push_block(values)
             cleaned = block.tolist()
-        return first, cleaned, self._take_pending(first, len(cleaned)), taken
+            filled = self.cleaner.stage_missing(first, len(cleaned)).tolist()
+        return first, cleaned, self._take_pending(first, filled), taken
 
     def feed_arrays(self, block: FrameBlock, received_time: float
                     ) -> tuple[int, list[list[float]], list[tuple], int]:
@@ -298,23 +301,29 @@ class Pipeline:
         self.pending.extend(zip(times.tolist(), left.tolist(), right.tolist(),
                                 itertools.repeat(received_time)))
         first, cleaned = self.cleaner.push_block(np.column_stack((left, right)))
-        return first, cleaned.tolist(), self._take_pending(first, len(cleaned)), taken
+        filled = self.cleaner.stage_missing(first, len(cleaned)).tolist()
+        return first, cleaned.tolist(), self._take_pending(first, filled), taken
 
     def flush_block(self) -> tuple[int, list[list[float]], list[tuple]]:
         """End of stream, as :meth:`feed_block`: every frame still inside the lookahead."""
         first, block = self.cleaner.flush_block()
         cleaned = block.tolist()
-        return first, cleaned, self._take_pending(first, len(cleaned))
+        filled = self.cleaner.stage_missing(first, len(cleaned)).tolist()
+        return first, cleaned, self._take_pending(first, filled)
 
-    def _take_pending(self, first: int, count: int) -> list[tuple]:
+    def _take_pending(self, first: int, filled: list[list[bool]] | list[tuple[bool, bool]]
+                      ) -> list[tuple]:
+        """The grid frames of the cleaned frames first, first + 1, ..., each with its filled
+        flags appended: ``(capture_time, raw left, raw right, received_time, filled left,
+        filled right)``; filled where the cleaner made the value up (StreamingCleaner.stage_missing:
+        a missing sample, or a seen one its despiking rejected)."""
         assert first == self.emitted, "the cleaner returns frames in order"
         pop = self.pending.popleft
-        self.emitted += count
-        return [pop() for _ in range(count)]
+        self.emitted += len(filled)
+        return [(*pop(), fl, fr) for fl, fr in filled]
 
     @staticmethod
     def _records(first: int, cleaned: list[list[float]], grid: list[tuple]) -> list[CleanFrame]:
-        isnan = math.isnan
-        return [CleanFrame(index, g[0], c[0], c[1], g[1], g[2], isnan(g[1]), isnan(g[2]), g[3])
+        return [CleanFrame(index, g[0], c[0], c[1], g[1], g[2], bool(g[4]), bool(g[5]), g[3])
                 for index, c, g in zip(range(first, first + len(cleaned)), cleaned, grid,
                                        strict=True)]

@@ -50,7 +50,8 @@ class CleanFrame:
     right: float
     raw_left: float  # NaN = missing
     raw_right: float
-    filled_left: bool  # True where the raw sample was missing and the cleaner filled it
+    filled_left: bool  # True where the cleaner made the value up: the raw sample was missing,
+    # or it was seen and the despiking rejected it as a spike (raw_left says what came in)
     filled_right: bool
     received_time: float  # daemon wall clock when the frame arrived (for the latency figure)
 
@@ -169,21 +170,22 @@ def raw_messages(block: FrameBlock, publish_time: float, session: str, first: in
 def clean_messages(first: int, cleaned: list[list[float]], grid: list[tuple[float, ...]],
                    publish_time: float, session: str, first_topic_seq: int) -> list[bytes]:
     """The ``angles.clean`` payloads of cleaned frames ``first``, ``first + 1``, ... (``grid``:
-    each one's capture time, raw left, raw right and received time), the first with
+    each one's capture time, raw left, raw right, received time and filled flags), the first with
     ``topic_seq`` ``first_topic_seq``: each the bytes ``encode(TOPIC_CLEAN, clean_payload(frame,
     publish_time), session, k)[1]`` gives, built for the whole block at once."""
     if not cleaned:
         return []
     template = _block_template(_CLEAN, session, publish_time)
     angles = np.asarray(cleaned, dtype=np.float64).reshape(-1, 2)
-    capture, raw_left, raw_right, received = np.asarray(grid, dtype=np.float64).reshape(-1, 4).T
+    capture, raw_left, raw_right, received, filled_left, filled_right = \
+        np.asarray(grid, dtype=np.float64).reshape(-1, 6).T
     rows = _row_tokens([capture, publish_time - received, angles[:, 0], raw_left, angles[:, 1],
                         raw_right])
     flag = (b"false", b"true")
     return [template % (k, seq, t, latency, left, raw_l, flag[fill_l], right, raw_r, flag[fill_r])
             for k, seq, (t, latency, left, raw_l, right, raw_r), fill_l, fill_r
             in zip(itertools.count(first_topic_seq), range(first, first + len(cleaned)), rows,
-                   np.isnan(raw_left).tolist(), np.isnan(raw_right).tolist(), strict=False)]
+                   (filled_left > 0).tolist(), (filled_right > 0).tolist(), strict=False)]
 
 
 def clean_from_payload(payload: dict[str, Any]) -> CleanFrame:

@@ -19,8 +19,9 @@ correction alone where that is smoother.
 
 Values outside skeleton.angles.PLAUSIBLE_RANGE are rejected (missing samples, counted). A value
 the cleaner filled in where the input had none is marked as filled, and so is a seen sample the
-model replaced as an outlier (the offline model's spikes, counted as replaced); where the model returns NaN
-(nothing can be estimated) the output stays missing (CSV) or keeps the file's value (AMC, BVH).
+model replaced as an outlier (the offline model's outliers, the live model's rejected spikes:
+counted as replaced); where the model returns NaN (nothing can be estimated) the output stays
+missing (CSV) or keeps the file's value (AMC, BVH).
 AMC and BVH copies differ from the input only in the text of the elbow values
 (skeleton.textedit): every other byte is as it was read.
 """
@@ -75,7 +76,8 @@ def clean30(model: Model, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     A live model (CleaningModel) runs as the streaming cleaner, a block of frames at a time: the
     values the daemon publishes, and ``model.clean``'s within KERNEL_TOLERANCE (one float32
     kernel, rows summed in another order), in memory that does not grow with the take; it
-    replaces none. Any other model is called on the whole take, as
+    replaces the seen samples its despiking rejects (the daemon marks them filled too:
+    StreamingCleaner.stage_missing). Any other model is called on the whole take, as
     ``model.clean_marked(raw)`` where it has that (the offline model, which works through it in
     chunks: beside ``raw`` and the output it holds 2 bytes per frame), else ``model.clean(raw)``.
     """
@@ -88,12 +90,16 @@ def clean30(model: Model, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(model.clean(raw), dtype=np.float64).reshape(-1, 2), none
     cleaner = StreamingCleaner(model)
     out = np.empty_like(raw)
-    for a in range(0, len(raw), _BLOCK):
-        first, block = cleaner.push_block(raw[a:a + _BLOCK])
+    made_up = np.zeros(raw.shape, dtype=bool)
+
+    def take(first: int, block: np.ndarray) -> None:
         out[first:first + len(block)] = block
-    first, block = cleaner.flush_block()
-    out[first:first + len(block)] = block
-    return out, none
+        made_up[first:first + len(block)] = cleaner.stage_missing(first, len(block))
+
+    for a in range(0, len(raw), _BLOCK):
+        take(*cleaner.push_block(raw[a:a + _BLOCK]))
+    take(*cleaner.flush_block())
+    return out, made_up & np.isfinite(raw)
 
 
 def phases(fps: float) -> int:

@@ -80,6 +80,7 @@ class StreamingCleaner:
         self._flags = [(-1, False, False)] * _FLAGS  # frame u % _FLAGS: (u, _estimated per arm)
         self._scanned = 0  # frames before this one were scanned for needing the networks ...
         self._last_need = -(1 << 62)  # ... and this is the newest of them that does
+        self._made_up = (0, np.zeros((0, 2), dtype=bool))  # the last block's stage_missing
 
     @property
     def raw(self) -> np.ndarray:
@@ -341,7 +342,30 @@ class StreamingCleaner:
                                      None if level is None else level[:, 1])
         cleaned[np.array(self.gap_unseen[r0:r1], dtype=bool)] = np.nan
         self.emitted = end
+        a = first - self.raw_start  # (kept: the history is trimmed after the call)
+        self._made_up = (first, np.isnan(np.array((self.raw_left[a:a + len(frames)],
+                                                   self.raw_right[a:a + len(frames)])).T))
         return first, cleaned
+
+    def stage_missing(self, first: int, count: int) -> np.ndarray:
+        """``(count, 2)`` bool for frames first .. first + count - 1 that the last call returned:
+        True where the stages' stream had no sample (missing in the input, or a seen sample the
+        despiking rejected as a spike), so the cleaned value there is made up and a message or
+        a file marks it filled."""
+        start, saved = self._made_up
+        if start <= first and first + count <= start + len(saved):
+            return saved[first - start:first - start + count]
+        i = first - self.raw_start
+        if i < 0 or i + count > len(self.raw_left):
+            raise ValueError(f"frames {first}..{first + count - 1} are not the last call's")
+        return np.isnan(np.array((self.raw_left[i:i + count], self.raw_right[i:i + count]),
+                                 dtype=np.float64).T.reshape(-1, 2))
+
+    def stage_missing_one(self, u: int) -> tuple[bool, bool]:
+        """:meth:`stage_missing` of the one frame ``u`` a live push returned, without arrays."""
+        i = u - self.raw_start
+        x, y = self.raw_left[i], self.raw_right[i]
+        return x != x, y != y
 
     def _trim(self) -> None:
         """Keep only the history the next frames can touch (memory stays flat all day), every

@@ -18,6 +18,7 @@ from mocapfilter.models.cleanfile import (
 )
 from mocapfilter.models.inference import load_model
 from mocapfilter.models.kernel import KERNEL_TOLERANCE
+from mocapfilter.models.noise import measured_levels
 from mocapfilter.skeleton.amc import read_amc
 from mocapfilter.skeleton.anglestream import AngleStream, read_angle_csv, write_angle_csv
 from mocapfilter.skeleton.asf import read_asf
@@ -104,7 +105,10 @@ def test_the_streaming_blocks_equal_the_whole_take(shipped, cmu):
     assert len(raw) > 2 * 4096
     out, replaced = clean30(shipped, raw)
     np.testing.assert_allclose(out, shipped.clean(raw), atol=KERNEL_TOLERANCE, rtol=0)
-    assert not replaced.any()  # a live model replaces no seen sample
+    # replaced: the seen samples the live model's despiking rejects (made up, marked filled)
+    stream, _ = measured_levels(raw, True)
+    np.testing.assert_array_equal(replaced, np.isnan(stream) & np.isfinite(raw))
+    assert replaced.any()  # a few, at the seams of the tiles
 
 
 @pytest.mark.parametrize("fps", [15.0, 25.0, 30.0, 60.0, 120.0])
@@ -248,8 +252,10 @@ def test_a_spike_the_offline_model_replaces_is_flagged_filled_and_counted(offlin
     assert abs(out.left[spike] - (left[spike] - 25.0)) < (15.0 if fps < 30 else 1.5)
     err = capsys.readouterr().err
     assert "replaced" in err and f"left          0        0        0        0 {len(flagged):>8}" in err
-    report = clean_file(shipped, src, dst)  # the live model replaces nothing
-    assert report.replaced == {"left": 0, "right": 0} and not report.cleaned.left_filled.any()
+    report = clean_file(shipped, src, dst)  # the live model rejects it as a spike too
+    assert report.replaced == {"left": 1, "right": 0}
+    assert np.flatnonzero(report.cleaned.left_filled).tolist() == [spike]
+    assert not report.cleaned.right_filled.any()
 
 
 def test_amc_and_bvh_keep_the_file_value_where_the_model_has_none(cmu, tmp_path):

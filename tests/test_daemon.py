@@ -261,7 +261,8 @@ def test_the_hot_path_messages_are_the_documented_payloads_byte_for_byte():
         clean = CleanFrame(frame.seq, float(frame.capture_time), left, right, raw_left,
                            raw_right, math.isnan(raw_left), math.isnan(raw_right), t - 0.6)
         [body] = clean_messages(clean.seq, [[left, right]], [(clean.capture_time, raw_left,
-                                raw_right, clean.received_time)], t, session, k)
+                                raw_right, clean.received_time, clean.filled_left,
+                                clean.filled_right)], t, session, k)
         assert body == encode(TOPIC_CLEAN, clean_payload(clean, t), session, k)[1]
 
 
@@ -284,7 +285,8 @@ def test_raw_frame_is_still_a_frozen_dataclass():
 
 
 def test_pipeline_blocks_are_the_clean_frames_fields(model):
-    """feed_block / flush_block (what the daemon publishes from) carry exactly feed_many's frames."""
+    """feed_block / flush_block (what the daemon publishes from) carry exactly feed_many's frames;
+    a frame is filled where its sample was missing, or seen and rejected as a spike."""
     import dataclasses
 
     from mocapfilter.daemon.pipeline import Pipeline
@@ -292,14 +294,15 @@ def test_pipeline_blocks_are_the_clean_frames_fields(model):
 
     rng = np.random.default_rng(5)
     frames = [RawFrame(s, s / 30, float(rng.uniform(0, 90)) if rng.uniform() > 0.2 else np.nan,
-                       40.0) for s in range(300) if rng.uniform() > 0.05]
+                       40.0 + (50.0 if s % 37 == 5 else rng.normal(0, 0.5)))
+              for s in range(300) if rng.uniform() > 0.05]
     a, b = Pipeline(model), Pipeline(model)
     rows, objects = [], []
 
     def add(block, fed=None):
         first, cleaned, grid = block[:3]
         assert fed is None or block[3] == fed  # no long gaps here: every frame went in
-        rows.extend((first + i, g[0], c[0], c[1], g[1], g[2], np.isnan(g[1]), np.isnan(g[2]), g[3])
+        rows.extend((first + i, g[0], c[0], c[1], g[1], g[2], g[4], g[5], g[3])
                     for i, (c, g) in enumerate(zip(cleaned, grid, strict=True)))
 
     for start, size in ((0, 1), (1, 40), (41, 1), (42, 1), (43, 100), (143, 1)):
@@ -316,6 +319,14 @@ def test_pipeline_blocks_are_the_clean_frames_fields(model):
     for row, frame in zip(rows, objects, strict=True):
         got, want = np.array(row, dtype=float), np.array(dataclasses.astuple(frame), dtype=float)
         np.testing.assert_array_equal(got, want)
+    from mocapfilter.models.noise import measured_levels
+
+    raw = np.array([(f.raw_left, f.raw_right) for f in objects])
+    filled = np.array([(f.filled_left, f.filled_right) for f in objects])
+    stream, _ = measured_levels(raw, True)  # the batch despiking of the grid's samples
+    np.testing.assert_array_equal(filled, np.isnan(stream))
+    spikes = np.array([f.seq % 37 == 5 and not np.isnan(f.raw_right) for f in objects])
+    assert filled[spikes, 1].all() and spikes.sum() >= 5  # seen, rejected, marked
 
 
 class _SlowSource:

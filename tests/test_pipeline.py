@@ -152,12 +152,14 @@ def test_a_blocks_clean_messages_are_the_documented_payloads():
     grid[rng.uniform(size=n) < 0.2, 1] = math.nan
     grid[rng.uniform(size=n) < 0.2, 2] = math.nan
     cleaned[3], grid[4, 0], grid[5, 1], cleaned[6, 1] = math.nan, 1e16, math.inf, 1e-7
-    got = clean_messages(10, cleaned.tolist(), [tuple(g) for g in grid.tolist()], 1.7e9 + 1,
-                         "beef", 77)
-    frames = [CleanFrame(10 + i, t, left, right, raw_l, raw_r, math.isnan(raw_l),
-                         math.isnan(raw_r), received)
-              for i, ((left, right), (t, raw_l, raw_r, received))
-              in enumerate(zip(cleaned.tolist(), grid.tolist(), strict=True))]
+    # filled: every missing sample, and some seen ones (rejected as spikes)
+    filled = np.isnan(grid[:, 1:3]) | (rng.uniform(size=(n, 2)) < 0.05)
+    rows = [(*g, bool(fl), bool(fr)) for g, (fl, fr) in zip(grid.tolist(), filled.tolist(), strict=True)]
+    got = clean_messages(10, cleaned.tolist(), rows, 1.7e9 + 1, "beef", 77)
+    frames = [CleanFrame(10 + i, t, left, right, raw_l, raw_r, fl, fr, received)
+              for i, ((left, right), (t, raw_l, raw_r, received, fl, fr))
+              in enumerate(zip(cleaned.tolist(), rows, strict=True))]
+    assert any(f.filled_left and not math.isnan(f.raw_left) for f in frames)
     assert got == [encode("angles.clean", clean_payload(f, 1.7e9 + 1), "beef", 77 + i)[1]
                    for i, f in enumerate(frames)]
     assert clean_messages(0, [], [], 1.0, "beef", 0) == []

@@ -20,6 +20,7 @@ import pytest
 
 from mocapfilter.daemon.cli import main
 from mocapfilter.daemon.protocol import RawFrame, SourceEvent
+from mocapfilter.models.noise import SPIKE_FLOOR
 from mocapfilter.replay.graph import CameraError, CameraLost, GraphSource
 from mocapfilter.replay.recorder import SessionRecorder, record
 from mocapfilter.replay.rgbd_import import associations, import_rgbd
@@ -377,9 +378,15 @@ def test_the_bonn_session_reaches_a_zeromq_subscriber_whole(bonn_session, contex
                 if p[side]["angle"] is not None]
     assert len(measured) > 100  # people are found on most frames
     assert all(0.0 <= a <= 160.0 for a in measured)
+    rejected = 0
     for p in clean:  # every frame comes out cleaned, the missing ones filled
         for side in ("left", "right"):
-            assert p[side]["angle"] is not None and p[side]["filled"] == (p[side]["raw"] is None)
+            assert p[side]["angle"] is not None
+            assert p[side]["filled"] or p[side]["raw"] is not None
+            if p[side]["filled"] and p[side]["raw"] is not None:  # seen, rejected as a spike:
+                rejected += 1  # the pose path's glitch, far off the cleaned curve
+                assert abs(p[side]["angle"] - p[side]["raw"]) > SPIKE_FLOOR / 2
+    assert rejected < 0.05 * len(measured)
 
 
 def test_a_damaged_session_through_the_daemon_is_an_event_after_its_good_frames(pairs, tmp_path,
