@@ -2,7 +2,7 @@
 
 One sample per ``angles.clean`` frame, six float32 channels (see :data:`CHANNELS`): the cleaned
 flexion of each elbow, what came in for that grid frame (NaN where it was missing), and 1.0 where the
-cleaner filled a missing sample. Nominal rate 30 Hz, content type ``MoCap``, channel labels, types
+cleaner made the value up (a missing sample, or a seen one rejected as a spike). Nominal rate 30 Hz, content type ``MoCap``, channel labels, types
 and units in the stream's ``desc`` as XDF describes them, so a LabRecorder recording says what each
 column is.
 

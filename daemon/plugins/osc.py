@@ -9,7 +9,8 @@ address                        type     value
 ``/mocap/elbow/right``         float    cleaned right elbow flexion
 ``/mocap/elbow/left/raw``      float    raw left angle; not sent when the raw sample is missing
 ``/mocap/elbow/right/raw``     float    raw right angle; idem
-``/mocap/elbow/left/filled``   int      1 when the cleaner filled a missing sample, else 0
+``/mocap/elbow/left/filled``   int      1 when the cleaner made the value up (a missing sample,
+                                        or a seen one rejected as a spike), else 0
 ``/mocap/elbow/right/filled``  int      idem
 ``/mocap/seq``                 int      the frame's seq (contiguous; a jump = lost frames)
 =============================  =======  =====================================================
