@@ -435,12 +435,36 @@ class CleaningModel:
             return self._clean(raw, 0, n, None)[0]
         out = np.empty((n, 2))
         carry = None  # the Kalman smoother's states after the last chunk (it has no margin)
-        for a in range(0, n, _TAKE_CHUNK):
-            b = min(a + _TAKE_CHUNK, n)
-            lo, hi = max(0, a - _TAKE_BACK), min(n, b + _TAKE_AHEAD)
+        for a, b, lo, hi in _take_chunks(n):
             part, carry = self._clean(raw[lo:hi], a - lo, b - a, carry)
             out[a:b] = part
         return out
+
+    def seen_estimates(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The Kalman smoother's estimate ``(n, 2)`` of a whole take ``(n, 2)`` (NaN = missing), as
+        :meth:`clean` gives it at a seen sample; ``(n, 2)`` bool: the samples seen after the
+        despiking (where :meth:`clean` outputs that estimate); and ``(n, 2)`` float32 the jitter
+        level (deg) the smoother took for each sample. The whole-take offline model averages its own
+        estimate of the seen samples with this one (models/offline.py). Chunked as
+        :meth:`clean`: the values of one pass, memory flat in the take's length."""
+        if not self.kalman_q:
+            raise ValueError(f"model {self.name!r} has no Kalman smoother (no mocapfilter.kalman_q)")
+        raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
+        if np.isinf(raw).any():
+            raw = np.where(np.isfinite(raw), raw, np.nan)
+        n = len(raw)
+        estimate, seen = np.empty((n, 2)), np.zeros((n, 2), dtype=bool)
+        level = np.empty((n, 2), dtype=np.float32)  # (a long take: 8 bytes a frame, not 16)
+        carry = None
+        for a, b, lo, hi in _take_chunks(n):
+            stream, _, after = self.prepared(raw[lo:hi])
+            if after is None:  # a model with a Kalman smoother measures levels (load_model)
+                raise ValueError(f"model {self.name!r} measures no jitter levels")
+            variances = self.smoother_variances(after)
+            estimate[a:b], carry = self.smoothed(stream, variances, a - lo, b - a, carry)
+            seen[a:b] = np.isfinite(stream[a - lo:b - lo])
+            level[a:b] = np.sqrt(variances[a - lo:b - lo])
+        return np.clip(estimate, *FLEXION_RANGE, out=estimate), seen, level
 
     def _clean(self, raw: np.ndarray, first: int, count: int,
                carry: tuple[kalman.State, kalman.State] | None
@@ -473,6 +497,13 @@ class CleaningModel:
         out = self.bridged(stream, cleaned, level)
         out[unseen] = np.nan
         return out[first:first + count], carry
+
+
+def _take_chunks(n: int) -> list[tuple[int, int, int, int]]:
+    """``(a, b, lo, hi)`` per chunk of a take of ``n`` frames: frames a .. b-1 are cleaned from
+    the slice lo .. hi-1, with the margins every stage needs (CleaningModel.clean)."""
+    return [(a, min(a + _TAKE_CHUNK, n), max(0, a - _TAKE_BACK), min(n, a + _TAKE_CHUNK + _TAKE_AHEAD))
+            for a in range(0, n, _TAKE_CHUNK)]
 
 
 def load_model(name_or_path: str | Path = DEFAULT_MODEL, root: Path = MODELS_DIR) -> CleaningModel:

@@ -27,7 +27,15 @@ import numpy as np
 import onnxruntime as ort
 from numpy.lib.stride_tricks import sliding_window_view
 
-from mocapfilter.models.inference import FLEXION_RANGE, ModelError, _session, one_blas_thread
+from mocapfilter.models.inference import (
+    DEFAULT_MODEL,
+    FLEXION_RANGE,
+    CleaningModel,
+    ModelError,
+    _session,
+    load_model,
+    one_blas_thread,
+)
 from mocapfilter.models.windows import BRIDGE_BINS, bridge_gaps
 
 OFFLINE_MODEL = "offline"
@@ -75,6 +83,13 @@ CHANNELS = 2 * CHANNELS_PER_ARM + 1
 CHUNK = 8192  # frames per chunk of features and network call (plus margins): onnxruntime
 # kept 12 MB for one of 8,192 (+ margins), 20 MB for one of 16,384, as fast (measured)
 HALF_CYCLE_MAX = PERIOD_RANGE[1] // 2  # frames: the farthest half_cycle_copy() reads
+SEEN_BLEND = 0.5  # a seen sample's output: up to this share of the live model's despiked Kalman
+# estimate, the rest the bank's smooth (measured on the CMU walks, shipped models: 0.951-0.994x
+# the live model's RMSE on every jitter-only condition, against 0.93-1.13x with the smooth alone
+# and 0.99-1.01x with the Kalman estimate alone; 0.35 and 0.65 did worse on one side or the other)
+BLEND_LEVELS = (0.5, 1.0)  # deg: the share rises from 0 at the first jitter level to SEEN_BLEND at
+# the second: a clean take (its own motion reads 0.06-0.26 deg) keeps the smooth, which changes
+# clean 120-fps takes by 0.095 deg RMS (the Kalman estimate at full share: 0.105; goal < 0.1)
 GAP_CONTEXT = TEMPLATE_CONTEXT + TEMPLATE_MAX_LAG + 1  # frames around a gap its fills read (the
 # bridge's end slopes and the smoothers' taps there reach less: BRIDGE_SLOPE + SMOOTHER_HALF + 1)
 
@@ -455,6 +470,34 @@ def bridged(values: np.ndarray, damping: tuple[float, ...]) -> np.ndarray:
     return bridge_gaps(values[:, None], line[:, None], FLEXION_RANGE, len(values) + 1, damping)[:, 0]
 
 
+def blended(out: np.ndarray, estimate: np.ndarray, seen: np.ndarray, level: np.ndarray
+            ) -> np.ndarray:
+    """``out`` ``(n, 2)`` (NaN where nothing can be estimated) moved toward ``estimate`` at the
+    ``seen`` samples, by a share that rises with the sample's jitter ``level`` (deg) from 0 to
+    SEEN_BLEND over BLEND_LEVELS, and by the shift of the seen samples either side,
+    interpolated linearly, in between (held beyond the first and last): two estimators of a
+    seen sample whose errors are partly independent average to a smaller error, and a fill stays
+    joined to the seen samples it starts and ends at (no step at a gap's ends). In place: ``out``
+    is the result (a long take's arrays are not copied)."""
+    frames = np.arange(len(out), dtype=np.float64)
+    lo, hi = BLEND_LEVELS
+    for k in range(out.shape[1]):
+        at = np.flatnonzero(seen[:, k] & np.isfinite(out[:, k]))
+        if len(at):
+            share = SEEN_BLEND * np.clip((level[at, k] - lo) / (hi - lo), 0.0, 1.0)
+            shift = share * (estimate[at, k] - out[at, k])
+            out[:, k] += np.interp(frames, at, shift)
+    return np.clip(out, *FLEXION_RANGE, out=out)
+
+
+def never_seen_mean(out: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """An arm never seen: the mean of this model's estimate ``out`` and the live model's
+    ``live`` (its gap network reading the other arm), where both have one (NaN stays NaN: what
+    this model cannot estimate is not made up). Two estimates of a curve nobody saw, with
+    partly independent errors (measured held out: docs/offline_model.md, "Seen samples")."""
+    return np.where(np.isfinite(live), 0.5 * (out + live), out)
+
+
 @dataclass
 class Features:
     """The network's input ``(CHANNELS, n)`` float32 and the curve it corrects."""
@@ -691,6 +734,8 @@ class OfflineModel:
     fitted: Fitted
     name: str = OFFLINE_MODEL
     chunk: int = CHUNK
+    live: CleaningModel | None = None  # whose despiked Kalman estimate of the seen samples is
+    # averaged in (:func:`blended`); None: the smooth alone
 
     def corrections(self, x: np.ndarray) -> np.ndarray:
         """The network's output ``(n, 2)`` (deg) for input channels ``(CHANNELS, n)``, computed
@@ -754,11 +799,18 @@ class OfflineModel:
             core = slice(a - lo, b - lo)
             out[a:b] = np.where(f.known[core], np.clip(f.base[core] + correction, *FLEXION_RANGE),
                                 np.nan)
+        if self.live is not None:
+            out = blended(out, *self.live.seen_estimates(raw))
+            never = ~take.observed & take.observed[::-1]  # an arm never seen beside a seen one
+            if never.any():
+                out[:, never] = never_seen_mean(out[:, never], self.live.clean(raw)[:, never])
         return out, np.isfinite(raw) & ~take.seen
 
 
-def load_offline(folder: str | Path) -> OfflineModel:
-    """The offline model in ``folder`` (``offline.onnx``)."""
+def load_offline(folder: str | Path, live: CleaningModel | None = None) -> OfflineModel:
+    """The offline model in ``folder`` (``offline.onnx``), its seen samples averaged with the
+    Kalman estimate of the live model ``live`` (None: the shipped default; a live model trained
+    without some subject for a model trained without it, as `mocapfilter eval` does)."""
     path = Path(folder) / ONNX_FILE
     if not path.is_file():
         raise ModelError(f"no offline model: {path} does not exist")
@@ -772,4 +824,5 @@ def load_offline(folder: str | Path) -> OfflineModel:
         raise ModelError(f"{path}: missing or bad mocapfilter metadata ({exc})") from None
     if channels != CHANNELS:
         raise ModelError(f"{path}: takes {channels} input channels, this runtime makes {CHANNELS}")
-    return OfflineModel(session, Path(folder), reach, fitted, meta.get("mocapfilter.name", OFFLINE_MODEL))
+    return OfflineModel(session, Path(folder), reach, fitted, meta.get("mocapfilter.name", OFFLINE_MODEL),
+                        live=live if live is not None else load_model(DEFAULT_MODEL))

@@ -230,12 +230,20 @@ def test_shipped_model_loads_through_load_model_and_handles_edge_cases(shipped):
 
 
 def test_an_arm_never_seen_beside_a_walking_arm_is_its_antiphase(shipped):
+    """The other arm half a cycle away (exact on this synthetic antiphase swing), averaged with
+    the live model's estimate (never_seen_mean: held out on the CMU walks the mean made 0.93x
+    the live model's RMSE, the copy alone 1.08x)."""
+    from dataclasses import replace
+
     x = two_arms(400)
     raw = x.copy()
     raw[:, 0] = NAN
     out = shipped.clean(raw)
     assert np.isfinite(out).all()
-    assert np.sqrt(np.mean((out[:, 0] - x[:, 0]) ** 2)) < 3.0  # the other arm half a cycle away
+    copy = replace(shipped, live=None).clean(raw)
+    assert np.sqrt(np.mean((copy[:, 0] - x[:, 0]) ** 2)) < 0.1  # the other arm half a cycle away
+    np.testing.assert_allclose(out[:, 0], (copy[:, 0] + shipped.live.clean(raw)[:, 0]) / 2,
+                               atol=1e-9)
 
 
 def test_an_arm_never_seen_beside_one_that_does_not_repeat_stays_missing(shipped, cmu):
@@ -250,10 +258,11 @@ def test_an_arm_never_seen_beside_one_that_does_not_repeat_stays_missing(shipped
 
 
 def test_the_network_corrects_only_where_the_motion_repeats(shipped, cmu, walks):
-    """Everyday motion with the paper's gaps: the output is the classical whole-take estimate,
-    the network's correction left out (held out it made those fills worse: 10.89 against 8.23
-    deg); on a walk with short gaps (no template fills those) the correction is there."""
-    from mocapfilter.models.offline import span_features, survey
+    """Everyday motion with the paper's gaps: the output is the classical whole-take estimate
+    (blended with the live model's Kalman estimate of the seen samples), the network's
+    correction left out (held out it made those fills worse: 10.89 against 8.23 deg); on a walk
+    with short gaps (no template fills those) the correction is there."""
+    from mocapfilter.models.offline import blended, span_features, survey
 
     take = native_stream(cmu / "79" / "79_01.amc")
     everyday = PROTOCOLS["paper_gaps"](resample(np.column_stack([take.left, take.right]),
@@ -266,6 +275,7 @@ def test_the_network_corrects_only_where_the_motion_repeats(shipped, cmu, walks)
         assert any(surveyed.periodic) == periodic
         f = span_features(surveyed, 0, len(raw))
         base = np.where(f.known, np.clip(f.base, *FLEXION_RANGE), np.nan)
+        base = blended(base, *shipped.live.seen_estimates(raw))
         out = shipped.clean(raw)
         if periodic:
             assert np.nanmax(np.abs(out - base)) > 0.01
@@ -333,8 +343,9 @@ def test_a_span_holds_every_gap_it_cuts_whole():
 
 def whole_take(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The shipped model on the whole take at once, as before chunking: the features of all of
-    it and one network call (its correction of an arm only when an arm's motion repeats)."""
-    from mocapfilter.models.offline import survey
+    it and one network call (its correction of an arm only when an arm's motion repeats), then
+    the live model's estimates of the seen samples blended in."""
+    from mocapfilter.models.offline import blended, never_seen_mean, survey
 
     model = load_model("offline")
     f = features(raw, model.fitted)
@@ -343,7 +354,11 @@ def whole_take(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     corrected = np.array([periodic[k] or periodic[1 - k] for k in (0, 1)])
     out = np.clip(f.base + model.corrections(f.x) * corrected, *FLEXION_RANGE)
     dropped = f.x[[offline.ROW_MISSING, CHANNELS_PER_ARM + offline.ROW_MISSING]].T > 0
-    return np.where(f.known, out, NAN), np.isfinite(raw) & dropped
+    out = blended(np.where(f.known, out, NAN), *model.live.seen_estimates(raw))
+    observed = survey(raw, model.fitted).observed
+    for k in np.flatnonzero(~observed & observed[::-1]):  # an arm never seen: with the live's
+        out[:, k] = never_seen_mean(out[:, k], model.live.clean(raw)[:, k])
+    return out, np.isfinite(raw) & dropped
 
 
 def corrupted_takes(walks) -> dict[str, np.ndarray]:
@@ -438,3 +453,63 @@ def test_shipped_model_fills_an_occlusion_better_than_a_straight_line(shipped, w
             errors[name].append((out - c.clean)[c.missing])
     rmse = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for k, v in errors.items()}
     assert rmse["offline"] < 0.8 * rmse["linear"], rmse
+
+
+def test_a_seen_sample_averages_the_smooth_with_the_live_kalman_and_a_fill_stays_joined():
+    """blended: at a seen sample of jitter level BLEND_LEVELS[1] or more the mean of the two
+    estimates (SEEN_BLEND = 0.5), less below it and nothing at BLEND_LEVELS[0] or less (a clean
+    take keeps the smooth); in a gap the shift of its two ends interpolated (no step where the
+    fill meets the seen samples), held before the first and after the last seen sample; NaN
+    (nothing estimable) stays NaN, and an arm with nothing seen is left as it was."""
+    from mocapfilter.models.offline import BLEND_LEVELS, SEEN_BLEND, blended
+
+    n = 12
+    out = np.column_stack([np.linspace(30, 52, n), np.full(n, 40.0)])
+    out[10:, 0] = NAN
+    estimate = out + np.column_stack([np.arange(n, dtype=float), np.full(n, 9.0)])
+    seen = np.zeros((n, 2), dtype=bool)
+    seen[[2, 3, 7], 0] = True
+    level = np.full((n, 2), BLEND_LEVELS[1])
+    result = blended(out.copy(), estimate, seen, level)
+    assert SEEN_BLEND == 0.5
+    at = [2, 3, 7]
+    np.testing.assert_allclose(result[at, 0], (out[at, 0] + estimate[at, 0]) / 2)
+    shift = result[:, 0] - out[:, 0]
+    np.testing.assert_allclose(shift[:2], 1.0)  # held before the first seen sample (shift 2 / 2)
+    np.testing.assert_allclose(shift[4:7], [2.0, 2.5, 3.0])  # from 1.5 at frame 3 to 3.5 at 7
+    np.testing.assert_allclose(shift[8:10], 3.5)  # held after the last
+    assert np.isnan(result[10:, 0]).all()
+    np.testing.assert_array_equal(result[:, 1], out[:, 1])  # no seen sample: unchanged
+    lo, hi = BLEND_LEVELS
+    level[:, 0] = [lo] * 3 + [(lo + hi) / 2] + [hi] * 8  # frame 2 clean, frame 3 half-way
+    result = blended(out.copy(), estimate, seen, level)
+    np.testing.assert_allclose(result[[2, 3, 7], 0] - out[[2, 3, 7], 0], [0.0, 0.75, 3.5])
+    clean = blended(out.copy(), estimate, seen, np.full((n, 2), lo))
+    np.testing.assert_array_equal(clean, np.clip(out, *FLEXION_RANGE))  # a clean take: the smooth
+    top = blended(np.full((3, 2), 199.0), np.full((3, 2), 400.0), np.ones((3, 2), dtype=bool),
+                  np.full((3, 2), 5.0))
+    assert (top == FLEXION_RANGE[1]).all()  # clipped to the flexion range
+
+
+def test_the_offline_seen_samples_move_halfway_to_the_live_cleaners(shipped, walks):
+    """On a jittered walk with spikes and gaps: at every sample the live cleaner's despiking
+    keeps (at this jitter, above BLEND_LEVELS), the offline output lies halfway between the
+    offline smooth alone and the live model's own output there (the live Kalman estimate), and
+    a model loaded without a live partner gives the smooth alone."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(8)
+    raw = resample(walks[0].elbows, walks[0].fps)
+    raw = raw + 1.5 * rng.standard_t(3, raw.shape)
+    raw[rng.uniform(size=raw.shape) < 0.02] += 25.0
+    raw[rng.uniform(size=raw.shape) < 0.1] = NAN
+    alone = replace(shipped, live=None).clean(raw)
+    out = shipped.clean(raw)
+    live = shipped.live.clean(raw)
+    _, seen, level = shipped.live.seen_estimates(raw)
+    assert 0.8 * np.isfinite(raw).sum() < seen.sum() < np.isfinite(raw).sum()  # spikes dropped
+    assert (level[seen] >= offline.BLEND_LEVELS[1]).mean() > 0.9  # jitter well above clean
+    full = seen & (level >= offline.BLEND_LEVELS[1])
+    np.testing.assert_allclose(out[full], np.clip((alone[full] + live[full]) / 2, *FLEXION_RANGE),
+                               atol=1e-9)
+    assert np.abs(out - alone)[~seen].max() > 0  # the fills moved with their ends

@@ -326,3 +326,31 @@ def test_the_networks_run_only_near_frames_that_need_them_with_the_same_output(m
             assert batch_rows < 0.3 * len(raw) and live_rows < 0.3 * len(raw), label
         if label == "an arm never seen":  # every frame needs the networks
             assert batch_rows == len(raw), label
+
+
+def test_seen_estimates_are_the_live_cleaners_values_at_the_samples_it_keeps(monkeypatch):
+    """CleaningModel.seen_estimates: the Kalman estimate clean() outputs at every sample the
+    despiking keeps, in chunks as clean() (a long take: the values of one pass within the
+    lanes' rounding); a model without a Kalman smoother says it has none."""
+    import mocapfilter.models.inference as inference
+
+    model = load_model("default")
+    rng = np.random.default_rng(12)
+    t = np.arange(3000)[:, None] / 30.0
+    raw = 60 + 40 * np.sin(t * [2.0, 3.1]) + rng.standard_t(3, (3000, 2))
+    raw[rng.uniform(size=raw.shape) < 0.03] += 30.0
+    raw[rng.uniform(size=raw.shape) < 0.15] = np.nan
+    raw[800:900, 1] = np.inf  # infinite: missing
+    estimate, seen, level = model.seen_estimates(raw)
+    assert not seen[800:900, 1].any() and seen.sum() < np.isfinite(raw).sum()
+    np.testing.assert_allclose(estimate[seen], model.clean(raw)[seen], atol=1e-9, rtol=0)
+    stream, _, after = model.prepared(raw)
+    np.testing.assert_array_equal(level, np.sqrt(model.smoother_variances(after)).astype(np.float32))
+    assert 0.5 < np.median(level) < 2.0  # t(3) jitter of scale 1: a robust SD near 1.1
+    monkeypatch.setattr(inference, "_TAKE_CHUNK", 700)
+    chunked, chunked_seen, chunked_level = model.seen_estimates(raw)
+    np.testing.assert_array_equal(chunked_seen, seen)
+    np.testing.assert_array_equal(chunked_level, level)
+    np.testing.assert_allclose(chunked, estimate, atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="'paper' has no Kalman smoother"):
+        load_model("paper").seen_estimates(raw)

@@ -31,6 +31,7 @@ import numpy as np
 
 from mocapfilter.models.corruption import PROTOCOLS, Corruption, CorruptTake
 from mocapfilter.models.inference import CleaningModel, load_model
+from mocapfilter.models.offline import load_offline
 from mocapfilter.models.training import baselines, offline
 from mocapfilter.models.training.data import Take, load_takes
 from mocapfilter.models.training.kalman_fit import fit_q
@@ -137,8 +138,8 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path, prog
     out = {}
     subjects = sorted({t.subject for t in train})
     for name, trainer, kind in (("paper", train_paper, "paper"), ("default", train_default, "masked")):
-        if name not in names:
-            continue
+        if name not in names and not (name == "default" and "offline" in names):
+            continue  # (the offline model averages in the fold's default model's estimates)
         folder = work / f"fold-{held}" / name
         record = folder / "training.json"
         wanted = config_dict(cfg)
@@ -157,8 +158,8 @@ def fold_models(train: list[Take], held: str, cfg: TrainConfig, work: Path, prog
                     "subjects": subjects}, **model_options(cfg, kind, log))
         out[name] = _with_kalman(load_model(folder), name, train, cfg)
     if "offline" in names:
-        out["offline"] = fold_offline(train, held, cfg.seed, work, progress, quick)
-    return out
+        out["offline"] = fold_offline(train, held, cfg.seed, work, progress, quick, out.get("default"))
+    return {name: model for name, model in out.items() if name in names}
 
 
 def offline_config(seed: int, quick: bool) -> offline.OfflineConfig:
@@ -168,11 +169,12 @@ def offline_config(seed: int, quick: bool) -> offline.OfflineConfig:
 
 
 def fold_offline(train: list[Take], held: str, seed: int, work: Path, progress: bool,
-                 quick: bool = False) -> CleaningModel:
+                 quick: bool = False, live: CleaningModel | None = None) -> CleaningModel:
     """The whole-take offline model trained without subject ``held``, cached in
     ``work/fold-<held>/offline``: reused when its training.json has the configuration and the
     subjects that training would use (JSON compares tuples as lists), else trained (about 12 min
-    per fold on one thread)."""
+    per fold on one thread). Its seen samples average in ``live``'s Kalman estimates: the
+    fold's default model, so nothing of the held-out subject leaks in (None: the smooth alone)."""
     folder = work / f"fold-{held}" / "offline"
     record = folder / "training.json"
     wanted = json.loads(json.dumps(offline.config_dict(offline_config(seed, quick))))
@@ -181,7 +183,9 @@ def fold_offline(train: list[Take], held: str, seed: int, work: Path, progress: 
     if saved.get("config") != wanted or saved.get("subjects") != subjects:
         offline.train_and_save(train, folder, offline_config(seed, quick), progress=progress,
                                command=f"mocapfilter eval (subject {held} held out)")
-    return load_model(folder)
+    if live is None:
+        return replace(load_offline(folder), live=None)  # type: ignore[return-value]
+    return load_offline(folder, live)  # type: ignore[return-value]  # .clean(raw) as CleaningModel
 
 
 def _with_kalman(model: CleaningModel, name: str, train: list[Take], cfg: TrainConfig

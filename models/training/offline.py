@@ -55,6 +55,14 @@ from mocapfilter.models.training.train import draws_per_subject
 from mocapfilter.models.windows import BRIDGE_BINS, bridge_curve_terms
 from mocapfilter.skeleton.resample import PIPELINE_FPS
 
+# The card's last step (the runtime's, models/offline.py blended; written into the shipped card too)
+STEP_SIX = ("6. At every sample the live `default` model's despiking keeps, the output moves "
+            "toward the live model's Kalman estimate (their errors are partly independent), by a "
+            "share rising from 0 at 0.5 deg of jitter to a half at 1 deg; a fill between seen "
+            "samples moves by their shifts, interpolated, so it stays joined to them; an arm never "
+            "seen is the mean of this model's fill and the live model's (docs/offline_model.md, "
+            "\"Seen samples\").")
+
 OPSET = 17
 
 
@@ -504,6 +512,7 @@ def write_card(folder: str | Path, accuracy_md: str = "", speed_md: str = "") ->
         f"({record['reach_frames'] / PIPELINE_FPS:.1f} s) of context each way, "
         f"{record['parameters']} parameters. Corrections of seen samples and learned weights over "
         "the candidates were tried and made held-out walks worse (docs/offline_model.md).",
+        STEP_SIX,
         "",
         "Inputs and outputs are degrees (0 = straight arm) at 30 fps, NaN = missing; the output is "
         "clipped to 0-180 deg and is NaN where nothing can be estimated: neither arm seen all "
