@@ -21,6 +21,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from mocapfilter.models.windows import NEUTRAL_ANGLE
 from mocapfilter.skeleton.resample import PIPELINE_FPS
@@ -97,11 +98,44 @@ def smoothed(pred: list[State] | np.ndarray, filt: list[State] | np.ndarray, lag
     return _backward(_rts_steps(p, f, dt), f[:, 0], f[:, 1], lag, count)
 
 
+def smoothed_filtered(filt: np.ndarray, q: float, lag: int, dt: float, count: int | None = None
+                      ) -> np.ndarray:
+    """:func:`smoothed` from the filtered states ``(n, 5)`` alone: a sample's predicted state is
+    :func:`predicted` of the filtered state before it (the filter's own arithmetic, so the same
+    values bit for bit; the batch pass keeps no predicted states)."""
+    n = len(filt)
+    count = n if count is None else count
+    if n == 0 or count == 0:
+        return np.zeros(0)
+    steps = _rts(filt[:-1], predicted(filt[:-1], q, dt), dt)
+    return _backward(steps, filt[:, 0], filt[:, 1], lag, count)
+
+
+def predicted(f: np.ndarray, q: float, dt: float) -> np.ndarray:
+    """``(m, 5)``: the predicted state of the sample after each filtered state of ``f`` ``(m, 5)``
+    (:func:`forward`'s prediction step, the same operations in the same order: bit for bit)."""
+    q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+    a, v, p11, p12, p22 = (f[:, i] for i in range(5))
+    out = np.empty_like(f)
+    out[:, 0] = a + dt * v
+    out[:, 1] = v
+    out[:, 2] = p11 + (dt * (2.0 * p12 + dt * p22) + q11)
+    out[:, 3] = p12 + (dt * p22 + q12)
+    out[:, 4] = p22 + q22
+    return out
+
+
 def _rts_steps(p: np.ndarray, f: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
     """The RTS steps ``(b0, b1, C11, C12, C21, C22)`` of samples 0 .. n-2, each ``(n - 1,)``
     (:meth:`LiveKalman.step`'s arithmetic, vectorised)."""
-    fa, fv, f11, f12, f22 = (f[:-1, i] for i in range(5))
-    pa, pv, p11, p12, p22 = (p[1:, i] for i in range(5))
+    return _rts(f[:-1], p[1:], dt)
+
+
+def _rts(f: np.ndarray, p: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
+    """The RTS steps of the samples whose filtered states are ``f`` ``(m, 5)``, ``p`` ``(m, 5)``
+    the predicted states of the samples after them."""
+    fa, fv, f11, f12, f22 = (f[:, i] for i in range(5))
+    pa, pv, p11, p12, p22 = (p[:, i] for i in range(5))
     m11, m21 = f11 + dt * f12, f12 + dt * f22  # Pf F^T = [[m11, f12], [m21, f22]]
     det = p11 * p22 - p12 * p12
     c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
@@ -112,7 +146,63 @@ def _rts_steps(p: np.ndarray, f: np.ndarray, dt: float) -> tuple[np.ndarray, ...
 def _backward(steps: tuple[np.ndarray, ...], angle_f: np.ndarray, velocity_f: np.ndarray,
               lag: int, count: int) -> np.ndarray:
     """The smoothed angles of samples 0 .. count-1 from the RTS steps and the filtered angle and
-    velocity of every sample (see :func:`smoothed`)."""
+    velocity of every sample (see :func:`smoothed`). A long stream: the samples with a full
+    ``lag`` ahead by composing the steps in doublings (:func:`_lag_maps`, about half the
+    arithmetic of one lag step per pass; equal to rounding), the last ``lag`` by the passes."""
+    n = len(angle_f)
+    m = min(n - lag, count)  # samples 0 .. m-1 have their horizon t + lag inside the stream
+    if lag < 2 or m < _DOUBLING_MIN:
+        return _backward_passes(steps, angle_f, velocity_f, lag, count)
+    b0, r0, r1 = _lag_maps(steps, lag, m)
+    angle = np.empty(count)
+    angle[:m] = b0 + r0 * angle_f[lag:lag + m] + r1 * velocity_f[lag:lag + m]
+    if count > m:  # the last lag samples: horizon n - 1
+        angle[m:] = _backward_passes(tuple(x[m:] for x in steps), angle_f[m:], velocity_f[m:],
+                                     lag, count - m)
+    return angle
+
+
+_DOUBLING_MIN = 4096  # samples: fewer, the plain passes (as fast)
+
+
+def _lag_maps(steps: tuple[np.ndarray, ...], lag: int, m: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For t = 0 .. m-1, the first row ``(b0, r0, r1)`` of the composition of the RTS steps t ..
+    t + lag - 1: ``s_t[0] = b0 + r0 s_{t+lag}[0] + r1 s_{t+lag}[1]``. The compositions of 1, 2,
+    4, ... steps double each time; lag's binary digits pick which to chain."""
+    power, span = steps, 1  # the compositions of ``span`` steps, for t = 0 .. len - 1
+    parts = []  # (offset, compositions) chained in order: t's map is parts[0] at t, then ...
+    offset, left = 0, lag
+    while True:
+        if left & span:
+            parts.append((offset, power))
+            offset += span
+            left -= span
+        if not left:
+            break
+        power, span = _compose_arrays(power, power, span), 2 * span
+    first = parts[0][1]
+    b0, r0, r1 = first[0][:m], first[2][:m], first[3][:m]
+    for at, maps in parts[1:]:  # x -> first(maps(x)), first row only
+        gb0, gb1, g11, g12, g21, g22 = (x[at:at + m] for x in maps)
+        b0, r0, r1 = b0 + r0 * gb0 + r1 * gb1, r0 * g11 + r1 * g21, r0 * g12 + r1 * g22
+    return b0, r0, r1
+
+
+def _compose_arrays(f: tuple[np.ndarray, ...], g: tuple[np.ndarray, ...], shift: int
+                    ) -> tuple[np.ndarray, ...]:
+    """:func:`_compose` of the maps ``f[t]`` and ``g[t + shift]`` for every t they both have."""
+    k = len(f[0]) - shift
+    fb0, fb1, f11, f12, f21, f22 = (x[:k] for x in f)
+    gb0, gb1, g11, g12, g21, g22 = (x[shift:shift + k] for x in g)
+    return (fb0 + f11 * gb0 + f12 * gb1, fb1 + f21 * gb0 + f22 * gb1,
+            f11 * g11 + f12 * g21, f11 * g12 + f12 * g22,
+            f21 * g11 + f22 * g21, f21 * g12 + f22 * g22)
+
+
+def _backward_passes(steps: tuple[np.ndarray, ...], angle_f: np.ndarray, velocity_f: np.ndarray,
+                     lag: int, count: int) -> np.ndarray:
+    """:func:`_backward` one lag step per pass over the stream."""
     b0, b1, c11, c12, c21, c22 = steps
     n = len(angle_f)
     r0, r1 = np.ones(n), np.zeros(n)  # the first row of C_t..C_{t+j-1}, per t
@@ -138,10 +228,11 @@ def _array(states: list[State]) -> np.ndarray:
 
 
 def forward_arrays(columns: list[tuple[np.ndarray, np.ndarray, State | None]], q: float,
-                   dt: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """:func:`forward` of long columns ``(z, r, last)`` as ``(n, 5)`` arrays, all columns'
-    lanes at once: each column is cut into lanes of about LANE samples; the first continues
-    from ``last`` (the same arithmetic as :func:`forward`, so the same values), every other one
+                   dt: float) -> list[np.ndarray]:
+    """:func:`forward`'s filtered states of long columns ``(z, r, last)`` as ``(n, 5)`` arrays
+    (the predicted ones are :func:`predicted` of them), all columns' lanes at once: each column
+    is cut into lanes of about LANE samples; the first continues from ``last`` (the same
+    arithmetic as :func:`forward`, so the same values), every other one
     starts from the prior early enough to pass LANE_SEEN seen samples before its own (within
     LANE_REACH; where there are not that many, no lane starts). The prior is forgotten by then:
     measured, the states agree with one sequential pass within 1e-13 deg at levels of 1-10 deg,
@@ -159,17 +250,14 @@ def forward_arrays(columns: list[tuple[np.ndarray, np.ndarray, State | None]], q
         lanes += [(c, int(w), int(a), int(b)) for w, a, b in
                   zip(w_ok, s_ok, [*s_ok[1:], n][:len(s_ok)], strict=True)]
     if len(lanes) < MIN_LANES:
-        out = []
-        for z, r, last in columns:
-            pred, filt = forward(np.asarray(z, dtype=np.float64).tolist(),
-                                 np.asarray(r, dtype=np.float64).tolist(), q, dt, last)
-            out.append((_array(pred), _array(filt)))
-        return out
+        return [_array(forward(np.asarray(z, dtype=np.float64).tolist(),
+                               np.asarray(r, dtype=np.float64).tolist(), q, dt, last)[1])
+                for z, r, last in columns]
     sizes = [len(z) for z, _, _ in columns]
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     z_all = np.concatenate([np.asarray(z, dtype=np.float64) for z, _, _ in columns])
     r_all = np.concatenate([np.asarray(r, dtype=np.float64) for _, r, _ in columns])
-    pred, filt = np.empty((len(z_all), 5)), np.empty((len(z_all), 5))
+    filt = np.empty((len(z_all), 5))
     # a lane longer than LONG_LANE (few seen samples: no lane could start for a long way) runs
     # the plain loop: the lanes' loop takes as many steps as its longest lane
     long = [lane for lane in lanes if lane[3] - lane[1] > LONG_LANE]
@@ -177,20 +265,18 @@ def forward_arrays(columns: list[tuple[np.ndarray, np.ndarray, State | None]], q
     for c, w, a, b in long:
         o = int(offsets[c])
         last = columns[c][2] if a == 0 else None
-        p, f = forward(z_all[o + w:o + b].tolist(), r_all[o + w:o + b].tolist(), q, dt, last)
-        pred[o + a:o + b], filt[o + a:o + b] = _array(p[a - w:]), _array(f[a - w:])
+        f = forward(z_all[o + w:o + b].tolist(), r_all[o + w:o + b].tolist(), q, dt, last)[1]
+        filt[o + a:o + b] = _array(f[a - w:])
     if lanes:
-        _lanes(lanes, columns, offsets, z_all, r_all, q, dt, pred, filt)
-    return [(pred[offsets[c]:offsets[c + 1]], filt[offsets[c]:offsets[c + 1]])
-            for c in range(len(columns))]
+        _lanes(lanes, columns, offsets, z_all, r_all, q, dt, filt)
+    return [filt[offsets[c]:offsets[c + 1]] for c in range(len(columns))]
 
 
 def _lanes(lanes: list[tuple[int, int, int, int]],
            columns: list[tuple[np.ndarray, np.ndarray, State | None]], offsets: np.ndarray,
-           z_all: np.ndarray, r_all: np.ndarray, q: float, dt: float, pred: np.ndarray,
-           filt: np.ndarray) -> None:
+           z_all: np.ndarray, r_all: np.ndarray, q: float, dt: float, filt: np.ndarray) -> None:
     """The lanes ``(column, warm-up start, output start, end)`` of :func:`forward_arrays`, all at
-    once, into ``pred`` and ``filt`` (rows of the concatenated columns)."""
+    once, into ``filt`` (rows of the concatenated columns)."""
     col = np.array([lane[0] for lane in lanes])
     w = offsets[col] + np.array([lane[1] for lane in lanes])
     s = offsets[col] + np.array([lane[2] for lane in lanes])
@@ -204,11 +290,11 @@ def _lanes(lanes: list[tuple[int, int, int, int]],
     # every lane's samples, step by step (steps, lanes); past a lane's end it runs on, unused.
     # A missing sample reads z = 0 with r = inf: gains of exactly 0, the state unchanged, as
     # forward() skips the update (no masks in the loop)
-    at = np.minimum(w[None, :] + np.arange(steps)[:, None], len(z_all) - 1)
-    z, r = z_all[at], r_all[at]
-    missing = z != z
-    z[missing], r[missing] = 0.0, np.inf
-    out_p, out_f = np.empty((5, steps, len(lanes))), np.empty((5, steps, len(lanes)))
+    missing = z_all != z_all
+    pad = np.zeros(steps)  # (beyond the end: read, never output)
+    z = _lane_rows(np.concatenate([np.where(missing, 0.0, z_all), pad]), w, steps)
+    r = _lane_rows(np.concatenate([np.where(missing, np.inf, r_all), pad + 1.0]), w, steps)
+    out_f = np.empty((steps, len(lanes), 5))  # a step's states of every lane, row by row
     t1, t2 = np.empty(len(lanes)), np.empty(len(lanes))  # temporaries: no allocation per step
     k1, k2 = np.empty(len(lanes)), np.empty(len(lanes))
     mul, add, sub, div = np.multiply, np.add, np.subtract, np.divide
@@ -227,8 +313,6 @@ def _lanes(lanes: list[tuple[int, int, int, int]],
             add(p11, t2, out=p11)  # p11 + (dt * (2 p12 + dt p22) + q11)
             add(p12, add(t1, q12, out=t1), out=p12)  # p12 + (dt p22 + q12)
             add(p22, q22, out=p22)
-        out = out_p[:, j]
-        out[0], out[1], out[2], out[3], out[4] = a, v, p11, p12, p22
         add(p11, r[j], out=t1)  # the innovation variance
         div(p11, t1, out=k1)
         div(p12, t1, out=k2)
@@ -238,19 +322,16 @@ def _lanes(lanes: list[tuple[int, int, int, int]],
         sub(p22, mul(k2, p12, out=t2), out=p22)
         sub(p12, mul(k1, p12, out=t2), out=p12)
         sub(p11, mul(k1, p11, out=t2), out=p11)
-        out = out_f[:, j]
+        out = out_f[j].T
         out[0], out[1], out[2], out[3], out[4] = a, v, p11, p12, p22
-    counts = e - s
-    lane = np.repeat(np.arange(len(lanes)), counts)
-    rows = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts) \
-        + np.repeat(s, counts)
-    flat = (rows - np.repeat(w, counts)) * len(lanes) + lane  # (step, lane) of each row
-    if len(rows) == len(pred) and (len(rows) == 0 or rows[-1] == len(rows) - 1):
-        rows = slice(None)  # every row, in order (no lane ran the plain loop): no scatter
-    for out, to in ((out_p, pred), (out_f, filt)):
-        flat_out = out.reshape(5, -1)
-        for i in range(5):
-            to[rows, i] = flat_out[i][flat]
+    for i, (a, b, start) in enumerate(zip(s.tolist(), e.tolist(), w.tolist(), strict=True)):
+        filt[a:b] = out_f[a - start:b - start, i]  # row r of lane i is its step r - w_i
+
+
+def _lane_rows(x: np.ndarray, starts: np.ndarray, steps: int) -> np.ndarray:
+    """``(steps, len(starts))``: column i is ``x[starts[i]:starts[i] + steps]`` (contiguous
+    rows, one per step of the lanes' loop)."""
+    return np.ascontiguousarray(sliding_window_view(x, steps)[starts].T)
 
 
 def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, lag: int,
@@ -271,9 +352,9 @@ def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, la
                for k in range(2)]
     out = np.empty((count, 2))
     states = []
-    for k, (pred, filt) in enumerate(forward_arrays(columns, q, dt)):
+    for k, filt in enumerate(forward_arrays(columns, q, dt)):
         states.append(tuple(float(x) for x in filt[count - 1]))
-        out[:, k] = smoothed(pred, filt, lag, dt, count)
+        out[:, k] = smoothed_filtered(filt, q, lag, dt, count)
     return out, (states[0], states[1])
 
 

@@ -156,13 +156,12 @@ def test_the_batch_forward_pass_in_lanes_is_the_sequential_one_to_rounding(monke
                                       kalman.STEP_S)
     assert kalman.forward is plain
     assert sum(through_plain) < 0.3 * 2 * n  # the long gap and the sparse stretch, mostly
-    for (pred, filt), (zz, last) in zip(lanes, [(z, None), (z[::-1].copy(), PRIOR_STATE)], strict=True):
+    for filt, (zz, last) in zip(lanes, [(z, None), (z[::-1].copy(), PRIOR_STATE)], strict=True):
         p, f = kalman.forward(zz.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, last)
         p, f = np.array(p), np.array(f)
         np.testing.assert_array_equal(filt[:kalman.LANE], f[:kalman.LANE])  # the first lane
         assert np.abs(filt[:, :2] - f[:, :2]).max() < 1e-6
-        assert np.abs(pred[:, :2] - p[:, :2]).max() < 1e-6
-        a = kalman.smoothed(pred, filt, 18, kalman.STEP_S)
+        a = kalman.smoothed_filtered(filt, 5.6e4, 18, kalman.STEP_S)
         b = kalman.smoothed(p, f, 18, kalman.STEP_S)
         assert np.abs(a - b).max() < 1e-6
 
@@ -178,10 +177,9 @@ def test_a_column_never_seen_takes_the_plain_loop_not_one_lane_as_long_as_itself
     r = np.ones(n)
     out = kalman.forward_arrays([(seen, r, None), (never, r, PRIOR_STATE)], 5.6e4, kalman.STEP_S)
     p, f = kalman.forward(never.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, PRIOR_STATE)
-    np.testing.assert_array_equal(out[1][0], np.array(p))
-    np.testing.assert_array_equal(out[1][1], np.array(f))
+    np.testing.assert_array_equal(out[1], np.array(f))
     p, f = kalman.forward(seen.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, None)
-    assert np.abs(out[0][1][:, :2] - np.array(f)[:, :2]).max() < 1e-6
+    assert np.abs(out[0][:, :2] - np.array(f)[:, :2]).max() < 1e-6
 
 
 PRIOR_STATE = (30.0, 5.0, 4.0, 1.0, 9.0)  # a filtered state to continue from
@@ -239,3 +237,42 @@ def test_live_angle_from_its_two_stacks_is_one_backward_pass_whatever_the_calls(
     for u in range(t, f.received):  # the end: top stays at the last sample
         assert abs(f.angle(u) - f._angle_plain(u, f.received - 1)) < 1e-9
     assert checked > 2000
+
+
+def test_the_predicted_states_follow_from_the_filtered_ones_bit_for_bit():
+    """predicted(): the filter's own prediction step, so the batch pass keeps only the filtered
+    states and smoothed_filtered gives smoothed()'s values exactly (one sequential pass, with
+    gaps, a changing level, from the prior and from a state)."""
+    rng = np.random.default_rng(4)
+    n = 3000
+    z = 60 + 30 * np.sin(np.arange(n) / 7.0) + rng.normal(0, 2, n)
+    z[rng.uniform(size=n) < 0.2] = np.nan
+    z[1000:1100] = np.nan
+    r = np.exp(rng.uniform(-2, 3, n))
+    for last in (None, PRIOR_STATE):
+        p, f = kalman.forward(z.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, last)
+        p, f = np.array(p), np.array(f)
+        np.testing.assert_array_equal(kalman.predicted(f[:-1], 5.6e4, kalman.STEP_S), p[1:])
+        np.testing.assert_array_equal(kalman.smoothed_filtered(f, 5.6e4, 18, kalman.STEP_S),
+                                      kalman.smoothed(p, f, 18, kalman.STEP_S))
+
+
+@pytest.mark.parametrize("n, lag, count", [(20_000, 18, 20_000), (20_000, 18, 15_000),
+                                           (9_000, 16, 9_000), (9_000, 1, 9_000),
+                                           (5_000, 33, 4_990), (8_000, 7, 100), (4_200, 90, 4_200)])
+def test_the_lag_steps_composed_in_doublings_are_the_passes_to_rounding(n, lag, count):
+    """A long stream's smoothed angles from the RTS steps composed 1, 2, 4, ... at a time
+    (_lag_maps) against one lag step per pass: to rounding (the last lag samples, and a
+    short stream, take the passes)."""
+    rng = np.random.default_rng(lag)
+    z = 60 + 30 * np.sin(np.arange(n) / 7.0) + rng.normal(0, 2, n)
+    z[rng.uniform(size=n) < 0.2] = np.nan
+    z[n // 3:n // 3 + 200] = np.nan
+    r = np.exp(rng.uniform(-2, 3, n))
+    p, f = kalman.forward(z.tolist(), r.tolist(), 5.6e4, kalman.STEP_S, None)
+    p, f = np.array(p), np.array(f)
+    steps = kalman._rts_steps(p, f, kalman.STEP_S)
+    fast = kalman._backward(steps, f[:, 0], f[:, 1], lag, count)
+    plain = kalman._backward_passes(steps, f[:, 0], f[:, 1], lag, count)
+    assert fast.shape == (count,)
+    np.testing.assert_allclose(fast, plain, atol=1e-12, rtol=1e-13)
