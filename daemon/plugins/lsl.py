@@ -2,9 +2,9 @@
 
 One sample per ``angles.clean`` frame, six float32 channels (see :data:`CHANNELS`): the cleaned
 flexion of each elbow, what came in for that grid frame (NaN where it was missing), and 1.0 where the
-cleaner made the value up (a missing sample, or a seen one rejected as a spike). Nominal rate 30 Hz, content type ``MoCap``, channel labels, types
-and units in the stream's ``desc`` as XDF describes them, so a LabRecorder recording says what each
-column is.
+cleaner made the value up (a missing sample, or a seen one rejected as a spike). Nominal rate 30 Hz,
+content type ``MoCap``, channel labels, types and units in the stream's ``desc`` as XDF describes
+them, so a LabRecorder recording says what each column is.
 
 Time stamps are the frames' capture times on the LSL clock (``pylsl.local_clock``), as
 :class:`~mocapfilter.daemon.plugins.clock.CaptureClock` maps them: the source's exact 30-fps
