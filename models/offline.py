@@ -90,6 +90,12 @@ SEEN_BLEND = 0.5  # a seen sample's output: up to this share of the live model's
 BLEND_LEVELS = (0.5, 1.0)  # deg: the share rises from 0 at the first jitter level to SEEN_BLEND at
 # the second: a clean take (its own motion reads 0.06-0.26 deg) keeps the smooth, which changes
 # clean 120-fps takes by 0.095 deg RMS (the Kalman estimate at full share: 0.105; goal < 0.1)
+CYCLE_WEIGHT = 0.5  # a missing sample of a periodic arm: this share from its own cleaned seen
+# samples CYCLE_REACH cycles either way, the rest the fill (picked on the other walking subject's
+# takes under each fold's model, 0.5 / 0.7 / 1.0: docs/offline_model.md, "Whole cycles away")
+CYCLE_NEAR = 4  # frames: nearer a seen sample the share falls (to a quarter next to one),
+# where the fill between its neighbours knows better (a Kinect v2 take's lone dropouts)
+CYCLE_REACH = 2  # cycles each way (3 and 4 gave the same on the CMU walks: a take has few more)
 GAP_CONTEXT = TEMPLATE_CONTEXT + TEMPLATE_MAX_LAG + 1  # frames around a gap its fills read (the
 # bridge's end slopes and the smoothers' taps there reach less: BRIDGE_SLOPE + SMOOTHER_HALF + 1)
 
@@ -490,6 +496,37 @@ def blended(out: np.ndarray, estimate: np.ndarray, seen: np.ndarray, level: np.n
     return np.clip(out, *FLEXION_RANGE, out=out)
 
 
+def cycle_filled(out: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """``out`` ``(n, 2)`` (NaN where nothing is estimated) with each missing sample of an arm
+    whose cleaned curve repeats (:func:`cycle_length` of ``out`` at least PERIODIC_MIN) moved
+    CYCLE_WEIGHT of the way to the mean of its cleaned ``seen`` samples 1 .. CYCLE_REACH cycles
+    before and after (the nearer weighing more), where there is one. The templates need half of
+    a stretch one cycle away seen; this reads single samples, so it also serves a walk with
+    most samples missing (the paper's gaps: 77 % missing), where the periodicity is measured on
+    the cleaned curve. In place."""
+    n = len(out)
+    for k in range(out.shape[1]):
+        known = np.isfinite(out[:, k])
+        period, strength = cycle_length(np.where(known, out[:, k], 0.0), known)
+        if not period or strength < PERIODIC_MIN:
+            continue
+        missing = np.flatnonzero(known & ~seen[:, k])
+        source_ok = seen[:, k] & known
+        total, weight = np.zeros(len(missing)), np.zeros(len(missing))
+        for j in range(1, CYCLE_REACH + 1):
+            for source in (missing - j * period, missing + j * period):
+                inside = (source >= 0) & (source < n)
+                at = np.where(inside, source, 0)
+                ok = inside & source_ok[at]
+                total += np.where(ok, out[at, k], 0.0) / j
+                weight += ok / j
+        has = weight > 0
+        rows = missing[has]
+        share = CYCLE_WEIGHT * np.minimum(seen_distance(seen[:, k])[rows] / CYCLE_NEAR, 1.0)
+        out[rows, k] += share * (total[has] / weight[has] - out[rows, k])
+    return out
+
+
 def never_seen_mean(out: np.ndarray, live: np.ndarray) -> np.ndarray:
     """An arm never seen: the mean of this model's estimate ``out`` and the live model's
     ``live`` (its gap network reading the other arm), where both have one (NaN stays NaN: what
@@ -804,7 +841,7 @@ class OfflineModel:
             never = ~take.observed & take.observed[::-1]  # an arm never seen beside a seen one
             if never.any():
                 out[:, never] = never_seen_mean(out[:, never], self.live.clean(raw)[:, never])
-        return out, np.isfinite(raw) & ~take.seen
+        return cycle_filled(out, take.seen), np.isfinite(raw) & ~take.seen
 
 
 def load_offline(folder: str | Path, live: CleaningModel | None = None) -> OfflineModel:

@@ -344,8 +344,9 @@ def test_a_span_holds_every_gap_it_cuts_whole():
 def whole_take(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The shipped model on the whole take at once, as before chunking: the features of all of
     it and one network call (its correction of an arm only when an arm's motion repeats), then
-    the live model's estimates of the seen samples blended in."""
-    from mocapfilter.models.offline import blended, never_seen_mean, survey
+    the live model's estimates of the seen samples blended in, and the samples whole cycles
+    away."""
+    from mocapfilter.models.offline import blended, cycle_filled, never_seen_mean, survey
 
     model = load_model("offline")
     f = features(raw, model.fitted)
@@ -358,7 +359,7 @@ def whole_take(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     observed = survey(raw, model.fitted).observed
     for k in np.flatnonzero(~observed & observed[::-1]):  # an arm never seen: with the live's
         out[:, k] = never_seen_mean(out[:, k], model.live.clean(raw)[:, k])
-    return out, np.isfinite(raw) & dropped
+    return cycle_filled(out, survey(raw, model.fitted).seen), np.isfinite(raw) & dropped
 
 
 def corrupted_takes(walks) -> dict[str, np.ndarray]:
@@ -513,3 +514,43 @@ def test_the_offline_seen_samples_move_halfway_to_the_live_cleaners(shipped, wal
     np.testing.assert_allclose(out[full], np.clip((alone[full] + live[full]) / 2, *FLEXION_RANGE),
                                atol=1e-9)
     assert np.abs(out - alone)[~seen].max() > 0  # the fills moved with their ends
+
+
+def test_a_missing_sample_of_a_periodic_arm_moves_toward_its_seen_samples_whole_cycles_away():
+    """cycle_filled: on a swing of period 36 frames with most samples missing, a missing sample
+    moves toward the mean of the seen samples 1 and 2 cycles away (the nearer weighing twice),
+    only where one exists, by CYCLE_WEIGHT from CYCLE_NEAR frames off a seen sample on (less
+    nearer: a lone dropout keeps its interpolation); seen samples, NaN, and an arm whose curve
+    does not repeat (a ramp) stay as they were."""
+    from mocapfilter.models.offline import CYCLE_NEAR, CYCLE_REACH, CYCLE_WEIGHT, cycle_filled
+
+    n, period = 400, 36
+    truth = swing(n, period)
+    seen = np.zeros((n, 2), dtype=bool)
+    seen[::5, 0] = True  # a fifth seen
+    seen[:, 1] = True
+    out = np.column_stack([truth + 3.0 * ~seen[:, 0], np.linspace(10, 90, n)])  # fills 3 deg off
+    out[390:, 0] = NAN
+    result = cycle_filled(out.copy(), seen)
+    assert CYCLE_REACH == 2
+    for t, distance in ((101, 1), (203, 2)):  # missing, a seen sample 1 or 2 cycles away
+        near = [t + s * period for s in (-1, 1) if seen[t + s * period, 0]]
+        far = [t + s * 2 * period for s in (-1, 1) if seen[t + s * 2 * period, 0]]
+        assert near or far
+        mean = (sum(out[near, 0]) + sum(out[far, 0]) / 2) / (len(near) + len(far) / 2)
+        share = CYCLE_WEIGHT * distance / CYCLE_NEAR
+        np.testing.assert_allclose(result[t, 0], out[t, 0] + share * (mean - out[t, 0]))
+    wide = seen.copy()
+    wide[150:170, 0] = False  # a gap of 24 frames (146 .. 169): its middle takes the whole share
+    result = cycle_filled(out.copy(), wide)
+    t = 156
+    sources = [(t + s * j * period, j) for j in (1, 2) for s in (-1, 1) if wide[t + s * j * period, 0]]
+    assert sources
+    mean = sum(out[u, 0] / j for u, j in sources) / sum(1 / j for _, j in sources)
+    np.testing.assert_allclose(result[t, 0], out[t, 0] + CYCLE_WEIGHT * (mean - out[t, 0]))
+    result = cycle_filled(out.copy(), seen)
+    np.testing.assert_array_equal(result[seen[:, 0], 0], out[seen[:, 0], 0])
+    assert np.isnan(result[390:, 0]).all()
+    np.testing.assert_array_equal(result[:, 1], out[:, 1])  # a ramp: not periodic
+    gaps = ~seen[:390, 0]
+    assert np.abs(result[:390, 0] - truth[:390])[gaps].mean() < 0.9 * 3.0  # toward the truth

@@ -55,13 +55,19 @@ from mocapfilter.models.training.train import draws_per_subject
 from mocapfilter.models.windows import BRIDGE_BINS, bridge_curve_terms
 from mocapfilter.skeleton.resample import PIPELINE_FPS
 
-# The card's last step (the runtime's, models/offline.py blended; written into the shipped card too)
+# The card's last steps (the runtime's, models/offline.py blended, never_seen_mean, cycle_filled;
+# written into the shipped card too)
 STEP_SIX = ("6. At every sample the live `default` model's despiking keeps, the output moves "
             "toward the live model's Kalman estimate (their errors are partly independent), by a "
             "share rising from 0 at 0.5 deg of jitter to a half at 1 deg; a fill between seen "
             "samples moves by their shifts, interpolated, so it stays joined to them; an arm never "
             "seen is the mean of this model's fill and the live model's (docs/offline_model.md, "
             "\"Seen samples\").")
+STEP_SEVEN = ("7. A missing sample of an arm whose cleaned curve repeats (periodicity >= 0.4) moves half "
+              "of the way to the mean of that arm's cleaned seen samples one and two cycles before "
+              "and after it (the nearer weighing twice), where there are any: single samples, so "
+              "it serves walks with most samples missing, where the templates cannot "
+              "(docs/offline_model.md, \"Whole cycles away\").")
 
 OPSET = 17
 
@@ -513,6 +519,7 @@ def write_card(folder: str | Path, accuracy_md: str = "", speed_md: str = "") ->
         f"{record['parameters']} parameters. Corrections of seen samples and learned weights over "
         "the candidates were tried and made held-out walks worse (docs/offline_model.md).",
         STEP_SIX,
+        STEP_SEVEN,
         "",
         "Inputs and outputs are degrees (0 = straight arm) at 30 fps, NaN = missing; the output is "
         "clipped to 0-180 deg and is NaN where nothing can be estimated: neither arm seen all "
