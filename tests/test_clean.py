@@ -185,8 +185,8 @@ def test_clean_120_fps_cmu_takes_change_no_more_than_the_model_does_and_no_rough
 
 def test_clean_120_fps_cmu_takes_change_less_than_a_tenth_of_a_degree(offline, cmu):
     """Issue 11's target for `clean` (the offline model): on the clean 120-fps CMU takes the RMS
-    change is below 0.1 deg (measured 0.095, bench/native_rates.py) and no arm comes out rougher
-    than it went in."""
+    change is below 0.1 deg (measured 0.099; 0.095 before the live model's estimate was averaged
+    in, bench/native_rates.py) and no arm comes out rougher than it went in."""
     sq = n = 0.0
     for path in sorted(cmu.glob("*/*.amc")):
         take = native_stream(path)
