@@ -433,6 +433,9 @@ def test_the_daemon_records_a_session_through_its_control_socket(pairs, tmp_path
         assert status["recording"] == str(out)
         reply = request(context, daemon.control_endpoint, {"cmd": "record_stop"})
         assert reply["ok"] and reply["frames"] == 10, reply
+        # the reply can come before the subscriber has read the event it publishes (a busy
+        # machine: CI beside another job lost it once): wait for it, then close
+        assert sub.wait_for(lambda c: any(p["event"] == "recording.stopped" for p in c.of("event")), 10)
         sub.close()
     events = [p["event"] for p in sub.of("event")]
     assert events[0] == "recording.started" and events[-1] == "recording.stopped"
