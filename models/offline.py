@@ -88,8 +88,9 @@ SEEN_BLEND = 0.5  # a seen sample's output: up to this share of the live model's
 # the live model's RMSE on every jitter-only condition, against 0.93-1.13x with the smooth alone
 # and 0.99-1.01x with the Kalman estimate alone; 0.35 and 0.65 did worse on one side or the other)
 BLEND_LEVELS = (0.5, 1.0)  # deg: the share rises from 0 at the first jitter level to SEEN_BLEND at
-# the second: a clean take (its own motion reads 0.06-0.26 deg) keeps the smooth, which changes
-# clean 120-fps takes by 0.095 deg RMS (the Kalman estimate at full share: 0.105; goal < 0.1)
+# the second: a clean take (its own motion reads 0.06-0.26 deg) mostly keeps the smooth: clean
+# 120-fps takes change by 0.099 deg RMS (the smooth alone 0.095, the full share everywhere 0.105;
+# goal < 0.1)
 CYCLE_WEIGHT = 0.5  # a missing sample of a periodic arm: this share from its own cleaned seen
 # samples CYCLE_REACH cycles either way, the rest the fill (picked on the other walking subject's
 # takes under each fold's model, 0.5 / 0.7 / 1.0: docs/offline_model.md, "Whole cycles away")
