@@ -427,9 +427,7 @@ class CleaningModel:
         levels, the despiking, the windows, both stages and the bridges) depends only on frames
         within those margins, so the values are those of one pass (tested), and memory stays
         flat in the take's length: the output and one chunk's work."""
-        raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
-        if np.isinf(raw).any():  # an infinite value is no measurement: missing
-            raw = np.where(np.isfinite(raw), raw, np.nan)
+        raw = infinite_missing(np.asarray(raw, dtype=np.float64).reshape(-1, 2))
         n = len(raw)
         if n <= _TAKE_CHUNK:
             return self._clean(raw, 0, n, None)[0]
@@ -449,9 +447,7 @@ class CleaningModel:
         :meth:`clean`: the values of one pass, memory flat in the take's length."""
         if not self.kalman_q:
             raise ValueError(f"model {self.name!r} has no Kalman smoother (no mocapfilter.kalman_q)")
-        raw = np.asarray(raw, dtype=np.float64).reshape(-1, 2)
-        if np.isinf(raw).any():
-            raw = np.where(np.isfinite(raw), raw, np.nan)
+        raw = infinite_missing(np.asarray(raw, dtype=np.float64).reshape(-1, 2))
         n = len(raw)
         estimate, seen = np.empty((n, 2)), np.zeros((n, 2), dtype=bool)
         level = np.empty((n, 2), dtype=np.float32)  # (a long take: 8 bytes a frame, not 16)
@@ -497,6 +493,12 @@ class CleaningModel:
         out = self.bridged(stream, cleaned, level)
         out[unseen] = np.nan
         return out[first:first + count], carry
+
+
+def infinite_missing(values: np.ndarray) -> np.ndarray:
+    """``values`` with +-inf made missing (NaN): an infinite value is no measurement (every
+    cleaner, live and batch, reads it so; the array itself where there is none)."""
+    return np.where(np.isfinite(values), values, np.nan) if np.isinf(values).any() else values
 
 
 def _take_chunks(n: int) -> list[tuple[int, int, int, int]]:

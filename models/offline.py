@@ -33,6 +33,7 @@ from mocapfilter.models.inference import (
     CleaningModel,
     ModelError,
     _session,
+    infinite_missing,
     load_model,
     one_blas_thread,
 )
@@ -818,8 +819,7 @@ class OfflineModel:
         raw = np.asarray(raw, dtype=np.float64)
         if raw.ndim != 2 or raw.shape[1] != 2:
             raise ValueError(f"raw must be (n, 2) degrees for (left, right), got shape {raw.shape}")
-        if np.isinf(raw).any():
-            raw = np.where(np.isfinite(raw), raw, np.nan)
+        raw = infinite_missing(raw)
         n = len(raw)
         take = survey(raw, self.fitted, self.chunk)
         if not take.observed.any():
@@ -845,10 +845,12 @@ class OfflineModel:
         return cycle_filled(out, take.seen), np.isfinite(raw) & ~take.seen
 
 
-def load_offline(folder: str | Path, live: CleaningModel | None = None) -> OfflineModel:
+def load_offline(folder: str | Path, live: CleaningModel | str | None = DEFAULT_MODEL
+                 ) -> OfflineModel:
     """The offline model in ``folder`` (``offline.onnx``), its seen samples averaged with the
-    Kalman estimate of the live model ``live`` (None: the shipped default; a live model trained
-    without some subject for a model trained without it, as `mocapfilter eval` does)."""
+    Kalman estimate of the live model ``live``: a model, or a shipped model's name (the
+    default: the shipped default; `mocapfilter eval` gives a model trained without the same
+    subject), or None (the smooth alone)."""
     path = Path(folder) / ONNX_FILE
     if not path.is_file():
         raise ModelError(f"no offline model: {path} does not exist")
@@ -863,4 +865,4 @@ def load_offline(folder: str | Path, live: CleaningModel | None = None) -> Offli
     if channels != CHANNELS:
         raise ModelError(f"{path}: takes {channels} input channels, this runtime makes {CHANNELS}")
     return OfflineModel(session, Path(folder), reach, fitted, meta.get("mocapfilter.name", OFFLINE_MODEL),
-                        live=live if live is not None else load_model(DEFAULT_MODEL))
+                        live=load_model(live) if isinstance(live, str) else live)

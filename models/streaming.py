@@ -32,6 +32,7 @@ from mocapfilter.models import kalman
 from mocapfilter.models.inference import (
     FLEXION_RANGE,
     CleaningModel,
+    infinite_missing,
     near,
     network_frames,
     network_samples,
@@ -228,7 +229,7 @@ class StreamingCleaner:
     def push_block(self, values: np.ndarray) -> tuple[int, np.ndarray]:
         """:meth:`push_many` for many frames, its result as one array: ``(first, cleaned)``, the
         cleaned values ``(m, 2)`` of frames first .. first + m - 1 (m may be 0)."""
-        values = _finite(np.asarray(values, dtype=np.float64).reshape(-1, 2))
+        values = infinite_missing(np.asarray(values, dtype=np.float64).reshape(-1, 2))
         if self.noise is not None:
             values = self.noise.push_block(values)
         return self._block(values, self.received + len(values) - self.latency)
@@ -389,11 +390,6 @@ class StreamingCleaner:
             self.noise.trim(min(self.gap_done + GAP_LOOKAHEAD, self.noise.received - 1))
         for f in self._kalman:
             f.trim(self.emitted)
-
-
-def _finite(values: np.ndarray) -> np.ndarray:
-    """``values`` with +-inf made missing (NaN), as CleaningModel.clean does."""
-    return np.where(np.isfinite(values), values, np.nan) if np.isinf(values).any() else values
 
 
 def _clip(value: float) -> float:

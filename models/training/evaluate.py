@@ -183,8 +183,6 @@ def fold_offline(train: list[Take], held: str, seed: int, work: Path, progress: 
     if saved.get("config") != wanted or saved.get("subjects") != subjects:
         offline.train_and_save(train, folder, offline_config(seed, quick), progress=progress,
                                command=f"mocapfilter eval (subject {held} held out)")
-    if live is None:
-        return replace(load_offline(folder), live=None)  # type: ignore[return-value]
     return load_offline(folder, live)  # type: ignore[return-value]  # .clean(raw) as CleaningModel
 
 
