@@ -478,8 +478,8 @@ def bridged(values: np.ndarray, damping: tuple[float, ...]) -> np.ndarray:
     return bridge_gaps(values[:, None], line[:, None], FLEXION_RANGE, len(values) + 1, damping)[:, 0]
 
 
-def blended(out: np.ndarray, estimate: np.ndarray, seen: np.ndarray, level: np.ndarray
-            ) -> np.ndarray:
+def blended(out: np.ndarray, estimate: np.ndarray, seen: np.ndarray, level: np.ndarray,
+            levels: tuple[float, float] = BLEND_LEVELS) -> np.ndarray:
     """``out`` ``(n, 2)`` (NaN where nothing can be estimated) moved toward ``estimate`` at the
     ``seen`` samples, by a share that rises with the sample's jitter ``level`` (deg) from 0 to
     SEEN_BLEND over BLEND_LEVELS, and by the shift of the seen samples either side,
@@ -488,7 +488,7 @@ def blended(out: np.ndarray, estimate: np.ndarray, seen: np.ndarray, level: np.n
     joined to the seen samples it starts and ends at (no step at a gap's ends). In place: ``out``
     is the result (a long take's arrays are not copied)."""
     frames = np.arange(len(out), dtype=np.float64)
-    lo, hi = BLEND_LEVELS
+    lo, hi = levels
     for k in range(out.shape[1]):
         at = np.flatnonzero(seen[:, k] & np.isfinite(out[:, k]))
         if len(at):
@@ -498,11 +498,13 @@ def blended(out: np.ndarray, estimate: np.ndarray, seen: np.ndarray, level: np.n
     return np.clip(out, *FLEXION_RANGE, out=out)
 
 
-def cycle_filled(out: np.ndarray, seen: np.ndarray) -> np.ndarray:
+def cycle_filled(out: np.ndarray, seen: np.ndarray, weight: float = CYCLE_WEIGHT,
+                 near: int = CYCLE_NEAR) -> np.ndarray:
     """``out`` ``(n, 2)`` (NaN where nothing is estimated) with each missing sample of an arm
     whose cleaned curve repeats (:func:`cycle_length` of ``out`` at least PERIODIC_MIN) moved
-    CYCLE_WEIGHT of the way to the mean of its cleaned ``seen`` samples 1 .. CYCLE_REACH cycles
-    before and after (the nearer weighing more), where there is one. The templates need half of
+    ``weight`` of the way to the mean of its cleaned ``seen`` samples 1 .. CYCLE_REACH cycles
+    before and after (the nearer weighing more), where there is one, less within ``near`` frames
+    of a seen sample. The templates need half of
     a stretch one cycle away seen; this reads single samples, so it also serves a walk with
     most samples missing (the paper's gaps: 77 % missing), where the periodicity is measured on
     the cleaned curve. In place."""
@@ -514,18 +516,18 @@ def cycle_filled(out: np.ndarray, seen: np.ndarray) -> np.ndarray:
             continue
         missing = np.flatnonzero(known & ~seen[:, k])
         source_ok = seen[:, k] & known
-        total, weight = np.zeros(len(missing)), np.zeros(len(missing))
+        total, count = np.zeros(len(missing)), np.zeros(len(missing))
         for j in range(1, CYCLE_REACH + 1):
             for source in (missing - j * period, missing + j * period):
                 inside = (source >= 0) & (source < n)
                 at = np.where(inside, source, 0)
                 ok = inside & source_ok[at]
                 total += np.where(ok, out[at, k], 0.0) / j
-                weight += ok / j
-        has = weight > 0
+                count += ok / j
+        has = count > 0
         rows = missing[has]
-        share = CYCLE_WEIGHT * np.minimum(seen_distance(seen[:, k])[rows] / CYCLE_NEAR, 1.0)
-        out[rows, k] += share * (total[has] / weight[has] - out[rows, k])
+        share = weight * np.minimum(seen_distance(seen[:, k])[rows] / near, 1.0)
+        out[rows, k] += share * (total[has] / count[has] - out[rows, k])
     return out
 
 
@@ -775,6 +777,12 @@ class OfflineModel:
     chunk: int = CHUNK
     live: CleaningModel | None = None  # whose despiked Kalman estimate of the seen samples is
     # averaged in (:func:`blended`); None: the smooth alone
+    # the steps after the network, at their module constants (bench/offline_steps.py screens
+    # other values): blended's levels, never_seen_mean on or off, cycle_filled's weight and near
+    blend_levels: tuple[float, float] = BLEND_LEVELS
+    mean_unseen: bool = True
+    cycle_weight: float = CYCLE_WEIGHT
+    cycle_near: int = CYCLE_NEAR
 
     def corrections(self, x: np.ndarray) -> np.ndarray:
         """The network's output ``(n, 2)`` (deg) for input channels ``(CHANNELS, n)``, computed
@@ -820,10 +828,24 @@ class OfflineModel:
         if raw.ndim != 2 or raw.shape[1] != 2:
             raise ValueError(f"raw must be (n, 2) degrees for (left, right), got shape {raw.shape}")
         raw = infinite_missing(raw)
-        n = len(raw)
         take = survey(raw, self.fitted, self.chunk)
         if not take.observed.any():
             return np.full(raw.shape, np.nan), np.zeros(raw.shape, dtype=bool)
+        out = self.corrected_base(raw, take)
+        if self.live is not None:
+            out = blended(out, *self.live.seen_estimates(raw), self.blend_levels)
+            never = ~take.observed & take.observed[::-1]  # an arm never seen beside a seen one
+            if self.mean_unseen and never.any():
+                out[:, never] = never_seen_mean(out[:, never], self.live.clean(raw)[:, never])
+        out = cycle_filled(out, take.seen, self.cycle_weight, self.cycle_near)
+        return out, np.isfinite(raw) & ~take.seen
+
+    def corrected_base(self, raw: np.ndarray, take: TakeSurvey) -> np.ndarray:
+        """The base curve plus the network's correction ``(n, 2)`` of ``raw`` (NaN-missing, no
+        infinities; ``take`` its :func:`survey`), NaN where nothing can be estimated: what
+        :meth:`clean_marked` gives before the live model's estimate and the whole cycles
+        (bench/offline_steps.py screens those steps on it)."""
+        n = len(raw)
         out = np.empty((n, 2))
         corrected = np.array([take.periodic[k] or take.periodic[1 - k] for k in (0, 1)])
         for a in range(0, n, self.chunk):
@@ -837,12 +859,7 @@ class OfflineModel:
             core = slice(a - lo, b - lo)
             out[a:b] = np.where(f.known[core], np.clip(f.base[core] + correction, *FLEXION_RANGE),
                                 np.nan)
-        if self.live is not None:
-            out = blended(out, *self.live.seen_estimates(raw))
-            never = ~take.observed & take.observed[::-1]  # an arm never seen beside a seen one
-            if never.any():
-                out[:, never] = never_seen_mean(out[:, never], self.live.clean(raw)[:, never])
-        return cycle_filled(out, take.seen), np.isfinite(raw) & ~take.seen
+        return out
 
 
 def load_offline(folder: str | Path, live: CleaningModel | str | None = DEFAULT_MODEL
