@@ -22,6 +22,10 @@
 - memory: peak RSS of a fresh process that makes a take of N frames and cleans it, against the
   same process making the take only; the growth per frame between two lengths says whether memory
   is flat in the take's length (goal: <= 64 bytes per frame, input and output included).
+
+``--split`` prints only where the time goes instead (``--model``, default ``default``): a batch
+``clean()`` of ``--frames`` by stage and a live push by part, each part's wall time from a
+wrapper around it, beside the unwrapped call timed in the same run.
 """
 
 from __future__ import annotations
@@ -171,6 +175,70 @@ def peak_rss(path: Path, model: str, clean: bool) -> int:
     return int(out.stdout.split()[1]) * 1024  # "VmHWM:  123 kB"
 
 
+def _timing(obj, name: str, spent: dict[str, float], key: str) -> None:
+    """Wrap ``obj.name`` (an instance's method) to add its wall time to ``spent[key]``."""
+    fn, clock = getattr(obj, name), time.perf_counter
+
+    def wrapped(*a, **k):
+        start = clock()
+        try:
+            return fn(*a, **k)
+        finally:
+            spent[key] = spent.get(key, 0.0) + clock() - start
+
+    setattr(obj, name, wrapped)
+
+
+def split(name: str, frames: int, repeat: int) -> None:
+    """Where the time of a batch ``clean()`` (a take of ``frames``) and of a live push goes: each
+    stage's wall time, beside the unwrapped call timed in the same run (wrappers cost a little,
+    so the wrapped total is printed too)."""
+    raw = take(frames)
+    model = load_model(name)
+    model.clean(raw[:1000])
+    plain = min(timed(lambda: model.clean(raw)) for _ in range(repeat))
+    spent: dict[str, float] = {}
+    for stage in ("prepared", "gap_outputs", "smoothed", "run_noise", "bridged"):
+        _timing(model, stage, spent, stage)
+    wrapped = min(timed(lambda: model.clean(raw)) for _ in range(repeat))
+    spent = {k: v / repeat for k, v in spent.items()}
+    print(f"\nsplit of batch clean() ({name}, {frames} frames; ms): unwrapped {plain * 1e3:.1f}, "
+          f"wrapped {wrapped * 1e3:.1f}")
+    print("| stage | ms | share of the wrapped total |\n|---|---:|---:|")
+    for stage, t in sorted(spent.items(), key=lambda kv: -kv[1]):
+        print(f"| {stage} | {t * 1e3:.1f} | {t / wrapped:.2f} |")
+    print(f"| the rest | {(wrapped - sum(spent.values())) * 1e3:.1f} | "
+          f"{1 - sum(spent.values()) / wrapped:.2f} |")
+
+    rows = take(20_000, 1).tolist()
+    cleaner = StreamingCleaner(model)
+    for left, right in rows[:2000]:
+        cleaner.push(left, right)
+    clock = time.perf_counter
+    start = clock()
+    for left, right in rows[2000:11000]:
+        cleaner.push(left, right)
+    plain = (clock() - start) / 9000
+    parts: dict[str, float] = {}
+    _timing(cleaner.noise, "push", parts, "levels and despiking")
+    _timing(cleaner, "_smooth_step", parts, "Kalman steps")
+    _timing(cleaner, "_noise_row", parts, "noise stage and Kalman estimates")
+    _timing(cleaner.model, "gap_row", parts, "gap rows (those that run)")
+    if cleaner._bridge is not None:
+        _timing(cleaner._bridge, "apply", parts, "bridges")
+    start = clock()
+    for left, right in rows[11000:20000]:
+        cleaner.push(left, right)
+    wrapped = (clock() - start) / 9000
+    print(f"\nsplit of a live push ({name}, 9,000 pushes of the bench take; us per push): "
+          f"unwrapped {plain * 1e6:.1f}, wrapped {wrapped * 1e6:.1f}")
+    print("| part | us per push | share of the wrapped total |\n|---|---:|---:|")
+    for part, t in sorted(parts.items(), key=lambda kv: -kv[1]):
+        print(f"| {part} | {t / 9000 * 1e6:.2f} | {t / 9000 / wrapped:.2f} |")
+    rest = wrapped - sum(parts.values()) / 9000
+    print(f"| the rest of push | {rest * 1e6:.2f} | {rest / wrapped:.2f} |")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300_000)
@@ -179,8 +247,14 @@ def main() -> int:
     parser.add_argument("--model", nargs="+", help="shipped names or model folders")
     parser.add_argument("--memory", type=int, nargs="*", default=[1_000_000, 3_000_000],
                         help="take lengths for the memory table (none: skip it)")
+    parser.add_argument("--split", action="store_true",
+                        help="only where the time goes: batch stages and live push parts")
     args = parser.parse_args()
     names = args.model or available_models()
+    if args.split:
+        for name in args.model or ["default"]:
+            split(name, args.frames, args.repeat)
+        return 0
     width = max(8, *(len(str(m)) for m in names))
     kept_heap()  # as `mocapfilter clean` does (glibc's heap kept for numpy's temporaries)
 
