@@ -221,11 +221,13 @@ def split(name: str, frames: int, repeat: int) -> None:
     plain = (clock() - start) / 9000
     parts: dict[str, float] = {}
     _timing(cleaner.noise, "push", parts, "levels and despiking")
-    _timing(cleaner, "_smooth_step", parts, "Kalman steps")
-    _timing(cleaner, "_noise_row", parts, "noise stage and Kalman estimates")
+    for smoother in cleaner._kalman:
+        _timing(smoother, "step", parts, "Kalman steps")
+        _timing(smoother, "angle", parts, "Kalman estimates")
+    _timing(cleaner.model, "noise_row", parts, "noise network rows (an arm not estimated)")
     _timing(cleaner.model, "gap_row", parts, "gap rows (those that run)")
     if cleaner._bridge is not None:
-        _timing(cleaner._bridge, "apply", parts, "bridges")
+        _timing(cleaner._bridge, "apply", parts, "bridges (missing samples)")
     start = clock()
     for left, right in rows[11000:20000]:
         cleaner.push(left, right)

@@ -358,34 +358,6 @@ def estimates(stream: np.ndarray, variances: np.ndarray, q: float, dt: float, la
     return out, (states[0], states[1])
 
 
-def _advance(last: State, z: float, r: float, q: float, dt: float
-             ) -> tuple[tuple[float, ...], State]:
-    """One sample after the filtered state ``last`` of the one before: the RTS step of that one
-    and the new filtered state (:func:`forward`'s and :func:`_rts_steps`' arithmetic for one
-    sample, in the same order: the same values, tested), without their lists and arrays: the
-    live path's step."""
-    fa, fv, f11, f12, f22 = last
-    a, v = fa + dt * fv, fv
-    p11 = f11 + (dt * (2.0 * f12 + dt * f22) + q * dt**3 / 3.0)
-    p12 = f12 + (dt * f22 + q * dt**2 / 2.0)
-    p22 = f22 + q * dt
-    m11, m21 = f11 + dt * f12, f12 + dt * f22
-    det = p11 * p22 - p12 * p12
-    c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
-    c21, c22 = (m21 * p22 - f22 * p12) / det, (f22 * p11 - m21 * p12) / det
-    rts = (fa - c11 * a - c12 * v, fv - c21 * a - c22 * v, c11, c12, c21, c22)
-    if z == z:
-        s = p11 + r
-        k1, k2 = p11 / s, p12 / s
-        innovation = z - a
-        a += k1 * innovation
-        v += k2 * innovation
-        p22 -= k2 * p12
-        p12 -= k1 * p12
-        p11 -= k1 * p11
-    return rts, (a, v, p11, p12, p22)
-
-
 class LiveKalman:
     """One arm's filter and smoother, one sample at a time: ``step`` per sample, ``angle(t)``
     once samples up to ``t + lag`` (or the stream's end) are in, ``trim`` to keep memory flat.
@@ -402,6 +374,7 @@ class LiveKalman:
 
     def __init__(self, q: float, dt: float, lag: int) -> None:
         self.q, self.dt, self.lag = q, dt, lag
+        self._noise = (q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt)  # as forward makes them
         self.filt: list[State] = []  # filtered states of samples start .. received - 1
         self.steps: list[tuple[float, ...]] = []  # (b0, b1, C11, C12, C21, C22), start .. - 2
         self.start = 0  # the sample of filt[0]
@@ -413,20 +386,43 @@ class LiveKalman:
         self.back = _IDENTITY
 
     def step(self, z: float, r: float) -> None:
-        """Add the next sample (NaN = missing) with its measurement variance."""
-        if self.filt:
-            rts, state = _advance(self.filt[-1], z, r, self.q, self.dt)
-            self.steps.append(rts)
-            self.filt.append(state)
-        else:  # the stream's first sample starts from the prior
+        """Add the next sample (NaN = missing) with its measurement variance: the RTS step of the
+        sample before it and the new filtered state, by :func:`forward`'s and :func:`_rts_steps`'
+        arithmetic for one sample in the same order (the same values, tested), as plain floats
+        (a live push makes two of these; lists and arrays would cost more than the arithmetic)."""
+        if not self.filt:  # the stream's first sample starts from the prior
             self.filt.append(forward([z], [r], self.q, self.dt, None)[1][0])
+            self.received += 1
+            return
+        dt = self.dt
+        q11, q12, q22 = self._noise
+        fa, fv, f11, f12, f22 = self.filt[-1]
+        a, v = fa + dt * fv, fv
+        p11 = f11 + (dt * (2.0 * f12 + dt * f22) + q11)
+        p12 = f12 + (dt * f22 + q12)
+        p22 = f22 + q22
+        m11, m21 = f11 + dt * f12, f12 + dt * f22
+        det = p11 * p22 - p12 * p12
+        c11, c12 = (m11 * p22 - f12 * p12) / det, (f12 * p11 - m11 * p12) / det
+        c21, c22 = (m21 * p22 - f22 * p12) / det, (f22 * p11 - m21 * p12) / det
+        self.steps.append((fa - c11 * a - c12 * v, fv - c21 * a - c22 * v, c11, c12, c21, c22))
+        if z == z:
+            s = p11 + r
+            k1, k2 = p11 / s, p12 / s
+            innovation = z - a
+            a += k1 * innovation
+            v += k2 * innovation
+            p22 -= k2 * p12
+            p12 -= k1 * p12
+            p11 -= k1 * p11
+        self.filt.append((a, v, p11, p12, p22))
         self.received += 1
 
     def step_many(self, z: Sequence[float], r: Sequence[float]) -> None:
         """:meth:`step` for each of the samples ``z`` with their variances ``r``, the same values
         bit for bit (tested): the states from :func:`forward`'s loop, their RTS steps from
-        :func:`_rts_steps` as arrays (a fast replay's blocks: 1.2 us per sample, against 1.9
-        for a call of :func:`_advance` each; step keeps the call, cheaper for one sample)."""
+        :func:`_rts_steps` as arrays (a fast replay's blocks; :meth:`step` stays cheaper for one
+        sample)."""
         if z and not self.filt:  # the stream's first sample starts from the prior
             self.filt.append(forward([z[0]], [r[0]], self.q, self.dt, None)[1][0])
             self.received += 1
@@ -442,7 +438,8 @@ class LiveKalman:
 
     def angle(self, t: int) -> float:
         """Sample t smoothed with the samples up to ``min(t + lag, received - 1)``."""
-        top = min(t + self.lag, self.received - 1)
+        top, last = t + self.lag, self.received - 1
+        top = top if top < last else last
         if t < self.front_start or top < self.back_end or t < self.start:
             return self._angle_plain(t, top)  # not after the last call's window
         steps, start = self.steps, self.start
@@ -451,18 +448,29 @@ class LiveKalman:
             self.split = self.back_end = t
             self.back = _IDENTITY
         back = self.back
-        for k in range(self.back_end, top):  # the back stack grows to top
-            back = _compose(back, steps[k - start])
+        if top == self.back_end + 1:  # the usual one step: _compose(back, step), inline
+            fb0, fb1, f11, f12, f21, f22 = back
+            gb0, gb1, g11, g12, g21, g22 = steps[top - 1 - start]
+            back = (fb0 + f11 * gb0 + f12 * gb1, fb1 + f21 * gb0 + f22 * gb1,
+                    f11 * g11 + f12 * g21, f11 * g12 + f12 * g22,
+                    f21 * g11 + f22 * g21, f21 * g12 + f22 * g22)
+        else:
+            for k in range(self.back_end, top):  # the back stack grows to top
+                back = _compose(back, steps[k - start])
         self.back, self.back_end = back, top
         if t >= self.split:  # the front stack is used up: it takes over the back's steps
             front = [_IDENTITY] * (top - t)
-            acc = _IDENTITY
-            for k in range(top - 1, t - 1, -1):
-                acc = _compose(steps[k - start], acc)
-                front[k - t] = acc
+            g = _IDENTITY
+            for k in range(top - 1, t - 1, -1):  # g = _compose(steps[k], g), inline
+                fb0, fb1, f11, f12, f21, f22 = steps[k - start]
+                gb0, gb1, g11, g12, g21, g22 = g
+                g = (fb0 + f11 * gb0 + f12 * gb1, fb1 + f21 * gb0 + f22 * gb1,
+                     f11 * g11 + f12 * g21, f11 * g12 + f12 * g22,
+                     f21 * g11 + f22 * g21, f21 * g12 + f22 * g22)
+                front[k - t] = g
             self.front, self.front_start, self.split = front, t, top
             self.back = back = _IDENTITY
-        x0, x1 = self.filt[top - start][0], self.filt[top - start][1]
+        x0, x1 = self.filt[top - start][:2]
         b0, b1, c11, c12, c21, c22 = back
         y0, y1 = b0 + c11 * x0 + c12 * x1, b1 + c21 * x0 + c22 * x1
         if t == self.split:

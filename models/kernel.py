@@ -244,14 +244,29 @@ class _Translation:
         self.products: dict[str, tuple[int, list[str]]] = {}  # Mul output: block line, inputs
         self.block: list[str] = []
         self.row: list[str] = []
+        # a live row's lines that read nothing but the level input (and constants), and those
+        # of their values that the other lines read: the row function keeps them for the last
+        # level it saw (a stream's level changes every few frames, its rows come every frame)
+        self.level_row: list[str] = []
+        level_only = {self.args[1]} if len(self.args) > 1 else set()
+        read_by_rest: set[str] = set()
         for op, ins, outs, attrs in graph.nodes:
             ins, outs = [self.ident(i) for i in ins], [self.ident(o) for o in outs]
             try:
                 self.block.append(self.block_line(op, ins, outs, attrs))
-                self.row.append(self.row_line(op, ins, outs, attrs))
+                line = self.row_line(op, ins, outs, attrs)
             except (ValueError, KeyError, IndexError) as error:
                 raise KernelError(f"{path}: the kernel cannot run this {op} node ({error})") from None
+            values = [i for i in ins if i and not self.is_const(i)]
+            if values and all(i in level_only for i in values):
+                level_only.update(outs)
+                self.level_row.append(line)
+            else:
+                read_by_rest.update(values)
+                self.row.append(line)
         self.output = self.ident(graph.outputs[0])
+        read_by_rest.add(self.output)
+        self.level_values = sorted((level_only & read_by_rest) - set(self.args[1:]))
 
     def ident(self, name: str) -> str:
         return self.names.setdefault(name, f"v{len(self.names)}") if name else ""
@@ -455,8 +470,10 @@ class _Translation:
             return f"_{_UNARY[op]}({e[0]})"
         if op == "Identity":
             return e[0]
+        # Relu, Clip and Max as expressions (the elements are names or numbers, cheap to read
+        # twice): the same values as _relu, _clip and _max, without a call per element
         if op == "Relu":
-            return f"_relu({e[0]})"
+            return f"({e[0]} if {e[0]} > 0.0 else 0.0)"
         if op == "Not":
             return f"(not {e[0]})"
         if op == "And":
@@ -464,8 +481,10 @@ class _Translation:
         if op == "Where":
             return f"({e[1]} if {e[0]} else {e[2]})"
         if op == "Clip":
-            return f"_clip({e[0]}, {e[1]}, {e[2]})"
-        expr = e[0]  # Max
+            return f"({e[1]} if {e[0]} < {e[1]} else {e[2]} if {e[0]} > {e[2]} else {e[0]})"
+        if len(e) == 2:  # Max
+            return f"({e[0]} if {e[0]} >= {e[1]} or {e[0]} != {e[0]} else {e[1]})"
+        expr = e[0]
         for other in e[1:]:
             expr = f"_max({expr}, {other})"
         return expr
@@ -647,6 +666,20 @@ _ROW_SCOPE = {"_tanh": math.tanh, "_tanh_array": _tanh_array, "_log": _log, "_ab
               "_div": _div, "_relu": _relu, "_clip": _clip, "_max": _max}
 
 
+def _row_prologue(t: _Translation) -> list[str]:
+    """The row function's first lines: the values that depend on the level alone, kept from the
+    last call when the level is the same (equal floats: the same values), else computed."""
+    if not t.level_row:
+        return []
+    level, kept = t.args[1], ", ".join(t.level_values) + ("," if len(t.level_values) == 1 else "")
+    return [f"_key = tuple({level}); _last = _level_kept[0]",
+            "if _last[0] == _key:",
+            f"    {kept} = _last[1]" if t.level_values else "    pass",
+            "else:",
+            *(f"    {line}" for line in t.level_row),
+            f"    _level_kept[0] = (_key, ({kept}))"]
+
+
 class Kernel:
     """One network of an ONNX file as two numpy functions translated from its graph: ``block``
     for many rows (float32 arrays), ``row`` for one live row (its small values as Python floats;
@@ -665,8 +698,9 @@ class Kernel:
         args = ", ".join(t.args)
         self.source = (f"def block({args}):\n    " + "\n    ".join(t.block)
                        + f"\n    return {t.output}\n\n"
-                       + f"def row({args}):\n    " + "\n    ".join(t.row)
+                       + f"def row({args}):\n    " + "\n    ".join(_row_prologue(t) + t.row)
                        + f"\n    return {t.output}\n")
+        scope["_level_kept"] = [(None, ())]  # (the level, its values): one item, swapped whole
         exec(compile(self.source, f"<kernel {path}>", "exec"), scope)  # noqa: S102 - our translation
         self.block: Callable[..., np.ndarray] = scope["block"]  # type: ignore[assignment]
         self.row: Callable[..., list[float]] = scope["row"]  # type: ignore[assignment]

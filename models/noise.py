@@ -127,6 +127,8 @@ def _fit_weights(index: tuple[int, ...]) -> tuple[tuple[float, ...], tuple[float
 
 _TRIPLE_FITS = tuple(_fit_weights(t) for t in TRIPLES)
 _PAIR_FITS = tuple(_fit_weights(p)[0] for p in PAIRS)
+# the pair of the two valid neighbours, by which of the four are missing (the live path's lookup)
+_PAIR_OF_GONE = {tuple(i not in pair for i in range(4)): k for k, pair in enumerate(PAIRS)}
 
 
 def _triple(near, k: int):
@@ -192,11 +194,14 @@ class _ArmLevel:
         """Frame ``h`` arrived (``last4`` = x[h-3..h], NaN = missing): the level and count."""
         a, b, c, d = last4
         r = abs((((d - 3.0 * c) + 3.0 * b) - a) / RESIDUAL_NORM)
-        if r == r:
-            self.recent.append((h, r))
-            bisect.insort(self.ordered, r)
         recent, ordered = self.recent, self.ordered
-        while recent and (len(recent) > LEVEL_COUNT or recent[0][0] < h - LEVEL_REACH):
+        if r == r:
+            recent.append((h, r))
+            bisect.insort(ordered, r)
+            if len(recent) > LEVEL_COUNT:  # (one over at most: the oldest goes)
+                del ordered[bisect.bisect_left(ordered, recent.popleft()[1])]
+        oldest = h - LEVEL_REACH
+        while recent and recent[0][0] < oldest:  # out of reach (a prefix: arrival order)
             del ordered[bisect.bisect_left(ordered, recent.popleft()[1])]
         m = len(ordered)
         return (MAD_TO_SD * ordered[(m - 1) // 2] if m else math.nan), m
@@ -335,6 +340,8 @@ _TRIPLE_GAIN = max(sum(abs(w) for w in fit[0]) for fit in _TRIPLE_FITS)
 def _decide(col: list[float], level: float) -> float:
     """The final value of the middle sample of the five ``col`` (the rule of :func:`despike`)."""
     a, b, value, c, d = col
+    if value != value:
+        return value
     limit = SPIKE_K * level
     limit = limit if limit > SPIKE_FLOOR else SPIKE_FLOOR
     slope = (c - b) * 0.5
@@ -342,24 +349,24 @@ def _decide(col: list[float], level: float) -> float:
                 abs(d - value - 2.0 * slope))
     if bound == bound and _TRIPLE_GAIN * bound * (1.0 + 1e-9) + 1e-9 < limit:
         return value  # all four neighbours valid (else bound is NaN) and no fit can be that far
-    if value != value:
-        return value
     near = (a, b, c, d)
-    missing = [k for k in range(4) if near[k] != near[k]]
+    gone = (a != a, b != b, c != c, d != d)
+    missing = gone.count(True)  # (not a sum: numpy's bools, from numpy floats, add as "or")
     if not missing:  # the best of the four triples
         ref, best = math.nan, math.inf
         for k in range(len(TRIPLES)):
             line, ssr = _triple(near, k)
             if ssr < best:  # NaN never is
                 ref, best = line, ssr
-    elif len(missing) == 1:  # the one triple without it (TRIPLES[k] leaves neighbour k out)
-        ref = _triple(near, missing[0])[0]
-    else:  # two valid neighbours: exactly one pair line is finite (fewer: none, no reference)
-        ref = math.nan
-        for k in range(len(PAIRS)):
-            line = _pair(near, k)
-            if line == line:
-                ref = line
+    elif missing == 1:  # the one triple without it (TRIPLES[k] leaves neighbour k out): its
+        k = gone.index(True)  # line's value, as _triple makes it
+        (wa, wb, wc), _ = _TRIPLE_FITS[k]
+        i, j, m = TRIPLES[k]
+        ref = wa * near[i] + wb * near[j] + wc * near[m]
+    elif missing == 2:  # two valid neighbours: the line through them (the pair's only finite one)
+        ref = _pair(near, _PAIR_OF_GONE[gone])
+    else:  # fewer: no reference
+        return value
     return math.nan if abs(value - ref) > limit else value
 
 

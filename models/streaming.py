@@ -44,6 +44,7 @@ TRIM_EVERY = 64  # frames between two trims of the history
 _FLAGS = 4 * NOISE_HALF  # frames of _estimated flags kept (a frame's are read 2 NOISE_HALF later)
 _NOISE_OFFSETS = np.arange(-NOISE_HALF, NOISE_HALF + 1)
 _NOISE_SPAN = 2 * NOISE_HALF + 1
+_LOW, _HIGH = FLEXION_RANGE
 
 
 class StreamingCleaner:
@@ -71,6 +72,8 @@ class StreamingCleaner:
         self.gap_done = 0  # frames whose gap output exists
         self.emitted = 0  # frames whose cleaned value was returned
         self._bridge = LiveBridge(FLEXION_RANGE, model.bridge, model.curve) if model.bridge else None
+        self._delay = model.delay
+        self._gated_kalman = bool(model.noise_gate and model.kalman_q)  # a seen sample: Kalman's
         self._kalman = tuple(kalman.LiveKalman(model.kalman_q, kalman.STEP_S, model.smoother_lag)
                              for _ in range(2)) if model.kalman_q else ()
         # the networks only fill (CleaningModel.fills_only): a gap row runs its network only
@@ -110,25 +113,38 @@ class StreamingCleaner:
             left, right = despiked
         self.raw_left.append(left)
         self.raw_right.append(right)
-        if self._kalman:
-            self._smooth_step(self.received, left, right)
+        noise = self.noise
+        if self._kalman:  # _smooth_step, inline (a live push is a few microseconds of calls)
+            assert noise is not None  # a Kalman model despikes (checked when loaded)
+            lv = noise.level
+            top = noise.received - 1
+            k = self.received + self._delay
+            a, b = lv[(k if k < top else top) - noise.level_start]
+            a = kalman.MIN_LEVEL if a < kalman.MIN_LEVEL else a  # kalman.variance, inline
+            b = kalman.MIN_LEVEL if b < kalman.MIN_LEVEL else b
+            self._kalman[0].step(left, a * a)
+            self._kalman[1].step(right, b * b)
         self.received += 1
         v = self.received - self.lookahead - 1  # the frame whose lookahead just became complete
         if v != self.gap_done:  # not the steady state (the first frames, or after push_many)
             self._gap_until(self.received - self.lookahead)
             out = self._noise_until(self.received - self.latency)
         else:
-            level = self._level(v)
+            if noise is None:  # _level(v), inline
+                level = None
+            else:
+                top, k = noise.received - 1, v + GAP_LOOKAHEAD
+                level = noise.level[(k if k < top else top) - noise.level_start]
             if self._fills_only:
                 cols, start = (self.raw_left, self.raw_right), self.raw_start
                 for u in range(self._scanned, v + NOISE_HALF + 1):  # the frames whose noise
                     # windows read row v (one, the last, but for the stream's first row); a
                     # seen sample is estimated (the common case, without the call)
                     x, y = cols[0][u - start], cols[1][u - start]
-                    flags = (u, x == x or self._estimated(cols[0], u),
-                             y == y or self._estimated(cols[1], u))
-                    self._flags[u % _FLAGS] = flags  # for _noise_row, 2 NOISE_HALF frames on
-                    if not (flags[1] and flags[2]):
+                    seen_l = x == x or self._estimated(cols[0], u)
+                    seen_r = y == y or self._estimated(cols[1], u)
+                    self._flags[u % _FLAGS] = (u, seen_l, seen_r)  # for _noise_row, 2
+                    if not (seen_l and seen_r):  # NOISE_HALF frames on
                         self._last_need = u
                 self._scanned = v + NOISE_HALF + 1
                 run = self._last_need >= v - NOISE_HALF
@@ -147,19 +163,38 @@ class StreamingCleaner:
             u = v - NOISE_HALF  # its noise window, gap outputs u - 4 .. u + 4, is now complete
             lo = u - NOISE_HALF - self.gap_start
             if u == self.emitted and lo >= 0:
-                cl, cr = self._noise_row(u, lo)
-                if self._bridge is not None:
+                flags = self._flags[u % _FLAGS]
+                if self._gated_kalman and flags[0] == u and flags[1] and flags[2]:
+                    # both arms estimated: _noise_row's first case, inline
+                    cl, cr = self._kalman[0].angle(u), self._kalman[1].angle(u)
+                    cl = _LOW if cl < _LOW else _HIGH if cl > _HIGH else cl
+                    cr = _LOW if cr < _LOW else _HIGH if cr > _HIGH else cr
+                else:
+                    cl, cr = self._noise_row(u, lo)
+                bridge = self._bridge
+                if bridge is not None:  # a seen sample ends its arm's run (apply's first case)
                     v = u - self.raw_start
                     level = self.gap_level[lo + NOISE_HALF] or (math.nan, math.nan)
-                    cl = self._bridge.apply(self.raw_left, v, u, cl, 0, level[0])
-                    cr = self._bridge.apply(self.raw_right, v, u, cr, 1, level[1])
+                    x = self.raw_left[v]
+                    if x == x:
+                        bridge.runs[0] = None
+                        bridge.last[0] = cl
+                    else:
+                        cl = bridge.apply(self.raw_left, v, u, cl, 0, level[0])
+                    x = self.raw_right[v]
+                    if x == x:
+                        bridge.runs[1] = None
+                        bridge.last[1] = cr
+                    else:
+                        cr = bridge.apply(self.raw_right, v, u, cr, 1, level[1])
                 if self.gap_unseen[lo + NOISE_HALF]:
                     cl = cr = math.nan
                 self.emitted = u + 1
                 out = [(u, np.array((cl, cr)))]
             else:  # the first frames: their windows reach before frame 0
                 out = self._noise_until(u + 1)
-        self._trim()
+        if self.received - self._trimmed >= TRIM_EVERY:
+            self._trim()
         return out
 
     def _noise_row(self, u: int, lo: int) -> tuple[float, float]:

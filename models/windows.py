@@ -619,25 +619,33 @@ class LiveBridge:
             self.runs[arm] = None
             self.last[arm] = value
             return value
-        q, last = v + 1, min(len(col) - 1, v + self.lookahead)
+        q, last = v + 1, len(col) - 1
+        last = v + self.lookahead if v + self.lookahead < last else last
         while q <= last and col[q] != col[q]:
             q += 1
         if q > last:
             self.runs[arm] = None
         else:
-            if self.runs[arm] is None:
-                self.runs[arm] = self._start(col, v, frame, arm, level)
-            a, anchor, p, xp, m0, offset = self.runs[arm]  # type: ignore[misc]
+            run = self.runs[arm]
+            if run is None:
+                run = self.runs[arm] = self._start(col, v, frame, arm, level)
+            a, anchor, p, xp, m0, offset = run
             if a >= 0:
                 qf, xq = frame + q - v, col[q]
                 if p >= 0:
-                    line_u = xp + (frame - p) / (qf - p) * (xq - xp)
-                    line_a = xp + (a - p) / (qf - p) * (xq - xp)
-                    if self.curve:
-                        bend_u, bend_a = self._bend(col, q, last, (p, xp, m0), (qf, xq), frame, a,
-                                                    offset)
-                        line_u, line_a = line_u + bend_u, line_a + bend_a
-                    line = line_u + (anchor - line_a) * max(0.0, 1.0 - (frame - a) / BRIDGE_FADE)
+                    su, sa = (frame - p) / (qf - p), (a - p) / (qf - p)
+                    line_u = xp + su * (xq - xp)
+                    line_a = xp + sa * (xq - xp)
+                    if self.curve:  # the curve's offsets from the line at frame and at a
+                        dm0, dm1 = self._excess(col, q, last, p, xp, m0, qf, xq)
+                        scale = self.curve[offset + bisect.bisect_left(BRIDGE_BINS, qf - p - 1)] \
+                            * (qf - p)
+                        line_u += scale * (su * (1.0 - su) * (1.0 - su) * dm0
+                                           + su * su * (su - 1.0) * dm1)
+                        line_a += scale * (sa * (1.0 - sa) * (1.0 - sa) * dm0
+                                           + sa * sa * (sa - 1.0) * dm1)
+                    fade = 1.0 - (frame - a) / BRIDGE_FADE
+                    line = line_u + (anchor - line_a) * (fade if fade > 0.0 else 0.0)
                 else:
                     line = anchor + (frame - a) / (qf - a) * (xq - anchor)
                 lo, hi = self.limits
@@ -645,24 +653,18 @@ class LiveBridge:
         self.last[arm] = value
         return value
 
-    def _bend(self, col: list[float], q: int, last: int, start: tuple[int, float, float],
-              end: tuple[int, float], frame: int, a: int, offset: int) -> tuple[float, float]:
-        """The curve's offsets from the line at ``frame`` and at ``a`` (the frame before the run):
-        the gap runs from frame p (value xp, slope in m0) to frame qf (value xq, at index q of
-        ``col``), whose slope out is read up to index ``last``; ``offset``: where the run's
-        level's factors start in the curve."""
-        (p, xp, m0), (qf, xq) = start, end
+    @staticmethod
+    def _excess(col: list[float], q: int, last: int, p: int, xp: float, m0: float, qf: int,
+                xq: float) -> tuple[float, float]:
+        """How much the gap's end slopes exceed its chord (0 where a slope is unknown): the slope
+        in ``m0``, the slope out read up to index ``last`` of ``col``."""
         m1 = math.nan
         for j in range(BRIDGE_SLOPE, 0, -1):  # the farthest valid sample it can know
             if q + j <= last and col[q + j] == col[q + j]:
                 m1 = (col[q + j] - xq) / j
                 break
         chord = (xq - xp) / (qf - p)
-        dm0 = 0.0 if m0 != m0 else m0 - chord
-        dm1 = 0.0 if m1 != m1 else m1 - chord
-        scale = self.curve[offset + bisect.bisect_left(BRIDGE_BINS, qf - p - 1)] * (qf - p)
-        return (scale * _hermite((frame - p) / (qf - p), dm0, dm1),
-                scale * _hermite((a - p) / (qf - p), dm0, dm1))
+        return (0.0 if m0 != m0 else m0 - chord), (0.0 if m1 != m1 else m1 - chord)
 
     def _start(self, col: list[float], v: int, frame: int, arm: int, level: float
                ) -> tuple[int, float, int, float, float, int]:

@@ -145,3 +145,26 @@ def test_batch_windows_made_from_one_stream_equal_the_per_row_windows(seed):
                                       dtype=np.float32)
             assert got.dtype == np.float32
             np.testing.assert_array_equal(got, want, err_msg=f"{name} {a}:{b}")
+
+
+def test_a_row_keeps_its_level_part_for_the_next_row_with_the_same_level_only():
+    """The row function keeps the values that depend on the level alone from its last call
+    (kernel._row_prologue): rows with the level of the row before, then another level, then the
+    first again, each equal bit for bit to the same row through a fresh kernel (nothing kept),
+    and within KERNEL_TOLERANCE of its block."""
+    model = load_model("default")
+    raw = take(600, 4)
+    rows, level, noise_rows = stage_rows(model, raw)
+    for stage, x in (("gap", rows), ("noise", noise_rows)):
+        path = model.folder / f"{stage}.onnx"
+        kept = Kernel(path)
+        assert "_level_kept" in kept.source  # the shipped nets have a level-only part
+        picks = [100, 101, 250, 100, 400, 400, 401]
+        levels = [(1.0, 2.0), (1.0, 2.0), (3.5, 0.4), (1.0, 2.0), (float("nan"), 1.0),
+                  (float("nan"), 1.0), (0.3, 5.0)]  # (NaN: never equal, so never kept)
+        for i, lv in zip(picks, levels, strict=True):
+            one = x[i].ravel().tolist() if kept.row_input_is_list else x[i:i + 1].astype(np.float32)
+            got = kept.row(one, lv)
+            np.testing.assert_array_equal(got, Kernel(path).row(one, lv), err_msg=f"{stage} {i}")
+            block = kept(x[i:i + 1], np.array([lv]))
+            np.testing.assert_allclose(got, block.ravel(), atol=KERNEL_TOLERANCE, rtol=0)

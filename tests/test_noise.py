@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -12,6 +14,7 @@ from mocapfilter.models.noise import (
     LEVEL_PRIOR,
     SPIKE_DELAY,
     LiveNoise,
+    _decide,
     despike,
     levels,
     residuals,
@@ -142,3 +145,14 @@ def test_real_fast_motion_is_not_a_spike(cmu):
         rejected += int(np.isnan(despike(c.raw, levels(c.raw))).sum())
         total += c.raw.size
     assert rejected / total < 0.003
+
+
+def test_numpy_floats_are_decided_as_python_floats():
+    """LiveNoise takes numpy floats too (a row of an array): a sample with two neighbours missing
+    is judged on the line through the other two, as with Python floats (numpy's bools add as
+    "or", which once made it a one-missing case)."""
+    col = [21.04976301, 14.74209184, 21.59458617, math.nan, math.nan]
+    assert math.isnan(_decide(col, 1.0))  # 2 x 14.74 - 21.05 = 8.4: 13 deg off, a spike
+    assert math.isnan(_decide([np.float64(v) for v in col], np.float64(1.0)))
+    ok = [21.0, 21.5, 22.1, math.nan, math.nan]
+    assert _decide([np.float64(v) for v in ok], np.float64(1.0)) == 22.1
