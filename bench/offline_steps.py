@@ -45,11 +45,15 @@ def with_levels(model: offline.OfflineModel, levels: tuple[float, float] | None
                 ) -> offline.OfflineModel:
     """``model`` with the seen samples' share over ``levels`` (None: no live estimate at all)."""
     return replace(model, live=None) if levels is None else replace(model, blend_levels=levels)
-WEIGHTS = {"none": (0.0, offline.CYCLE_NEAR), "0.5 (shipped)": (offline.CYCLE_WEIGHT, offline.CYCLE_NEAR),
-           "0.7": (0.7, offline.CYCLE_NEAR), "1.0": (1.0, offline.CYCLE_NEAR),
-           "0.5, near 2": (0.5, 2), "0.5, near 8": (0.5, 8),
-           # near 1: the whole weight at every missing sample (no distance rule)
-           "0.5, no rule": (0.5, 1), "0.7, no rule": (0.7, 1), "1.0, no rule": (1.0, 1)}
+WEIGHTS = {"none": (0.0, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
+           "0.6 (shipped)": (offline.CYCLE_WEIGHT, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
+           "0.5": (0.5, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
+           "0.7": (0.7, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
+           "0.8": (0.8, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
+           "0.6, near 2": (0.6, 2, offline.CYCLE_SPREAD), "0.6, near 8": (0.6, 8, offline.CYCLE_SPREAD),
+           # spread: the triangle's half width (frames) around a point whole cycles away
+           "spread 1": (0.6, offline.CYCLE_NEAR, 1.0), "spread 2": (0.6, offline.CYCLE_NEAR, 2.0),
+           "spread 4": (0.6, offline.CYCLE_NEAR, 4.0), "spread 6": (0.6, offline.CYCLE_NEAR, 6.0)}
 
 
 def pooled(parts: list[tuple[np.ndarray, np.ndarray]]) -> float:
@@ -117,9 +121,10 @@ def main() -> None:
         screen(args, ("4 arm missing",), lambda off, live: {
             "the copy": replace(off, mean_unseen=False), "the mean (shipped)": off}, by_fold=True)
     elif args.what == "cycles":
-        print("offline RMSE over the output without the cycle fill, inner data")
+        print("offline RMSE over the output without the cycle fill (weight 0), inner data")
         screen(args, CYCLE_ROWS, lambda off, live: {
-            name: replace(off, cycle_weight=w, cycle_near=near) for name, (w, near) in WEIGHTS.items()},
+            name: replace(off, cycle_weight=w, cycle_near=near, cycle_spread=spread)
+            for name, (w, near, spread) in WEIGHTS.items()},
             inner=True)
     else:
         model = load_model("offline")

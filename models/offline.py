@@ -92,9 +92,12 @@ BLEND_LEVELS = (0.5, 1.0)  # deg: the share rises from 0 at the first jitter lev
 # the second: a clean take (its own motion reads 0.06-0.26 deg) mostly keeps the smooth: clean
 # 120-fps takes change by 0.099 deg RMS (the smooth alone 0.095, the full share everywhere 0.105;
 # goal < 0.1)
-CYCLE_WEIGHT = 0.5  # a missing sample of a periodic arm: this share from its own cleaned seen
+CYCLE_WEIGHT = 0.6  # a missing sample of a periodic arm: this share from its own cleaned seen
 # samples CYCLE_REACH cycles either way, the rest the fill (picked on the other walking subject's
-# takes under each fold's model, 0.5 / 0.7 / 1.0: docs/offline_model.md, "Whole cycles away")
+# takes under each fold's model, 0.5 / 0.6 / 0.7 / 0.8: docs/offline_model.md, "Whole cycles away")
+CYCLE_SPREAD = 3.0  # frames: the seen samples within this distance of a point whole (fractional)
+# cycles away count, weighing less farther off (a triangle): 0.982-0.989x the RMSE of the one
+# sample a whole number of frames away on the gap rows (1, 1.5, 2, 4 and 6 frames measured)
 CYCLE_NEAR = 4  # frames: nearer a seen sample the share falls (to a quarter next to one),
 # where the fill between its neighbours knows better (a Kinect v2 take's lone dropouts)
 CYCLE_REACH = 2  # cycles each way (3 and 4 gave the same on the CMU walks: a take has few more)
@@ -499,36 +502,67 @@ def blended(out: np.ndarray, estimate: np.ndarray, seen: np.ndarray, level: np.n
 
 
 def cycle_filled(out: np.ndarray, seen: np.ndarray, weight: float = CYCLE_WEIGHT,
-                 near: int = CYCLE_NEAR) -> np.ndarray:
+                 near: int = CYCLE_NEAR, spread: float = CYCLE_SPREAD) -> np.ndarray:
     """``out`` ``(n, 2)`` (NaN where nothing is estimated) with each missing sample of an arm
     whose cleaned curve repeats (:func:`cycle_length` of ``out`` at least PERIODIC_MIN) moved
-    ``weight`` of the way to the mean of its cleaned ``seen`` samples 1 .. CYCLE_REACH cycles
-    before and after (the nearer weighing more), where there is one, less within ``near`` frames
-    of a seen sample. The templates need half of
-    a stretch one cycle away seen; this reads single samples, so it also serves a walk with
-    most samples missing (the paper's gaps: 77 % missing), where the periodicity is measured on
-    the cleaned curve. In place."""
+    ``weight`` of the way to the weighted mean of its cleaned ``seen`` samples near the points
+    1 .. CYCLE_REACH cycles (:func:`cycle_period`, fractional) before and after (within
+    ``spread`` frames, a triangle; the nearer cycle weighing more), where there is one, less
+    within ``near`` frames of a seen sample. The templates need half of a stretch one cycle away
+    seen; this reads single samples, so it also serves a walk with most samples missing (the
+    paper's gaps: 77 % missing), where the periodicity is measured on the cleaned curve. In
+    place."""
     n = len(out)
+    reach = int(np.ceil(spread))
     for k in range(out.shape[1]):
         known = np.isfinite(out[:, k])
-        period, strength = cycle_length(np.where(known, out[:, k], 0.0), known)
+        col = np.where(known, out[:, k], 0.0)
+        period, strength = cycle_period(col, known)
         if not period or strength < PERIODIC_MIN:
             continue
         missing = np.flatnonzero(known & ~seen[:, k])
         source_ok = seen[:, k] & known
         total, count = np.zeros(len(missing)), np.zeros(len(missing))
         for j in range(1, CYCLE_REACH + 1):
-            for source in (missing - j * period, missing + j * period):
-                inside = (source >= 0) & (source < n)
-                at = np.where(inside, source, 0)
-                ok = inside & source_ok[at]
-                total += np.where(ok, out[at, k], 0.0) / j
-                count += ok / j
+            for point in (missing - j * period, missing + j * period):
+                first = np.floor(point).astype(np.int64)
+                for d in range(-reach, reach + 2):
+                    source = first + d
+                    w = np.maximum(0.0, 1.0 - np.abs(source - point) / spread) / j
+                    inside = (source >= 0) & (source < n)
+                    at = np.where(inside, source, 0)
+                    w = np.where(inside & source_ok[at], w, 0.0)
+                    total += w * col[at]
+                    count += w
         has = count > 0
         rows = missing[has]
         share = weight * np.minimum(seen_distance(seen[:, k])[rows] / near, 1.0)
         out[rows, k] += share * (total[has] / count[has] - out[rows, k])
     return out
+
+
+def cycle_period(col: np.ndarray, seen: np.ndarray) -> tuple[float, float]:
+    """:func:`cycle_length`, its whole-frame lag refined to a fraction of a frame by the parabola
+    through the autocorrelation at the lags either side (two cycles of a rounded lag are up to a
+    frame out of phase; a walk's elbow moves several degrees in a frame)."""
+    period, strength = cycle_length(col, seen)
+    if not period:
+        return 0.0, 0.0
+    x = col - col[seen].mean()
+    x[~seen] = 0.0
+    n = len(x)
+
+    def corr(lag: int) -> float:
+        pairs = np.count_nonzero(seen[:n - lag] & seen[lag:])
+        return float(np.einsum("i,i->", x[:n - lag], x[lag:])) / max(pairs, 1)
+
+    if period + 1 >= n:
+        return float(period), strength
+    a, b, c = corr(period - 1), corr(period), corr(period + 1)
+    bend = a - 2.0 * b + c
+    if not bend < 0.0:  # no peak there (flat, or a dip): the whole lag
+        return float(period), strength
+    return period + float(np.clip(0.5 * (a - c) / bend, -0.5, 0.5)), strength
 
 
 def never_seen_mean(out: np.ndarray, live: np.ndarray) -> np.ndarray:
@@ -778,11 +812,13 @@ class OfflineModel:
     live: CleaningModel | None = None  # whose despiked Kalman estimate of the seen samples is
     # averaged in (:func:`blended`); None: the smooth alone
     # the steps after the network, at their module constants (bench/offline_steps.py screens
-    # other values): blended's levels, never_seen_mean on or off, cycle_filled's weight and near
+    # other values): blended's levels, never_seen_mean on or off, cycle_filled's weight, near
+    # and spread
     blend_levels: tuple[float, float] = BLEND_LEVELS
     mean_unseen: bool = True
     cycle_weight: float = CYCLE_WEIGHT
     cycle_near: int = CYCLE_NEAR
+    cycle_spread: float = CYCLE_SPREAD
 
     def corrections(self, x: np.ndarray) -> np.ndarray:
         """The network's output ``(n, 2)`` (deg) for input channels ``(CHANNELS, n)``, computed
@@ -837,7 +873,7 @@ class OfflineModel:
             never = ~take.observed & take.observed[::-1]  # an arm never seen beside a seen one
             if self.mean_unseen and never.any():
                 out[:, never] = never_seen_mean(out[:, never], self.live.clean(raw)[:, never])
-        out = cycle_filled(out, take.seen, self.cycle_weight, self.cycle_near)
+        out = cycle_filled(out, take.seen, self.cycle_weight, self.cycle_near, self.cycle_spread)
         return out, np.isfinite(raw) & ~take.seen
 
     def corrected_base(self, raw: np.ndarray, take: TakeSurvey) -> np.ndarray:

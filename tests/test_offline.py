@@ -516,13 +516,34 @@ def test_the_offline_seen_samples_move_halfway_to_the_live_cleaners(shipped, wal
     assert np.abs(out - alone)[~seen].max() > 0  # the fills moved with their ends
 
 
+def _cycle_mean(out: np.ndarray, seen: np.ndarray, t: int, period: float, spread: float) -> float:
+    """cycle_filled's target for sample t, from its definition: the seen samples within
+    ``spread`` frames of t +- j periods (j = 1, 2), weighted by a triangle over j."""
+    total = count = 0.0
+    for j in (1, 2):
+        for point in (t - j * period, t + j * period):
+            for u in range(int(np.floor(point - spread)), int(np.ceil(point + spread)) + 1):
+                w = max(0.0, 1.0 - abs(u - point) / spread) / j
+                if 0 <= u < len(out) and seen[u] and w > 0:
+                    total, count = total + w * out[u], count + w
+    return total / count
+
+
 def test_a_missing_sample_of_a_periodic_arm_moves_toward_its_seen_samples_whole_cycles_away():
     """cycle_filled: on a swing of period 36 frames with most samples missing, a missing sample
-    moves toward the mean of the seen samples 1 and 2 cycles away (the nearer weighing twice),
-    only where one exists, by CYCLE_WEIGHT from CYCLE_NEAR frames off a seen sample on (less
-    nearer: a lone dropout keeps its interpolation); seen samples, NaN, and an arm whose curve
-    does not repeat (a ramp) stay as they were."""
-    from mocapfilter.models.offline import CYCLE_NEAR, CYCLE_REACH, CYCLE_WEIGHT, cycle_filled
+    moves toward the weighted mean of the seen samples near the points 1 and 2 cycles away
+    (within CYCLE_SPREAD frames, a triangle; the nearer cycle weighing twice), by CYCLE_WEIGHT
+    from CYCLE_NEAR frames off a seen sample on (less nearer: a lone dropout keeps its
+    interpolation); seen samples, NaN, and an arm whose curve does not repeat (a ramp) stay as
+    they were."""
+    from mocapfilter.models.offline import (
+        CYCLE_NEAR,
+        CYCLE_REACH,
+        CYCLE_SPREAD,
+        CYCLE_WEIGHT,
+        cycle_filled,
+        cycle_period,
+    )
 
     n, period = 400, 36
     truth = swing(n, period)
@@ -533,20 +554,20 @@ def test_a_missing_sample_of_a_periodic_arm_moves_toward_its_seen_samples_whole_
     out[390:, 0] = NAN
     result = cycle_filled(out.copy(), seen)
     assert CYCLE_REACH == 2
-    for t, distance in ((101, 1), (203, 2)):  # missing, a seen sample 1 or 2 cycles away
-        near = [t + s * period for s in (-1, 1) if seen[t + s * period, 0]]
-        far = [t + s * 2 * period for s in (-1, 1) if seen[t + s * 2 * period, 0]]
-        assert near or far
-        mean = (sum(out[near, 0]) + sum(out[far, 0]) / 2) / (len(near) + len(far) / 2)
+    known = np.isfinite(out[:, 0])
+    found = cycle_period(np.where(known, out[:, 0], 0.0), known)[0]
+    assert abs(found - period) < 0.5
+    for t, distance in ((101, 1), (203, 2)):  # missing, a seen sample 1 or 2 frames away
+        mean = _cycle_mean(out[:, 0], seen[:, 0], t, found, CYCLE_SPREAD)
         share = CYCLE_WEIGHT * distance / CYCLE_NEAR
         np.testing.assert_allclose(result[t, 0], out[t, 0] + share * (mean - out[t, 0]))
     wide = seen.copy()
     wide[150:170, 0] = False  # a gap of 24 frames (146 .. 169): its middle takes the whole share
     result = cycle_filled(out.copy(), wide)
     t = 156
-    sources = [(t + s * j * period, j) for j in (1, 2) for s in (-1, 1) if wide[t + s * j * period, 0]]
-    assert sources
-    mean = sum(out[u, 0] / j for u, j in sources) / sum(1 / j for _, j in sources)
+    known = np.isfinite(out[:, 0])
+    found = cycle_period(np.where(known, out[:, 0], 0.0), known)[0]
+    mean = _cycle_mean(out[:, 0], wide[:, 0], t, found, CYCLE_SPREAD)
     np.testing.assert_allclose(result[t, 0], out[t, 0] + CYCLE_WEIGHT * (mean - out[t, 0]))
     result = cycle_filled(out.copy(), seen)
     np.testing.assert_array_equal(result[seen[:, 0], 0], out[seen[:, 0], 0])
@@ -554,3 +575,17 @@ def test_a_missing_sample_of_a_periodic_arm_moves_toward_its_seen_samples_whole_
     np.testing.assert_array_equal(result[:, 1], out[:, 1])  # a ramp: not periodic
     gaps = ~seen[:390, 0]
     assert np.abs(result[:390, 0] - truth[:390])[gaps].mean() < 0.9 * 3.0  # toward the truth
+
+
+def test_the_cycle_is_found_to_a_fraction_of_a_frame():
+    """cycle_period refines cycle_length's whole-frame lag on a dense curve (cycle_filled reads
+    the cleaned one): swings of 35.2-50.3 frames are found within 0.1 frames (a rounded lag puts
+    two cycles up to a frame out of phase); a curve that does not repeat has none."""
+    from mocapfilter.models.offline import cycle_length, cycle_period
+
+    dense = np.ones(600, bool)
+    for true in (35.2, 36.0, 36.4, 36.7, 50.3):
+        period, strength = cycle_period(swing(600, true), dense)
+        assert abs(period - true) < 0.1 and strength > 0.5, true
+        assert strength == cycle_length(swing(600, true), dense)[1]
+    assert cycle_period(np.linspace(0, 50, 600), dense) == (0.0, 0.0)
