@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,6 +82,19 @@ def network_samples(missing: np.ndarray, smoothed: bool) -> np.ndarray:
     the missing ones (``missing``, of the stages' stream), less, with the Kalman smoother
     (``smoothed``), those it estimates (:func:`kalman_gap`)."""
     return missing & ~kalman_gap(missing) if smoothed else missing
+
+
+def noise_gated(estimate: np.ndarray, networks: np.ndarray,
+                run: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """The noise gate's output ``(n, 2)``: the noise network's value ``run(rows)`` (``(len(rows),
+    2)``, for the frames ``rows`` with a sample in ``networks``) at each such sample, every other
+    sample its ``estimate``, clipped as run_noise clips; batch and the streaming cleaner's blocks
+    assemble it here, so they cannot drift apart."""
+    cleaned = np.clip(estimate, *FLEXION_RANGE)
+    rows = np.flatnonzero(networks.any(axis=1))
+    if len(rows):
+        cleaned[rows] = np.where(networks[rows], run(rows), cleaned[rows])
+    return cleaned
 
 
 def network_frames(stream: np.ndarray) -> np.ndarray:
@@ -471,22 +485,17 @@ class CleaningModel:
             return np.zeros((0, 2)), carry
         stream, level, after = self.prepared(raw)
         if self.noise_gate:  # as the live path: the network only for frames with a missing sample
-            missing = np.isnan(stream)
-            networks = network_samples(missing, bool(self.kalman_q))
-            wanted = networks.any(axis=1)
-            gap, unseen = self.gap_outputs(stream, level, near(wanted, NOISE_HALF)
+            networks = network_samples(np.isnan(stream), bool(self.kalman_q))
+            gap, unseen = self.gap_outputs(stream, level, near(networks.any(axis=1), NOISE_HALF)
                                            if self.fills_only else None)
-            rows = np.flatnonzero(wanted)
             seen_value = gap
             if self.kalman_q and after is not None:  # a seen sample: the Kalman estimate
                 estimate, carry = self.smoothed(stream, self.smoother_variances(after), first,
                                                 count, carry)
                 seen_value = gap.copy()
                 seen_value[first:first + count] = estimate
-            cleaned = np.clip(seen_value, *FLEXION_RANGE)
-            net = self.run_noise(noise_windows_at(gap, rows, DTYPE),
-                                 None if level is None else level[rows])
-            cleaned[rows] = np.where(networks[rows], net, cleaned[rows])
+            cleaned = noise_gated(seen_value, networks, lambda rows: self.run_noise(
+                noise_windows_at(gap, rows, DTYPE), None if level is None else level[rows]))
         else:
             gap, unseen = self.gap_outputs(stream, level)
             cleaned = self.run_noise(noise_windows(gap, DTYPE), level)

@@ -36,6 +36,7 @@ from mocapfilter.models.inference import (
     near,
     network_frames,
     network_samples,
+    noise_gated,
 )
 from mocapfilter.models.noise import LiveNoise
 from mocapfilter.models.windows import BRIDGE_HISTORY, GAP_LOOKAHEAD, NOISE_HALF, LiveBridge
@@ -358,16 +359,13 @@ class StreamingCleaner:
         gap = self.gap
         if self.model.noise_gate:  # the network only for rows with an arm not estimated
             a, b = first - self.raw_start, end - self.raw_start
-            seen = ~network_samples(np.isnan(self.raw), bool(self._kalman))[a:b]  # estimated
+            networks = network_samples(np.isnan(self.raw), bool(self._kalman))[a:b]
             if self._kalman:
                 estimate = np.column_stack([f.angles(first, end) for f in self._kalman])
             else:
                 estimate = gap[r0:r1]
-            cleaned = np.clip(estimate, *FLEXION_RANGE)
-            todo = np.flatnonzero(~seen.all(axis=1))
-            if len(todo):
-                net = self.model.run_noise(gap[index[todo]], None if level is None else level[todo])
-                cleaned[todo] = np.where(seen[todo], cleaned[todo], net)
+            cleaned = noise_gated(estimate, networks, lambda rows: self.model.run_noise(
+                gap[index[rows]], None if level is None else level[rows]))
         else:
             cleaned = self.model.run_noise(gap[index], level)
         if self._bridge is not None:
