@@ -45,15 +45,15 @@ def with_levels(model: offline.OfflineModel, levels: tuple[float, float] | None
                 ) -> offline.OfflineModel:
     """``model`` with the seen samples' share over ``levels`` (None: no live estimate at all)."""
     return replace(model, live=None) if levels is None else replace(model, blend_levels=levels)
-WEIGHTS = {"none": (0.0, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
-           "0.6 (shipped)": (offline.CYCLE_WEIGHT, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
-           "0.5": (0.5, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
-           "0.7": (0.7, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
-           "0.8": (0.8, offline.CYCLE_NEAR, offline.CYCLE_SPREAD),
-           "0.6, near 2": (0.6, 2, offline.CYCLE_SPREAD), "0.6, near 8": (0.6, 8, offline.CYCLE_SPREAD),
+W, NEAR, SPREAD = offline.CYCLE_WEIGHT, offline.CYCLE_NEAR, offline.CYCLE_SPREAD
+WEIGHTS = {"none": (0.0, NEAR, SPREAD), "0.8, near 8 (shipped)": (W, NEAR, SPREAD),
+           "0.6, near 4 (first)": (0.6, 4, SPREAD), "0.6, near 8": (0.6, 8, SPREAD),
+           "0.7, near 8": (0.7, 8, SPREAD), "0.9, near 8": (0.9, 8, SPREAD),
+           "0.8, near 4": (0.8, 4, SPREAD), "0.8, near 6": (0.8, 6, SPREAD),
+           "0.8, near 10": (0.8, 10, SPREAD),
            # spread: the triangle's half width (frames) around a point whole cycles away
-           "spread 1": (0.6, offline.CYCLE_NEAR, 1.0), "spread 2": (0.6, offline.CYCLE_NEAR, 2.0),
-           "spread 4": (0.6, offline.CYCLE_NEAR, 4.0), "spread 6": (0.6, offline.CYCLE_NEAR, 6.0)}
+           "spread 1": (W, NEAR, 1.0), "spread 2": (W, NEAR, 2.0), "spread 4": (W, NEAR, 4.0),
+           "spread 6": (W, NEAR, 6.0)}
 
 
 def pooled(parts: list[tuple[np.ndarray, np.ndarray]]) -> float:

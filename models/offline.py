@@ -92,13 +92,14 @@ BLEND_LEVELS = (0.5, 1.0)  # deg: the share rises from 0 at the first jitter lev
 # the second: a clean take (its own motion reads 0.06-0.26 deg) mostly keeps the smooth: clean
 # 120-fps takes change by 0.099 deg RMS (the smooth alone 0.095, the full share everywhere 0.105;
 # goal < 0.1)
-CYCLE_WEIGHT = 0.6  # a missing sample of a periodic arm: this share from its own cleaned seen
+CYCLE_WEIGHT = 0.8  # a missing sample of a periodic arm: this share from its own cleaned seen
 # samples CYCLE_REACH cycles either way, the rest the fill (picked on the other walking subject's
-# takes under each fold's model, 0.5 / 0.6 / 0.7 / 0.8: docs/offline_model.md, "Whole cycles away")
+# takes under each fold's model, 0.6-0.9 with CYCLE_NEAR 4-10: docs/offline_model.md, "Whole
+# cycles away")
 CYCLE_SPREAD = 3.0  # frames: the seen samples within this distance of a point whole (fractional)
 # cycles away count, weighing less farther off (a triangle): 0.982-0.989x the RMSE of the one
 # sample a whole number of frames away on the gap rows (1, 1.5, 2, 4 and 6 frames measured)
-CYCLE_NEAR = 4  # frames: nearer a seen sample the share falls (to a quarter next to one),
+CYCLE_NEAR = 8  # frames: nearer a seen sample the share falls (to an eighth next to one),
 # where the fill between its neighbours knows better (a Kinect v2 take's lone dropouts)
 CYCLE_REACH = 2  # cycles each way (3 and 4 gave the same on the CMU walks: a take has few more)
 GAP_CONTEXT = TEMPLATE_CONTEXT + TEMPLATE_MAX_LAG + 1  # frames around a gap its fills read (the

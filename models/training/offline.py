@@ -64,10 +64,10 @@ STEP_SIX = ("6. At every sample the live `default` model's despiking keeps, the 
             "seen is the mean of this model's fill and the live model's (docs/offline_model.md, "
             "\"Seen samples\").")
 STEP_SEVEN = ("7. A missing sample of an arm whose cleaned curve repeats (periodicity >= 0.4) moves"
-              " 0.6 of the way to the weighted mean of that arm's cleaned seen samples within 3 "
+              " 0.8 of the way to the weighted mean of that arm's cleaned seen samples within 3 "
               "frames of the points one and two cycles before and after it (the cycle to a fraction"
               " of a frame; nearer points and the nearer cycle weighing more), where there are any,"
-              " less within 4 frames of a seen sample: single samples, so it serves walks with most"
+              " less within 8 frames of a seen sample: single samples, so it serves walks with most"
               " samples missing, where the templates cannot (docs/offline_model.md, \"Whole cycles "
               "away\").")
 
