@@ -115,7 +115,9 @@ class StreamingCleaner:
         self.raw_left.append(left)
         self.raw_right.append(right)
         noise = self.noise
-        if self._kalman:  # _smooth_step, inline (a live push is a few microseconds of calls)
+        if self._kalman:  # the smoothers take this frame, with the measurement variances of its
+            # level after raw frame k + delay (the newest one near the end), as
+            # CleaningModel.smoother_variances; inline, as below: a push is microseconds of calls
             assert noise is not None  # a Kalman model despikes (checked when loaded)
             lv = noise.level
             top = noise.received - 1
@@ -131,8 +133,8 @@ class StreamingCleaner:
             self._gap_until(self.received - self.lookahead)
             out = self._noise_until(self.received - self.latency)
         else:
-            if noise is None:  # _level(v), inline
-                level = None
+            if noise is None:  # row v's level: after raw frame v + GAP_LOOKAHEAD, or the newest
+                level = None  # (CleaningModel.prepared)
             else:
                 top, k = noise.received - 1, v + GAP_LOOKAHEAD
                 level = noise.level[(k if k < top else top) - noise.level_start]
@@ -144,8 +146,8 @@ class StreamingCleaner:
                     x, y = cols[0][u - start], cols[1][u - start]
                     seen_l = x == x or self._estimated(cols[0], u)
                     seen_r = y == y or self._estimated(cols[1], u)
-                    self._flags[u % _FLAGS] = (u, seen_l, seen_r)  # for _noise_row, 2
-                    if not (seen_l and seen_r):  # NOISE_HALF frames on
+                    self._flags[u % _FLAGS] = (u, seen_l, seen_r)  # read 2 NOISE_HALF on
+                    if not (seen_l and seen_r):
                         self._last_need = u
                 self._scanned = v + NOISE_HALF + 1
                 run = self._last_need >= v - NOISE_HALF
@@ -166,7 +168,7 @@ class StreamingCleaner:
             if u == self.emitted and lo >= 0:
                 flags = self._flags[u % _FLAGS]
                 if self._gated_kalman and flags[0] == u and flags[1] and flags[2]:
-                    # both arms estimated: _noise_row's first case, inline
+                    # both arms estimated: their Kalman estimates (_noise_row's first case)
                     cl, cr = self._kalman[0].angle(u), self._kalman[1].angle(u)
                     cl = _LOW if cl < _LOW else _HIGH if cl > _HIGH else cl
                     cr = _LOW if cr < _LOW else _HIGH if cr > _HIGH else cr
@@ -243,17 +245,6 @@ class StreamingCleaner:
             return _clip(self._kalman[arm].angle(u))
         return _clip((self.gap_left, self.gap_right)[arm][c])
 
-    def _smooth_step(self, k: int, left: float, right: float) -> None:
-        """Stage-stream frame ``k`` into the Kalman smoothers, with the measurement variances of
-        its level after raw frame k + delay (the newest one near the end: as
-        CleaningModel.smoother_variances)."""
-        assert self.noise is not None  # a Kalman model despikes (checked when loaded)
-        a, b = self.noise.level_at(min(k + self.model.delay, self.noise.received - 1))
-        a = kalman.MIN_LEVEL if a < kalman.MIN_LEVEL else a  # kalman.variance, inline
-        b = kalman.MIN_LEVEL if b < kalman.MIN_LEVEL else b
-        self._kalman[0].step(left, a * a)
-        self._kalman[1].step(right, b * b)
-
     def push_many(self, values: np.ndarray) -> list[tuple[int, np.ndarray]]:
         """Add ``(k, 2)`` frames at once."""
         values = np.asarray(values, dtype=np.float64).reshape(-1, 2)
@@ -298,13 +289,6 @@ class StreamingCleaner:
         out = self._noise_block(end)
         self._trim()
         return out
-
-    def _level(self, v: int) -> tuple[float, float] | None:
-        """The level of gap row ``v``: measured after raw frame v + GAP_LOOKAHEAD, or after the
-        newest one (CleaningModel.prepared)."""
-        if self.noise is None:
-            return None
-        return self.noise.level_at(min(v + GAP_LOOKAHEAD, self.noise.received - 1))
 
     def _gap_until(self, end: int) -> None:
         """Gap outputs for frames gap_done .. end-1 (their raw windows are complete, or final)."""
