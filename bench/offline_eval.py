@@ -241,6 +241,11 @@ def speed(args: argparse.Namespace) -> str:
                                                          args.repeat)),
         ("reference: live default clean", _best(lambda: live.clean(raw), args.repeat)),
     ]
+    never = raw.copy()
+    never[:, 1] = np.nan  # the right arm never seen: the offline model runs the live one too
+    rows += [("offline clean, the right arm never seen", _best(lambda: offline.clean(never),
+                                                               args.repeat)),
+             ("reference: live default clean of it", _best(lambda: live.clean(never), args.repeat))]
     ref = rows[3][1]
     lines = [f"{len(raw)} frames x 2 elbows ({len(raw) / 30 / 60:.0f} minutes at 30 fps), "
              f"{np.isnan(raw).mean():.0%} missing; best of {args.repeat}",

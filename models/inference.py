@@ -441,14 +441,33 @@ class CleaningModel:
         levels, the despiking, the windows, both stages and the bridges) depends only on frames
         within those margins, so the values are those of one pass (tested), and memory stays
         flat in the take's length: the output and one chunk's work."""
+        return self._cleaned(raw)
+
+    def clean_and_estimates(self, raw: np.ndarray
+                            ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """:meth:`clean` and :meth:`seen_estimates` of one take in one pass (the same values:
+        the Kalman estimate is the one clean outputs at a seen sample), for a caller that needs
+        both (the offline model, for an arm never seen)."""
+        if not (self.kalman_q and self.noise_gate):
+            raise ValueError(f"model {self.name!r} has no Kalman smoother behind a noise gate")
+        n = len(raw)
+        estimates = (np.empty((n, 2)), np.zeros((n, 2), dtype=bool), np.empty((n, 2), np.float32))
+        out = self._cleaned(raw, estimates)
+        np.clip(estimates[0], *FLEXION_RANGE, out=estimates[0])
+        return out, estimates
+
+    def _cleaned(self, raw: np.ndarray, estimates: tuple[np.ndarray, ...] | None = None
+                 ) -> np.ndarray:
+        """:meth:`clean`, chunked; ``estimates``: arrays :meth:`seen_estimates` fills, filled too."""
         raw = infinite_missing(np.asarray(raw, dtype=np.float64).reshape(-1, 2))
         n = len(raw)
         if n <= _TAKE_CHUNK:
-            return self._clean(raw, 0, n, None)[0]
+            return self._clean(raw, 0, n, None, estimates)[0]
         out = np.empty((n, 2))
         carry = None  # the Kalman smoother's states after the last chunk (it has no margin)
         for a, b, lo, hi in _take_chunks(n):
-            part, carry = self._clean(raw[lo:hi], a - lo, b - a, carry)
+            part, carry = self._clean(raw[lo:hi], a - lo, b - a, carry,
+                                      None if estimates is None else tuple(e[a:b] for e in estimates))
             out[a:b] = part
         return out
 
@@ -477,10 +496,12 @@ class CleaningModel:
         return np.clip(estimate, *FLEXION_RANGE, out=estimate), seen, level
 
     def _clean(self, raw: np.ndarray, first: int, count: int,
-               carry: tuple[kalman.State, kalman.State] | None
+               carry: tuple[kalman.State, kalman.State] | None,
+               estimates: tuple[np.ndarray, ...] | None = None
                ) -> tuple[np.ndarray, tuple[kalman.State, kalman.State] | None]:
         """:meth:`clean` of frames first .. first + count - 1 of a slice, in one pass (and the
-        Kalman smoother's states after them, continued from ``carry``)."""
+        Kalman smoother's states after them, continued from ``carry``); ``estimates``: the
+        ``(count, 2)`` arrays of :meth:`clean_and_estimates` for those frames, filled in."""
         if len(raw) == 0:
             return np.zeros((0, 2)), carry
         stream, level, after = self.prepared(raw)
@@ -490,10 +511,14 @@ class CleaningModel:
                                            if self.fills_only else None)
             seen_value = gap
             if self.kalman_q and after is not None:  # a seen sample: the Kalman estimate
-                estimate, carry = self.smoothed(stream, self.smoother_variances(after), first,
-                                                count, carry)
+                variances = self.smoother_variances(after)
+                estimate, carry = self.smoothed(stream, variances, first, count, carry)
                 seen_value = gap.copy()
                 seen_value[first:first + count] = estimate
+                if estimates is not None:  # as seen_estimates makes them
+                    estimates[0][:] = estimate
+                    estimates[1][:] = np.isfinite(stream[first:first + count])
+                    estimates[2][:] = np.sqrt(variances[first:first + count])
             cleaned = noise_gated(seen_value, networks, lambda rows: self.run_noise(
                 noise_windows_at(gap, rows, DTYPE), None if level is None else level[rows]))
         else:

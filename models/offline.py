@@ -870,10 +870,13 @@ class OfflineModel:
             return np.full(raw.shape, np.nan), np.zeros(raw.shape, dtype=bool)
         out = self.corrected_base(raw, take)
         if self.live is not None:
-            out = blended(out, *self.live.seen_estimates(raw), self.blend_levels)
             never = ~take.observed & take.observed[::-1]  # an arm never seen beside a seen one
-            if self.mean_unseen and never.any():
-                out[:, never] = never_seen_mean(out[:, never], self.live.clean(raw)[:, never])
+            if self.mean_unseen and never.any():  # the live model's fill too: one pass for both
+                live, estimates = self.live.clean_and_estimates(raw)
+                out = blended(out, *estimates, self.blend_levels)
+                out[:, never] = never_seen_mean(out[:, never], live[:, never])
+            else:
+                out = blended(out, *self.live.seen_estimates(raw), self.blend_levels)
         out = cycle_filled(out, take.seen, self.cycle_weight, self.cycle_near, self.cycle_spread)
         return out, np.isfinite(raw) & ~take.seen
 

@@ -589,3 +589,35 @@ def test_the_cycle_is_found_to_a_fraction_of_a_frame():
         assert abs(period - true) < 0.1 and strength > 0.5, true
         assert strength == cycle_length(swing(600, true), dense)[1]
     assert cycle_period(np.linspace(0, 50, 600), dense) == (0.0, 0.0)
+
+
+def test_clean_and_estimates_are_clean_and_seen_estimates_in_one_pass(monkeypatch):
+    """CleaningModel.clean_and_estimates (the offline model's one pass for an arm never seen):
+    the values of clean() and of seen_estimates() bit for bit, in one chunk and in many; the
+    offline model's output through it is the one of the two calls; a model without a Kalman
+    smoother says so."""
+    import mocapfilter.models.inference as inference
+
+    model = load_model("default")
+    rng = np.random.default_rng(5)
+    raw = two_arms(2500) + rng.standard_t(3, (2500, 2))
+    raw[rng.uniform(size=raw.shape) < 0.02] += 30.0
+    raw[rng.uniform(size=raw.shape) < 0.15] = np.nan
+    raw[1000:1100, 0] = np.inf
+    for chunk in (inference._TAKE_CHUNK, 700):
+        monkeypatch.setattr(inference, "_TAKE_CHUNK", chunk)
+        cleaned, estimates = model.clean_and_estimates(raw)
+        np.testing.assert_array_equal(cleaned, model.clean(raw))
+        for got, want in zip(estimates, model.seen_estimates(raw), strict=True):
+            assert got.dtype == want.dtype
+            np.testing.assert_array_equal(got, want)
+    never = raw.copy()
+    never[:, 1] = np.nan
+    shipped = load_model("offline")
+    via_one_pass = shipped.clean(never)
+    assert np.isfinite(via_one_pass[:, 1]).mean() > 0.9  # the unseen arm of a walk is filled
+    monkeypatch.setattr(inference.CleaningModel, "clean_and_estimates",
+                        lambda self, x: (self.clean(x), self.seen_estimates(x)))
+    np.testing.assert_array_equal(via_one_pass, shipped.clean(never))
+    with pytest.raises(ValueError, match="'paper' has no Kalman smoother"):
+        load_model("paper").clean_and_estimates(raw)
