@@ -107,46 +107,49 @@ class StreamingCleaner:
             left = math.nan
         if right - right != 0.0:
             right = math.nan
-        if self.noise is not None:
-            despiked = self.noise.push(left, right)
+        noise = self.noise
+        if noise is not None:
+            despiked = noise.push(left, right)
             if despiked is None:  # the first frames: not final yet
                 return []
             left, right = despiked
-        self.raw_left.append(left)
-        self.raw_right.append(right)
-        noise = self.noise
-        if self._kalman:  # the smoothers take this frame, with the measurement variances of its
+        # (the attributes a push reads more than once, as locals: a push is microseconds)
+        raw_left, raw_right, smoothers = self.raw_left, self.raw_right, self._kalman
+        raw_left.append(left)
+        raw_right.append(right)
+        received = self.received
+        if smoothers:  # the smoothers take this frame, with the measurement variances of its
             # level after raw frame k + delay (the newest one near the end), as
             # CleaningModel.smoother_variances; inline, as below: a push is microseconds of calls
             assert noise is not None  # a Kalman model despikes (checked when loaded)
-            lv = noise.level
             top = noise.received - 1
-            k = self.received + self._delay
-            a, b = lv[(k if k < top else top) - noise.level_start]
+            k = received + self._delay
+            a, b = noise.level[(k if k < top else top) - noise.level_start]
             a = kalman.MIN_LEVEL if a < kalman.MIN_LEVEL else a  # kalman.variance, inline
             b = kalman.MIN_LEVEL if b < kalman.MIN_LEVEL else b
-            self._kalman[0].step(left, a * a)
-            self._kalman[1].step(right, b * b)
-        self.received += 1
-        v = self.received - self.lookahead - 1  # the frame whose lookahead just became complete
+            smoothers[0].step(left, a * a)
+            smoothers[1].step(right, b * b)
+        self.received = received = received + 1
+        v = received - self.lookahead - 1  # the frame whose lookahead just became complete
         if v != self.gap_done:  # not the steady state (the first frames, or after push_many)
-            self._gap_until(self.received - self.lookahead)
-            out = self._noise_until(self.received - self.latency)
+            self._gap_until(received - self.lookahead)
+            out = self._noise_until(received - self.latency)
         else:
             if noise is None:  # row v's level: after raw frame v + GAP_LOOKAHEAD, or the newest
                 level = None  # (CleaningModel.prepared)
             else:
                 top, k = noise.received - 1, v + GAP_LOOKAHEAD
                 level = noise.level[(k if k < top else top) - noise.level_start]
+            start = self.raw_start
             if self._fills_only:
-                cols, start = (self.raw_left, self.raw_right), self.raw_start
+                flags = self._flags
                 for u in range(self._scanned, v + NOISE_HALF + 1):  # the frames whose noise
                     # windows read row v (one, the last, but for the stream's first row); a
                     # seen sample is estimated (the common case, without the call)
-                    x, y = cols[0][u - start], cols[1][u - start]
-                    seen_l = x == x or self._estimated(cols[0], u)
-                    seen_r = y == y or self._estimated(cols[1], u)
-                    self._flags[u % _FLAGS] = (u, seen_l, seen_r)  # read 2 NOISE_HALF on
+                    x, y = raw_left[u - start], raw_right[u - start]
+                    seen_l = x == x or self._estimated(raw_left, u)
+                    seen_r = y == y or self._estimated(raw_right, u)
+                    flags[u % _FLAGS] = (u, seen_l, seen_r)  # read 2 NOISE_HALF on
                     if not (seen_l and seen_r):
                         self._last_need = u
                 self._scanned = v + NOISE_HALF + 1
@@ -154,13 +157,14 @@ class StreamingCleaner:
             else:
                 run = True
             if run:
-                gl, gr, unseen = self.model.gap_row(self._window, (self.raw_left, self.raw_right),
-                                                    self.raw_start, v, level)
+                gl, gr, unseen = self.model.gap_row(self._window, (raw_left, raw_right), start, v,
+                                                    level)
             else:  # no noise window reads this row: neither its window nor its network
                 gl, gr, unseen = math.nan, math.nan, False
             self.gap_left.append(gl)
             self.gap_right.append(gr)
-            self.gap_level.append(level)
+            gap_level = self.gap_level
+            gap_level.append(level)
             self.gap_unseen.append(unseen)
             self.gap_done = v + 1
             u = v - NOISE_HALF  # its noise window, gap outputs u - 4 .. u + 4, is now complete
@@ -169,34 +173,34 @@ class StreamingCleaner:
                 flags = self._flags[u % _FLAGS]
                 if self._gated_kalman and flags[0] == u and flags[1] and flags[2]:
                     # both arms estimated: their Kalman estimates (_noise_row's first case)
-                    cl, cr = self._kalman[0].angle(u), self._kalman[1].angle(u)
+                    cl, cr = smoothers[0].angle(u), smoothers[1].angle(u)
                     cl = _LOW if cl < _LOW else _HIGH if cl > _HIGH else cl
                     cr = _LOW if cr < _LOW else _HIGH if cr > _HIGH else cr
                 else:
                     cl, cr = self._noise_row(u, lo)
                 bridge = self._bridge
                 if bridge is not None:  # a seen sample ends its arm's run (apply's first case)
-                    v = u - self.raw_start
-                    level = self.gap_level[lo + NOISE_HALF] or (math.nan, math.nan)
-                    x = self.raw_left[v]
+                    i = u - start
+                    level = gap_level[lo + NOISE_HALF] or (math.nan, math.nan)
+                    x = raw_left[i]
                     if x == x:
                         bridge.runs[0] = None
                         bridge.last[0] = cl
                     else:
-                        cl = bridge.apply(self.raw_left, v, u, cl, 0, level[0])
-                    x = self.raw_right[v]
+                        cl = bridge.apply(raw_left, i, u, cl, 0, level[0])
+                    x = raw_right[i]
                     if x == x:
                         bridge.runs[1] = None
                         bridge.last[1] = cr
                     else:
-                        cr = bridge.apply(self.raw_right, v, u, cr, 1, level[1])
+                        cr = bridge.apply(raw_right, i, u, cr, 1, level[1])
                 if self.gap_unseen[lo + NOISE_HALF]:
                     cl = cr = math.nan
                 self.emitted = u + 1
                 out = [(u, np.array((cl, cr)))]
             else:  # the first frames: their windows reach before frame 0
                 out = self._noise_until(u + 1)
-        if self.received - self._trimmed >= TRIM_EVERY:
+        if received - self._trimmed >= TRIM_EVERY:
             self._trim()
         return out
 
