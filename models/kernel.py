@@ -471,7 +471,7 @@ class _Translation:
         if op == "Identity":
             return e[0]
         # Relu, Clip and Max as expressions (the elements are names or numbers, cheap to read
-        # twice): the same values as _relu, _clip and _max, without a call per element
+        # twice): a call per element would cost more than the comparison
         if op == "Relu":
             return f"({e[0]} if {e[0]} > 0.0 else 0.0)"
         if op == "Not":
@@ -488,14 +488,6 @@ class _Translation:
         for other in e[1:]:
             expr = f"_max({expr}, {other})"
         return expr
-
-
-def _relu(a: float) -> float:
-    return a if a > 0.0 else 0.0
-
-
-def _clip(a: float, lo: float, hi: float) -> float:
-    return lo if a < lo else hi if a > hi else a
 
 
 def _max(a: float, b: float) -> float:
@@ -663,7 +655,7 @@ def _tanh_array(x: np.ndarray) -> np.ndarray:
 
 
 _ROW_SCOPE = {"_tanh": math.tanh, "_tanh_array": _tanh_array, "_log": _log, "_abs": abs,
-              "_div": _div, "_relu": _relu, "_clip": _clip, "_max": _max}
+              "_div": _div, "_max": _max}
 
 
 def _row_prologue(t: _Translation) -> list[str]:

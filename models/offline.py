@@ -360,9 +360,17 @@ def cycle_length(col: np.ndarray, seen: np.ndarray) -> tuple[int, float]:
     From the normalised autocorrelation r: the lag L that maximises (r(L) - min r(1..L)) / 2, the
     rise back after a dip. A sine scores 1; a slow drift, whose autocorrelation only falls,
     scores 0 however high r stays (r alone called most everyday motion periodic: measured)."""
+    return _cycle(col, seen)[:2]
+
+
+def _cycle(col: np.ndarray, seen: np.ndarray) -> tuple[int, float, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cycle_length`, and what it read: the centred series and the sums of products and
+    the pair counts at lags 0 .. PERIOD_RANGE[1] (:func:`_lag_sums`; empty when it stopped
+    early), which :func:`cycle_period` refines the lag from."""
     lo, hi = PERIOD_RANGE
+    none = np.zeros(0)
     if seen.sum() < 2 * lo:
-        return 0, 0.0
+        return 0, 0.0, none, none, none
     x = col - col[seen].mean()
     x[~seen] = 0.0
     # The sums over lags 0..hi directly: an FFT of the whole take held ~100 bytes per frame at
@@ -370,22 +378,28 @@ def cycle_length(col: np.ndarray, seen: np.ndarray) -> tuple[int, float]:
     # the mask, whose products are counts (exact in float64 in any order). einsum, not a BLAS
     # dot: OpenBLAS's threads made those 30x slower on a busy machine (0.24 s against 0.008 s
     # for 60 lags of 300k frames; einsum 0.017 s).
-    n = len(x)  # lags beyond the take sum nothing (0, as the FFT gave)
-    xx = np.array([np.einsum("i,i->", x[:max(n - lag, 0)], x[lag:]) for lag in range(hi + 1)])
-    mm = np.array([np.count_nonzero(seen[:max(n - lag, 0)] & seen[lag:]) for lag in range(hi + 1)],
-                  dtype=np.float64)
+    xx, mm = (np.array(v, dtype=np.float64) for v in zip(*(_lag_sums(x, seen, lag)
+                                                            for lag in range(hi + 1)), strict=True))
     energy = xx[0] / max(mm[0], 1.0)
     if energy <= 1e-9:
-        return 0, 0.0
+        return 0, 0.0, x, xx, mm
     pairs = mm[1:]
     corr = np.where(pairs >= lo, xx[1:] / np.maximum(pairs, 1.0) / energy, np.nan)  # lags 1..hi
     if not np.isfinite(corr[lo - 1:]).any():
-        return 0, 0.0
+        return 0, 0.0, x, xx, mm
     dip = np.fmin.accumulate(np.where(np.isfinite(corr), corr, np.inf))
     score = np.where(np.isfinite(corr), (corr - dip) / 2, -1.0)[lo - 1:]
     best = int(np.argmax(score))
     strength = float(np.clip(score[best], 0.0, 1.0))
-    return (lo + best, strength) if strength > 0 else (0, 0.0)
+    return ((lo + best, strength) if strength > 0 else (0, 0.0)) + (x, xx, mm)
+
+
+def _lag_sums(x: np.ndarray, seen: np.ndarray, lag: int) -> tuple[float, int]:
+    """The sum of products of the centred series ``x`` with itself ``lag`` frames on, and the
+    number of seen pairs in it (lags beyond the take sum nothing)."""
+    n = len(x)
+    return (float(np.einsum("i,i->", x[:max(n - lag, 0)], x[lag:])),
+            int(np.count_nonzero(seen[:max(n - lag, 0)] & seen[lag:])))
 
 
 def half_cycle_copy(col: np.ndarray, period: int) -> np.ndarray:
@@ -546,19 +560,16 @@ def cycle_period(col: np.ndarray, seen: np.ndarray) -> tuple[float, float]:
     """:func:`cycle_length`, its whole-frame lag refined to a fraction of a frame by the parabola
     through the autocorrelation at the lags either side (two cycles of a rounded lag are up to a
     frame out of phase; a walk's elbow moves several degrees in a frame)."""
-    period, strength = cycle_length(col, seen)
+    period, strength, x, xx, mm = _cycle(col, seen)
     if not period:
         return 0.0, 0.0
-    x = col - col[seen].mean()
-    x[~seen] = 0.0
-    n = len(x)
+    if period + 1 >= len(x):
+        return float(period), strength
 
     def corr(lag: int) -> float:
-        pairs = np.count_nonzero(seen[:n - lag] & seen[lag:])
-        return float(np.einsum("i,i->", x[:n - lag], x[lag:])) / max(pairs, 1)
+        product, pairs = (xx[lag], mm[lag]) if lag < len(xx) else _lag_sums(x, seen, lag)
+        return product / max(pairs, 1)
 
-    if period + 1 >= n:
-        return float(period), strength
     a, b, c = corr(period - 1), corr(period), corr(period + 1)
     bend = a - 2.0 * b + c
     if not bend < 0.0:  # no peak there (flat, or a dip): the whole lag

@@ -640,10 +640,8 @@ class LiveBridge:
                         dm0, dm1 = self._excess(col, q, last, p, xp, m0, qf, xq)
                         scale = self.curve[offset + bisect.bisect_left(BRIDGE_BINS, qf - p - 1)] \
                             * (qf - p)
-                        line_u += scale * (su * (1.0 - su) * (1.0 - su) * dm0
-                                           + su * su * (su - 1.0) * dm1)
-                        line_a += scale * (sa * (1.0 - sa) * (1.0 - sa) * dm0
-                                           + sa * sa * (sa - 1.0) * dm1)
+                        line_u += scale * _hermite(su, dm0, dm1)
+                        line_a += scale * _hermite(sa, dm0, dm1)
                     fade = 1.0 - (frame - a) / BRIDGE_FADE
                     line = line_u + (anchor - line_a) * (fade if fade > 0.0 else 0.0)
                 else:
