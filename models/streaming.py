@@ -345,9 +345,10 @@ class StreamingCleaner:
         level = None if self.noise is None else \
             np.array(self.gap_level[r0:r1], dtype=np.float64).reshape(-1, 2)
         gap = self.gap
+        a, b = first - self.raw_start, end - self.raw_start
+        missing = np.isnan(self.raw)  # the stages' stream kept (for the gate and the marks)
         if self.model.noise_gate:  # the network only for rows with an arm not estimated
-            a, b = first - self.raw_start, end - self.raw_start
-            networks = network_samples(np.isnan(self.raw), bool(self._kalman))[a:b]
+            networks = network_samples(missing, bool(self._kalman))[a:b]
             if self._kalman:
                 estimate = np.column_stack([f.angles(first, end) for f in self._kalman])
             else:
@@ -364,9 +365,7 @@ class StreamingCleaner:
                                      None if level is None else level[:, 1])
         cleaned[np.array(self.gap_unseen[r0:r1], dtype=bool)] = np.nan
         self.emitted = end
-        a = first - self.raw_start  # (kept: the history is trimmed after the call)
-        self._made_up = (first, np.isnan(np.array((self.raw_left[a:a + len(frames)],
-                                                   self.raw_right[a:a + len(frames)])).T))
+        self._made_up = (first, missing[a:b])  # (kept: the history is trimmed after the call)
         return first, cleaned
 
     def stage_missing(self, first: int, count: int) -> np.ndarray:
